@@ -1,0 +1,19 @@
+add_library(knotcast_codec
+  src/container.cc
+  src/decoder.cc
+  src/encoder.cc
+  src/knot_coding.cc
+  src/mesh.cc
+  src/range_coder.cc
+  src/receiver_state.cc
+  src/still_image.cc
+  src/warp.cc)
+add_library(knotcast::codec ALIAS knotcast_codec)
+target_include_directories(knotcast_codec
+  PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
+  PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
+target_link_libraries(knotcast_codec PRIVATE knotcast_proto opencv_core opencv_imgproc opencv_imgcodecs)
+set_target_properties(knotcast_codec PROPERTIES OUTPUT_NAME knotcast_codec EXPORT_NAME codec)
+install(TARGETS knotcast_codec EXPORT knotcastTargets
+  ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY include/knotcast DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})

@@ -1,0 +1,39 @@
+// The receiver side: packets in, frames out.
+#ifndef KNOTCAST_DECODER_H_
+#define KNOTCAST_DECODER_H_
+
+#include <cstddef>
+#include <cstdint>
+#include <memory>
+
+#include "knotcast/image.h"
+#include "knotcast/status.h"
+#include "knotcast/stream.h"
+
+namespace knotcast {
+
+struct DecoderConfig {
+  int max_width = kMaxDimension;   // larger streams are refused, 16..kMaxDimension
+  int max_height = kMaxDimension;
+  int max_knots = kMaxKnots;       // larger views are refused as corrupt
+};
+
+class Decoder {
+ public:
+  static Result<std::unique_ptr<Decoder>> Create(const StreamInfo& stream, const DecoderConfig& config = {});
+  virtual ~Decoder() = default;
+
+  // Decodes the packet of the next frame. On an error the picture is
+  // concealed as if the packet had been lost and the error is returned.
+  virtual Status Decode(const uint8_t* packet, size_t size) = 0;
+  // The next frame's packet is missing: show the best guess (the last knots).
+  virtual void DecodeLost() = 0;
+
+  // The current picture, stream width x height; black until the first keyframe.
+  virtual const Image& picture() const = 0;
+  virtual bool has_view() const = 0;
+};
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_DECODER_H_

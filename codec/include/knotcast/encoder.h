@@ -1,0 +1,70 @@
+// The sender side: frames and their knots in, packets out.
+#ifndef KNOTCAST_ENCODER_H_
+#define KNOTCAST_ENCODER_H_
+
+#include <cstdint>
+#include <memory>
+#include <vector>
+
+#include "knotcast/image.h"
+#include "knotcast/status.h"
+#include "knotcast/stream.h"
+
+namespace knotcast {
+
+// Knots of one frame, as a tracker reports them. The codec adds the fixed
+// knots on the frame border itself; these are the moving ones.
+struct KnotSet {
+  std::vector<Knot> knots;
+  std::vector<uint8_t> repaired;  // 1 where a knot was lost and re-predicted from its neighbours
+  uint32_t generation = 0;        // changes whenever the set of knots is replaced
+};
+
+// Where knots come from: knotcast::Tracker (tracker/) follows them in video;
+// a test can report ground truth. The encoder calls Track() once per frame and
+// Reseed() on a frame that becomes a keyframe, to start from fresh knots.
+class KnotSource {
+ public:
+  virtual ~KnotSource() = default;
+  virtual Result<KnotSet> Track(const FrameView& frame) = 0;
+  virtual Result<KnotSet> Reseed(const FrameView& frame) = 0;
+};
+
+struct EncoderConfig {
+  StreamInfo stream;                     // width, height and frame rate: required
+  double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
+  int keyframe_quality = 50;             // WebP quality 1..100, used when target_kbps <= 0
+  int border_per_edge = 4;               // fixed knots on each frame edge, corners included, 2..64
+  int quant_step = 0;                    // knot motion step in 1/8 pixel, 1..64; 0: from the frame size
+  double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override
+  double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
+  double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
+                                         // levels, above which a refresh is wanted when the budget allows
+  double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow
+};
+
+enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh };
+const char* KeyframeReasonName(KeyframeReason reason);
+
+struct EncodedFrame {
+  std::vector<uint8_t> packet;  // one wire packet (see proto/knotcast.proto)
+  KeyframeReason keyframe = KeyframeReason::kNone;
+  double error = 0;             // mean absolute error of what the receiver shows, grey levels
+  size_t knots = 0;             // knots in the view, border knots included
+};
+
+class Encoder {
+ public:
+  // `source` is borrowed and must outlive the encoder.
+  static Result<std::unique_ptr<Encoder>> Create(const EncoderConfig& config, KnotSource* source);
+  virtual ~Encoder() = default;
+
+  // Encodes one frame (the next in display order) into exactly one packet.
+  virtual Result<EncodedFrame> Encode(const FrameView& frame) = 0;
+  // What a decoder shows after the last packet: the encoder decodes its own output.
+  virtual const Image& reconstruction() const = 0;
+};
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_ENCODER_H_

@@ -1,0 +1,37 @@
+// What a stream is: its header fields and the hard limits every reader checks.
+#ifndef KNOTCAST_STREAM_H_
+#define KNOTCAST_STREAM_H_
+
+#include <cstdint>
+
+namespace knotcast {
+
+// Version of the bitstream this build writes; it reads this and older ones.
+constexpr uint32_t kBitstreamVersion = 1;
+
+// Hard limits: anything beyond them in a file or packet is corrupt.
+constexpr int kMaxDimension = 8192;        // width and height, pixels
+constexpr int kMinDimension = 16;
+constexpr int kMaxKnots = 1024;            // tracked knots of one view
+constexpr int kMaxBorderPerEdge = 64;
+constexpr int kMaxViews = 64;
+constexpr uint32_t kMaxQuantStep = 64;     // 1/8 pixel units: 8 px
+constexpr uint32_t kMaxPacketBytes = 16u << 20;
+constexpr uint32_t kMaxFrameCount = 100000000;
+
+enum class WarpKind : uint32_t { kMesh = 0 };
+
+struct StreamInfo {
+  int width = 0;
+  int height = 0;
+  uint32_t fps_num = 30;   // frame rate fps_num / fps_den, both 1..1000000
+  uint32_t fps_den = 1;
+  uint32_t frame_count = 0;  // 0 when unknown (live)
+  WarpKind warp = WarpKind::kMesh;
+
+  double fps() const { return fps_den ? double(fps_num) / fps_den : 0.0; }
+};
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_STREAM_H_

@@ -1,0 +1,184 @@
+#include "knotcast/container.h"
+
+#include <cstdio>
+#include <fstream>
+#include <iterator>
+
+#include "knotcast.pb.h"
+
+namespace knotcast {
+namespace {
+
+constexpr char kMagic[4] = {'K', 'N', 'C', 'T'};
+constexpr size_t kMaxHeaderBytes = 4096;
+constexpr uint64_t kMaxFileBytes = uint64_t{4} << 30;
+
+void PutVarint(std::vector<uint8_t>* out, uint64_t v) {
+  while (v >= 0x80) {
+    out->push_back(static_cast<uint8_t>(v | 0x80));
+    v >>= 7;
+  }
+  out->push_back(static_cast<uint8_t>(v));
+}
+
+// Reads a varint of at most 5 bytes (32 bits); false if truncated or too long.
+bool GetVarint(const std::vector<uint8_t>& in, size_t* pos, uint32_t* value) {
+  uint64_t v = 0;
+  for (int i = 0; i < 5; ++i) {
+    if (*pos >= in.size()) return false;
+    const uint8_t b = in[(*pos)++];
+    v |= uint64_t(b & 0x7F) << (7 * i);
+    if (!(b & 0x80)) {
+      if (v > 0xFFFFFFFFu) return false;
+      *value = static_cast<uint32_t>(v);
+      return true;
+    }
+  }
+  return false;
+}
+
+}  // namespace
+
+size_t FramedPacketSize(size_t size) {
+  size_t n = 1;
+  for (size_t v = size; v >= 0x80; v >>= 7) ++n;
+  return n + size;
+}
+
+Status ValidateStreamInfo(const StreamInfo& s) {
+  if (s.width < kMinDimension || s.height < kMinDimension || s.width > kMaxDimension || s.height > kMaxDimension)
+    return Corrupt("picture size " + std::to_string(s.width) + "x" + std::to_string(s.height) + " is out of range");
+  if (s.fps_num < 1 || s.fps_den < 1 || s.fps_num > 1000000 || s.fps_den > 1000000 || s.fps() > 1000 || s.fps() < 0.1)
+    return Corrupt("frame rate out of range");
+  if (s.frame_count > kMaxFrameCount) return Corrupt("frame count out of range");
+  if (s.warp != WarpKind::kMesh) return Unsupported("unknown warp kind");
+  return Status::Ok();
+}
+
+std::vector<uint8_t> EncodeStreamHeader(const StreamInfo& s) {
+  wire::StreamHeader h;
+  h.set_version(kBitstreamVersion);
+  h.set_width(s.width);
+  h.set_height(s.height);
+  h.set_fps_num(s.fps_num);
+  h.set_fps_den(s.fps_den);
+  h.set_frame_count(s.frame_count);
+  h.set_warp(static_cast<uint32_t>(s.warp));
+  std::string bytes = h.SerializeAsString();
+  return std::vector<uint8_t>(bytes.begin(), bytes.end());
+}
+
+Result<StreamInfo> DecodeStreamHeader(const uint8_t* data, size_t size) {
+  wire::StreamHeader h;
+  if (size > kMaxHeaderBytes || !h.ParseFromArray(data, static_cast<int>(size))) return Corrupt("stream header does not parse");
+  if (h.version() == 0) return Corrupt("stream header has no version");
+  if (h.version() > kBitstreamVersion)
+    return Unsupported("bitstream version " + std::to_string(h.version()) + " is newer than this build reads (" +
+                       std::to_string(kBitstreamVersion) + ")");
+  if (h.width() > uint32_t(kMaxDimension) || h.height() > uint32_t(kMaxDimension))
+    return Corrupt("picture size " + std::to_string(h.width()) + "x" + std::to_string(h.height()) + " is out of range");
+  StreamInfo s;
+  s.width = static_cast<int>(h.width());
+  s.height = static_cast<int>(h.height());
+  s.fps_num = h.fps_num();
+  s.fps_den = h.fps_den();
+  s.frame_count = h.frame_count();
+  s.warp = static_cast<WarpKind>(h.warp());
+  KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(s));
+  return s;
+}
+
+Result<std::unique_ptr<ContainerWriter>> ContainerWriter::Create(const std::string& path, const StreamInfo& stream) {
+  KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(stream));
+  std::unique_ptr<ContainerWriter> w(new ContainerWriter());
+  w->path_ = path;
+  w->stream_ = stream;
+  return w;
+}
+
+ContainerWriter::~ContainerWriter() = default;
+
+Status ContainerWriter::Append(const std::vector<uint8_t>& packet) {
+  if (packet.size() > kMaxPacketBytes) return InvalidArgument("packet larger than the limit");
+  PutVarint(&body_, packet.size());
+  body_.insert(body_.end(), packet.begin(), packet.end());
+  ++packets_;
+  return Status::Ok();
+}
+
+uint64_t ContainerWriter::bytes() const {
+  StreamInfo s = stream_;
+  s.frame_count = packets_;
+  return sizeof(kMagic) + FramedPacketSize(EncodeStreamHeader(s).size()) + body_.size();
+}
+
+Status ContainerWriter::Finish() {
+  StreamInfo s = stream_;
+  s.frame_count = packets_;
+  std::vector<uint8_t> head(kMagic, kMagic + sizeof(kMagic));
+  const std::vector<uint8_t> header = EncodeStreamHeader(s);
+  PutVarint(&head, header.size());
+  head.insert(head.end(), header.begin(), header.end());
+  const std::string tmp = path_ + ".part";
+  {
+    std::ofstream f(tmp, std::ios::binary | std::ios::trunc);
+    if (!f) return IoError("cannot write " + path_);
+    f.write(reinterpret_cast<const char*>(head.data()), std::streamsize(head.size()));
+    f.write(reinterpret_cast<const char*>(body_.data()), std::streamsize(body_.size()));
+    f.flush();
+    if (!f) {
+      f.close();
+      std::remove(tmp.c_str());
+      return IoError("cannot write " + path_);
+    }
+  }
+  if (std::rename(tmp.c_str(), path_.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return IoError("cannot write " + path_);
+  }
+  return Status::Ok();
+}
+
+Result<std::unique_ptr<ContainerReader>> ContainerReader::Open(const std::string& path) {
+  std::ifstream f(path, std::ios::binary | std::ios::ate);
+  if (!f) return IoError("cannot open " + path);
+  const std::streamoff size = f.tellg();
+  if (size < 0) return IoError("cannot read " + path);
+  if (uint64_t(size) > kMaxFileBytes) return Corrupt(path + " is larger than the limit");
+  std::unique_ptr<ContainerReader> r(new ContainerReader());
+  r->data_.resize(static_cast<size_t>(size));
+  f.seekg(0);
+  if (size > 0 && !f.read(reinterpret_cast<char*>(r->data_.data()), size)) return IoError("cannot read " + path);
+  if (r->data_.size() < sizeof(kMagic) || !std::equal(kMagic, kMagic + 4, r->data_.begin()))
+    return Corrupt(path + " is not a knotcast file");
+  size_t pos = sizeof(kMagic);
+  uint32_t header_len;
+  if (!GetVarint(r->data_, &pos, &header_len) || header_len > kMaxHeaderBytes || header_len > r->data_.size() - pos)
+    return Corrupt(path + ": stream header is truncated or too long");
+  auto info = DecodeStreamHeader(r->data_.data() + pos, header_len);
+  if (!info.ok()) return Status(info.status().code(), path + ": " + info.status().message());
+  r->stream_ = info.value();
+  r->pos_ = pos + header_len;
+  return r;
+}
+
+Result<bool> ContainerReader::Next(std::vector<uint8_t>* packet) {
+  if (pos_ == data_.size()) {
+    if (stream_.frame_count != 0 && packets_read_ != stream_.frame_count)
+      return Corrupt("file is truncated: " + std::to_string(packets_read_) + " of " +
+                     std::to_string(stream_.frame_count) + " frames");
+    return false;
+  }
+  uint32_t len;
+  if (!GetVarint(data_, &pos_, &len)) return Corrupt("file is truncated inside a packet length");
+  if (len > kMaxPacketBytes) return Corrupt("packet length " + std::to_string(len) + " exceeds the limit");
+  if (len > data_.size() - pos_) return Corrupt("file is truncated inside a packet");
+  if (stream_.frame_count != 0 && packets_read_ >= stream_.frame_count)
+    return Corrupt("file holds more packets than its header says");
+  packet->assign(data_.begin() + pos_, data_.begin() + pos_ + len);
+  pos_ += len;
+  ++packets_read_;
+  return true;
+}
+
+}  // namespace knotcast

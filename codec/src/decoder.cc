@@ -1,0 +1,34 @@
+#include "knotcast/decoder.h"
+
+#include "knotcast/container.h"
+#include "receiver_state.h"
+
+namespace knotcast {
+namespace {
+
+class DecoderImpl final : public Decoder {
+ public:
+  DecoderImpl(const StreamInfo& s, const DecoderConfig& c) : state_(s, c) {}
+  Status Decode(const uint8_t* packet, size_t size) override {
+    Status st = state_.Apply(packet, size);
+    if (!st.ok()) state_.Hold();
+    return st;
+  }
+  void DecodeLost() override { state_.Hold(); }
+  const Image& picture() const override { return state_.picture(); }
+  bool has_view() const override { return state_.has_view(); }
+
+ private:
+  ReceiverState state_;
+};
+
+}  // namespace
+
+Result<std::unique_ptr<Decoder>> Decoder::Create(const StreamInfo& stream, const DecoderConfig& config) {
+  KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(stream));
+  if (stream.width > config.max_width || stream.height > config.max_height)
+    return InvalidArgument("stream is larger than this decoder accepts");
+  return std::unique_ptr<Decoder>(new DecoderImpl(stream, config));
+}
+
+}  // namespace knotcast

@@ -1,0 +1,248 @@
+#include "knotcast/encoder.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <numeric>
+#include <opencv2/imgproc.hpp>
+
+#include "knot_coding.h"
+#include "knotcast.pb.h"
+#include "knotcast/container.h"
+#include "receiver_state.h"
+#include "still_image.h"
+
+namespace knotcast {
+
+const char* KeyframeReasonName(KeyframeReason r) {
+  switch (r) {
+    case KeyframeReason::kNone: return "none";
+    case KeyframeReason::kFirst: return "first";
+    case KeyframeReason::kSceneCut: return "scene-cut";
+    case KeyframeReason::kTrackingLost: return "tracking-lost";
+    case KeyframeReason::kRefresh: return "refresh";
+  }
+  return "?";
+}
+
+namespace {
+
+constexpr int kAnalysisStep = 2;  // the analysis error samples every 2nd pixel of every 2nd row
+
+cv::Mat Wrap(const FrameView& f) {
+  return cv::Mat(f.height, f.width, CV_8UC3, const_cast<uint8_t*>(f.data), static_cast<size_t>(f.stride));
+}
+
+// Mean absolute difference over all channels on a sparse grid, grey levels.
+double MeanAbsError(const Image& a, const FrameView& b) {
+  uint64_t sum = 0, n = 0;
+  for (int y = 0; y < a.height; y += kAnalysisStep) {
+    const uint8_t* p = a.row(y);
+    const uint8_t* q = b.data + y * b.stride;
+    for (int x = 0; x < a.width * 3; x += 3 * kAnalysisStep) {
+      sum += std::abs(p[x] - q[x]) + std::abs(p[x + 1] - q[x + 1]) + std::abs(p[x + 2] - q[x + 2]);
+      n += 3;
+    }
+  }
+  return n ? double(sum) / n : 0.0;
+}
+
+int32_t QuantiseCoordinate(float v, int32_t limit) {
+  if (!std::isfinite(v)) return 0;
+  const double q = std::round(double(v) * kSubpixel);
+  return static_cast<int32_t>(std::clamp(q, 0.0, double(limit)));
+}
+
+// Steps of `delta` (1/8 pixel) with a dead zone: a knot moves only once it is
+// three quarters of a step away, so tracking jitter costs no bits.
+int32_t QuantiseMotion(int32_t delta, int step) {
+  const int32_t mag = std::abs(delta);
+  const int32_t q = (4 * mag + step) / (4 * step);  // floor(mag/step + 1/4)
+  return delta < 0 ? -q : q;
+}
+
+class EncoderImpl final : public Encoder {
+ public:
+  EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
+    const StreamInfo& st = c.stream;
+    fps_ = st.fps();
+    quant_step_ = c.quant_step > 0 ? c.quant_step
+                                   : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
+                                                int(kMaxQuantStep));
+    // The container header is paid for before the first frame.
+    bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
+  }
+
+  Result<EncodedFrame> Encode(const FrameView& frame) override;
+  const Image& reconstruction() const override { return receiver_.picture(); }
+
+ private:
+  bool SceneCut(const FrameView& frame);
+  Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
+  std::vector<uint8_t> MakeMotion(const KnotSet& knots);
+  double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+
+  EncoderConfig config_;
+  KnotSource* source_;
+  ReceiverState receiver_;
+  double fps_;
+  int quant_step_;
+  uint32_t frame_index_ = 0;
+  uint32_t generation_ = 0;
+  std::vector<size_t> order_;  // stream order of tracked knots -> index in the KnotSet
+  cv::Mat prev_small_;
+  double bits_spent_ = 0;
+  uint32_t last_keyframe_ = 0;
+  size_t last_keyframe_bytes_ = 0;
+  double keyframe_error_ = 0;
+  double last_error_ = 0;
+};
+
+bool EncoderImpl::SceneCut(const FrameView& frame) {
+  cv::Mat small, grey;
+  cv::resize(Wrap(frame), small, cv::Size(std::max(1, frame.width / 8), std::max(1, frame.height / 8)), 0, 0,
+             cv::INTER_AREA);
+  cv::cvtColor(small, grey, cv::COLOR_BGR2GRAY);
+  bool cut = false;
+  if (!prev_small_.empty()) cut = cv::mean(cv::abs(grey - prev_small_) + cv::abs(prev_small_ - grey))[0] > config_.scene_cut_threshold;
+  prev_small_ = grey;
+  return cut;
+}
+
+Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, const KnotSet& set, bool first) {
+  const StreamInfo& st = config_.stream;
+  const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
+  std::vector<IntPoint> q(set.knots.size());
+  for (size_t i = 0; i < q.size(); ++i)
+    q[i] = IntPoint{QuantiseCoordinate(set.knots[i].x, lx), QuantiseCoordinate(set.knots[i].y, ly)};
+  order_.resize(q.size());
+  std::iota(order_.begin(), order_.end(), size_t{0});
+  std::stable_sort(order_.begin(), order_.end(),
+                   [&](size_t a, size_t b) { return q[a].y != q[b].y ? q[a].y < q[b].y : q[a].x < q[b].x; });
+  std::vector<IntPoint> sorted(q.size());
+  for (size_t i = 0; i < q.size(); ++i) sorted[i] = q[order_[i]];
+
+  Image picture(st.width, st.height);
+  for (int y = 0; y < st.height; ++y)
+    std::memcpy(picture.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
+
+  wire::Packet packet;
+  wire::Keyframe* kf = packet.mutable_keyframe();
+  kf->set_view_id(0);
+  kf->set_border_per_edge(static_cast<uint32_t>(config_.border_per_edge));
+  kf->set_knot_count(static_cast<uint32_t>(sorted.size()));
+  const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly);
+  kf->set_knots(knot_bytes.data(), knot_bytes.size());
+  kf->set_quant_step(static_cast<uint32_t>(quant_step_));
+  kf->set_image_codec(static_cast<uint32_t>(StillCodec::kWebP));
+
+  Result<std::vector<uint8_t>> image = std::vector<uint8_t>();
+  if (config_.target_kbps <= 0) {
+    image = EncodeStill(picture, config_.keyframe_quality);
+  } else {
+    // The picture may take what the budget holds one refresh interval ahead
+    // (the first one borrows a few seconds), less what the knots will need.
+    const double now = (frame_index_ + 1) / fps_;
+    const double ahead = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
+    const double motion_reserve = 0.15 * Budget(ahead);
+    const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
+    const size_t target = static_cast<size_t>(std::max(avail_bits / 8.0, 64.0));
+    int quality = 0;
+    image = EncodeStillToSize(picture, target, &quality);
+  }
+  if (!image.ok()) return image.status();
+  kf->set_image(image->data(), image->size());
+  std::string bytes = packet.SerializeAsString();
+  return std::vector<uint8_t>(bytes.begin(), bytes.end());
+}
+
+std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
+  const StreamInfo& st = config_.stream;
+  const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
+  const std::vector<IntPoint>& cur = receiver_.knots();
+  const size_t border = static_cast<size_t>(receiver_.border_count());
+  Motion m;
+  m.sequence = receiver_.frame_number();
+  m.steps.resize(order_.size());
+  for (size_t i = 0; i < order_.size(); ++i) {
+    const Knot& k = set.knots[order_[i]];
+    const IntPoint target{QuantiseCoordinate(k.x, lx), QuantiseCoordinate(k.y, ly)};
+    m.steps[i] = IntPoint{QuantiseMotion(target.x - cur[border + i].x, quant_step_),
+                          QuantiseMotion(target.y - cur[border + i].y, quant_step_)};
+  }
+  wire::Packet packet;
+  const std::vector<uint8_t> coded = EncodeMotion(m);
+  packet.set_params(coded.data(), coded.size());
+  std::string bytes = packet.SerializeAsString();
+  return std::vector<uint8_t>(bytes.begin(), bytes.end());
+}
+
+Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
+  const StreamInfo& st = config_.stream;
+  if (!frame.data || frame.width != st.width || frame.height != st.height || frame.stride < 3 * frame.width)
+    return InvalidArgument("frame does not match the stream's size");
+  const bool first = frame_index_ == 0;
+  const bool cut = SceneCut(frame);
+
+  Result<KnotSet> set = first ? source_->Reseed(frame) : source_->Track(frame);
+  if (!set.ok()) return set.status();
+  if (set->knots.size() > size_t(kMaxKnots)) return InvalidArgument("knot source returned too many knots");
+
+  KeyframeReason reason = KeyframeReason::kNone;
+  const size_t repaired = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
+  const double since_key = (frame_index_ - last_keyframe_) / fps_;
+  if (first) {
+    reason = KeyframeReason::kFirst;
+  } else if (cut) {
+    reason = KeyframeReason::kSceneCut;
+  } else if (set->generation != generation_ || set->knots.size() != order_.size() ||
+             2 * repaired > set->knots.size()) {
+    reason = KeyframeReason::kTrackingLost;
+  } else if (since_key >= config_.min_keyframe_interval_s && last_error_ - keyframe_error_ > config_.refresh_error) {
+    // Refresh only when the budget can pay for a picture like the last one.
+    const double avail = Budget((frame_index_ + 1) / fps_ + 0.5) - bits_spent_;
+    if (config_.target_kbps <= 0 || avail >= 0.7 * 8.0 * last_keyframe_bytes_) reason = KeyframeReason::kRefresh;
+  }
+
+  EncodedFrame out;
+  if (reason != KeyframeReason::kNone) {
+    if (!first && reason != KeyframeReason::kTrackingLost) {
+      set = source_->Reseed(frame);
+      if (!set.ok()) return set.status();
+      if (set->knots.size() > size_t(kMaxKnots)) return InvalidArgument("knot source returned too many knots");
+    }
+    auto packet = MakeKeyframe(frame, set.value(), first);
+    if (!packet.ok()) return packet.status();
+    out.packet = std::move(packet.value());
+    generation_ = set->generation;
+    last_keyframe_ = frame_index_;
+    last_keyframe_bytes_ = out.packet.size();
+  } else {
+    out.packet = MakeMotion(set.value());
+  }
+  out.keyframe = reason;
+  Status st_apply = receiver_.Apply(out.packet.data(), out.packet.size());
+  if (!st_apply.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + st_apply.message());
+  bits_spent_ += 8.0 * FramedPacketSize(out.packet.size());
+  out.error = MeanAbsError(receiver_.picture(), frame);
+  out.knots = receiver_.knots().size();
+  if (reason != KeyframeReason::kNone) keyframe_error_ = out.error;
+  last_error_ = out.error;
+  ++frame_index_;
+  return out;
+}
+
+}  // namespace
+
+Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, KnotSource* source) {
+  KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(config.stream));
+  if (!source) return InvalidArgument("encoder needs a knot source");
+  if (config.border_per_edge < 2 || config.border_per_edge > kMaxBorderPerEdge)
+    return InvalidArgument("border_per_edge must be 2..64");
+  if (config.quant_step < 0 || config.quant_step > int(kMaxQuantStep)) return InvalidArgument("quant_step must be 0..64");
+  if (config.keyframe_quality < 1 || config.keyframe_quality > 100) return InvalidArgument("keyframe_quality must be 1..100");
+  if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
+  return std::unique_ptr<Encoder>(new EncoderImpl(config, source));
+}
+
+}  // namespace knotcast

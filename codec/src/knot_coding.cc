@@ -1,0 +1,127 @@
+#include "knot_coding.h"
+
+#include <cstdlib>
+
+#include "range_coder.h"
+
+namespace knotcast {
+namespace {
+
+int BitsFor(int32_t limit) {
+  int b = 1;
+  while (b < 24 && (int64_t{1} << b) <= limit) ++b;
+  return b;
+}
+
+// Contexts of the motion coder. Initial probabilities express that most knots
+// do not move by a whole step in one frame; adaptation is fast because a
+// packet holds only a few dozen knots and models start afresh in each packet
+// (so a lost packet never desynchronises the next one).
+struct MotionModels {
+  BitModel any_motion{0.5};
+  BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};  // context: previous knot moved
+  BitModel zero_x{0.5};
+  BitModel zero_y{0.6};
+  BitModel sign[2] = {BitModel(0.5), BitModel(0.5)};
+  BitModel magnitude[2][kGolombModels];
+  MotionModels() {
+    for (auto& axis : magnitude)
+      for (auto& m : axis) m = BitModel(0.7);
+  }
+};
+
+void EncodeSigned(RangeEncoder& rc, MotionModels& m, int axis, int32_t v) {
+  rc.EncodeBit(m.sign[axis], v < 0);
+  rc.EncodeGolomb(m.magnitude[axis], static_cast<uint32_t>(std::abs(v)) - 1);
+}
+
+bool DecodeSigned(RangeDecoder& rc, MotionModels& m, int axis, int32_t* v) {
+  const int negative = rc.DecodeBit(m.sign[axis]);
+  uint32_t mag;
+  if (!rc.DecodeGolomb(m.magnitude[axis], &mag) || mag >= uint32_t(kMaxMotionSteps)) return false;
+  *v = negative ? -int32_t(mag + 1) : int32_t(mag + 1);
+  return true;
+}
+
+}  // namespace
+
+std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y) {
+  RangeEncoder rc;
+  BitModel dy[kGolombModels];
+  for (auto& m : dy) m = BitModel(0.5);
+  const int xbits = BitsFor(limit_x);
+  int32_t prev_y = 0;
+  for (const IntPoint& k : knots) {
+    rc.EncodeGolomb(dy, static_cast<uint32_t>(k.y - prev_y));
+    rc.EncodeRaw(static_cast<uint32_t>(k.x), xbits);
+    prev_y = k.y;
+  }
+  (void)limit_y;
+  return rc.Finish();
+}
+
+Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
+                                              int32_t limit_y) {
+  RangeDecoder rc(data.data(), data.size());
+  BitModel dy[kGolombModels];
+  for (auto& m : dy) m = BitModel(0.5);
+  const int xbits = BitsFor(limit_x);
+  std::vector<IntPoint> knots;
+  knots.reserve(count);
+  int64_t y = 0;
+  for (size_t i = 0; i < count; ++i) {
+    uint32_t d;
+    if (!rc.DecodeGolomb(dy, &d)) return Corrupt("view knots: bad code");
+    y += d;
+    const uint32_t x = rc.DecodeRaw(xbits);
+    if (y > limit_y || int64_t(x) > limit_x) return Corrupt("view knots: knot outside the picture");
+    knots.push_back(IntPoint{int32_t(x), int32_t(y)});
+  }
+  return knots;
+}
+
+std::vector<uint8_t> EncodeMotion(const Motion& motion) {
+  RangeEncoder rc;
+  MotionModels m;
+  rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
+  bool any = false;
+  for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
+  rc.EncodeBit(m.any_motion, any);
+  if (any) {
+    int prev_moved = 0;
+    for (const IntPoint& s : motion.steps) {
+      const int moved = s.x != 0 || s.y != 0;
+      rc.EncodeBit(m.moved[prev_moved], moved);
+      prev_moved = moved;
+      if (!moved) continue;
+      rc.EncodeBit(m.zero_x, s.x == 0);
+      if (s.x != 0) EncodeSigned(rc, m, 0, s.x);
+      if (s.x != 0) rc.EncodeBit(m.zero_y, s.y == 0);  // when x is 0, y cannot be
+      if (s.y != 0) EncodeSigned(rc, m, 1, s.y);
+    }
+  }
+  return rc.Finish();
+}
+
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
+  RangeDecoder rc(data, size);
+  MotionModels m;
+  Motion motion;
+  motion.sequence = rc.DecodeRaw(kSequenceBits);
+  motion.steps.assign(count, IntPoint{});
+  if (rc.DecodeBit(m.any_motion)) {
+    int prev_moved = 0;
+    for (IntPoint& s : motion.steps) {
+      const int moved = rc.DecodeBit(m.moved[prev_moved]);
+      prev_moved = moved;
+      if (!moved) continue;
+      const bool x_zero = rc.DecodeBit(m.zero_x);
+      if (!x_zero && !DecodeSigned(rc, m, 0, &s.x)) return Corrupt("motion packet: bad code");
+      const bool y_zero = x_zero ? false : rc.DecodeBit(m.zero_y);
+      if (!y_zero && !DecodeSigned(rc, m, 1, &s.y)) return Corrupt("motion packet: bad code");
+    }
+  }
+  return motion;
+}
+
+}  // namespace knotcast

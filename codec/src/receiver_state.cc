@@ -1,0 +1,114 @@
+#include "receiver_state.h"
+
+#include <algorithm>
+#include <cstring>
+
+#include "knot_coding.h"
+#include "knotcast.pb.h"
+#include "still_image.h"
+#include "warp.h"
+
+namespace knotcast {
+
+std::vector<IntPoint> BorderKnots(int width, int height, int per_edge) {
+  const int32_t w = (width - 1) * kSubpixel, h = (height - 1) * kSubpixel;
+  std::vector<IntPoint> k = {{0, 0}, {w, 0}, {w, h}, {0, h}};
+  for (int i = 1; i + 1 < per_edge; ++i) {
+    const int32_t x = static_cast<int32_t>(int64_t(w) * i / (per_edge - 1));
+    const int32_t y = static_cast<int32_t>(int64_t(h) * i / (per_edge - 1));
+    k.push_back({x, 0});
+    k.push_back({w, y});
+    k.push_back({w - x, h});
+    k.push_back({0, h - y});
+  }
+  return k;
+}
+
+ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limits)
+    : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {}
+
+Status ReceiverState::Apply(const uint8_t* data, size_t size) {
+  if (size > kMaxPacketBytes) return Corrupt("packet larger than the limit");
+  wire::Packet packet;
+  if (!packet.ParseFromArray(data, static_cast<int>(size))) return Corrupt("packet does not parse");
+  Status st;
+  switch (packet.body_case()) {
+    case wire::Packet::kKeyframe:
+      st = ApplyKeyframe(&packet.keyframe());
+      break;
+    case wire::Packet::kParams:
+      st = ApplyMotion(reinterpret_cast<const uint8_t*>(packet.params().data()), packet.params().size());
+      break;
+    default:
+      st = Corrupt("packet of unknown kind");
+  }
+  if (!st.ok()) return st;
+  ++frame_number_;
+  return Status::Ok();
+}
+
+void ReceiverState::Hold() { ++frame_number_; }
+
+Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
+  const auto& kf = *static_cast<const wire::Keyframe*>(keyframe_ptr);
+  if (kf.view_id() >= uint32_t(kMaxViews)) return Corrupt("keyframe names a view beyond the limit");
+  if (kf.border_per_edge() < 2 || kf.border_per_edge() > uint32_t(kMaxBorderPerEdge))
+    return Corrupt("keyframe border knot count out of range");
+  if (kf.knot_count() > uint32_t(std::min(limits_.max_knots, kMaxKnots)))
+    return Corrupt("keyframe has more knots than the limit");
+  if (kf.quant_step() < 1 || kf.quant_step() > kMaxQuantStep) return Corrupt("keyframe quantiser step out of range");
+  const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
+  auto tracked = DecodeViewKnots(std::vector<uint8_t>(kf.knots().begin(), kf.knots().end()), kf.knot_count(), lx, ly);
+  if (!tracked.ok()) return tracked.status();
+  auto image = DecodeStill(std::vector<uint8_t>(kf.image().begin(), kf.image().end()), kf.image_codec(),
+                           stream_.width, stream_.height);
+  if (!image.ok()) return image.status();
+
+  View v;
+  v.image = std::move(image.value());
+  v.knots = BorderKnots(stream_.width, stream_.height, static_cast<int>(kf.border_per_edge()));
+  border_count_ = static_cast<int>(v.knots.size());
+  v.knots.insert(v.knots.end(), tracked->begin(), tracked->end());
+  v.mesh = Triangulate(v.knots);
+  v.knots_px.resize(v.knots.size());
+  for (size_t i = 0; i < v.knots.size(); ++i)
+    v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
+  view_ = std::move(v);
+  has_view_ = true;
+  quant_step_ = static_cast<int>(kf.quant_step());
+  current_ = view_.knots;
+  current_px_ = view_.knots_px;
+  picture_ = view_.image;
+  return Status::Ok();
+}
+
+Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
+  if (!has_view_) return Corrupt("parameter packet before any keyframe");
+  const size_t tracked = current_.size() - border_count_;
+  auto motion = DecodeMotion(data, size, tracked);
+  if (!motion.ok()) return motion.status();
+  if (motion->sequence != (frame_number_ & ((1u << kSequenceBits) - 1))) ++sequence_gaps_;
+  // Knots may leave the picture a little (a head turning out of frame) but
+  // not without bound: the warp's fixed-point arithmetic relies on it.
+  const int64_t lx = int64_t(stream_.width) * kSubpixel, ly = int64_t(stream_.height) * kSubpixel;
+  std::vector<IntPoint> next = current_;
+  for (size_t i = 0; i < tracked; ++i) {
+    IntPoint& k = next[border_count_ + i];
+    const int64_t x = k.x + int64_t(motion->steps[i].x) * quant_step_;
+    const int64_t y = k.y + int64_t(motion->steps[i].y) * quant_step_;
+    if (x < -lx || x > 2 * lx || y < -ly || y > 2 * ly) return Corrupt("parameter packet moves a knot far outside the picture");
+    k = IntPoint{int32_t(x), int32_t(y)};
+  }
+  current_.swap(next);
+  for (size_t i = 0; i < current_.size(); ++i)
+    current_px_[i] = Knot{current_[i].x / float(kSubpixel), current_[i].y / float(kSubpixel)};
+  Render();
+  return Status::Ok();
+}
+
+void ReceiverState::Render() {
+  std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
+  WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &picture_);
+}
+
+}  // namespace knotcast

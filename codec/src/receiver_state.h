@@ -1,0 +1,68 @@
+// What a receiver knows: the current view, where its knots are now, and the
+// picture that results. The decoder is this state; the encoder keeps one too
+// and feeds it its own packets (analysis by synthesis), so both sides always
+// show the same picture.
+#ifndef KNOTCAST_CODEC_RECEIVER_STATE_H_
+#define KNOTCAST_CODEC_RECEIVER_STATE_H_
+
+#include <cstdint>
+#include <vector>
+
+#include "knotcast/decoder.h"
+#include "knotcast/image.h"
+#include "knotcast/status.h"
+#include "knotcast/stream.h"
+#include "mesh.h"
+
+namespace knotcast {
+
+struct View {
+  Image image;
+  std::vector<IntPoint> knots;  // 1/8 pixel: border knots first, then tracked ones
+  std::vector<Knot> knots_px;
+  std::vector<Triangle> mesh;
+};
+
+// The fixed border knots of a width x height picture in 1/8 pixel: the four
+// corners first (as Triangulate() wants), then the rest of each edge.
+std::vector<IntPoint> BorderKnots(int width, int height, int per_edge);
+
+class ReceiverState {
+ public:
+  ReceiverState(const StreamInfo& stream, const DecoderConfig& limits);
+
+  // Applies one wire packet and renders the picture.
+  Status Apply(const uint8_t* data, size_t size);
+  // No packet for this frame: keep the knots where they are.
+  void Hold();
+
+  const Image& picture() const { return picture_; }
+  bool has_view() const { return has_view_; }
+  const View& view() const { return view_; }
+  const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
+  int border_count() const { return border_count_; }
+  int quant_step() const { return quant_step_; }
+  uint32_t frame_number() const { return frame_number_; }
+  uint32_t sequence_gaps() const { return sequence_gaps_; }
+
+ private:
+  Status ApplyKeyframe(const void* keyframe);
+  Status ApplyMotion(const uint8_t* data, size_t size);
+  void Render();
+
+  StreamInfo stream_;
+  DecoderConfig limits_;
+  View view_;
+  bool has_view_ = false;
+  int border_count_ = 0;
+  int quant_step_ = 1;
+  std::vector<IntPoint> current_;
+  std::vector<Knot> current_px_;
+  Image picture_;
+  uint32_t frame_number_ = 0;  // frames seen, packets and losses
+  uint32_t sequence_gaps_ = 0;
+};
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_CODEC_RECEIVER_STATE_H_

@@ -1,0 +1,24 @@
+// Still-image coding of characteristic views (WebP through OpenCV).
+#ifndef KNOTCAST_CODEC_STILL_IMAGE_H_
+#define KNOTCAST_CODEC_STILL_IMAGE_H_
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "knotcast/image.h"
+#include "knotcast/status.h"
+
+namespace knotcast {
+
+enum class StillCodec : uint32_t { kWebP = 0 };
+
+Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality);
+// The highest quality whose size is at most `max_bytes` (quality 1 if none is).
+Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality);
+// Decodes and checks that the picture is exactly width x height.
+Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height);
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_CODEC_STILL_IMAGE_H_

@@ -1,0 +1,180 @@
+#include "warp.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+
+namespace knotcast {
+namespace {
+
+// One edge a->b of a positively oriented triangle: inside is A*x + B*y + C > 0.
+// C = a.x*b.y - a.y*b.x, so the same edge seen from the neighbouring triangle
+// (b->a) has exactly the negated coefficients and the two triangles split the
+// pixels on it between them without gap or overlap.
+struct Edge {
+  double A, B, C;
+};
+
+struct TriangleSetup {
+  Edge e[3];
+  double m[6];  // destination (x, y) -> source: sx = m0 x + m1 y + m2, sy = m3 x + m4 y + m5
+  int ymin, ymax;
+  bool valid = false;
+};
+
+TriangleSetup Setup(const Knot& d0, const Knot& d1in, const Knot& d2in, const Knot& s0, const Knot& s1in,
+                    const Knot& s2in, int width, int height) {
+  TriangleSetup t;
+  Knot d1 = d1in, d2 = d2in, s1 = s1in, s2 = s2in;
+  double orient = (double(d1.x) - d0.x) * (double(d2.y) - d0.y) - (double(d1.y) - d0.y) * (double(d2.x) - d0.x);
+  if (orient < 0) {
+    std::swap(d1, d2);
+    std::swap(s1, s2);
+    orient = -orient;
+  }
+  if (!(orient > 1e-9)) return t;
+  const Knot* v[3] = {&d0, &d1, &d2};
+  for (int i = 0; i < 3; ++i) {
+    const Knot& a = *v[i];
+    const Knot& b = *v[(i + 1) % 3];
+    t.e[i].A = double(a.y) - double(b.y);
+    t.e[i].B = double(b.x) - double(a.x);
+    t.e[i].C = double(a.x) * double(b.y) - double(a.y) * double(b.x);
+  }
+  // M = S * D^-1 with D, S the edge vectors from vertex 0.
+  const double dx1 = double(d1.x) - d0.x, dy1 = double(d1.y) - d0.y;
+  const double dx2 = double(d2.x) - d0.x, dy2 = double(d2.y) - d0.y;
+  const double inv = 1.0 / (dx1 * dy2 - dx2 * dy1);
+  const double i00 = dy2 * inv, i01 = -dx2 * inv, i10 = -dy1 * inv, i11 = dx1 * inv;
+  const double sx1 = double(s1.x) - s0.x, sy1 = double(s1.y) - s0.y;
+  const double sx2 = double(s2.x) - s0.x, sy2 = double(s2.y) - s0.y;
+  t.m[0] = sx1 * i00 + sx2 * i10;
+  t.m[1] = sx1 * i01 + sx2 * i11;
+  t.m[3] = sy1 * i00 + sy2 * i10;
+  t.m[4] = sy1 * i01 + sy2 * i11;
+  t.m[2] = s0.x - t.m[0] * d0.x - t.m[1] * d0.y;
+  t.m[5] = s0.y - t.m[3] * d0.x - t.m[4] * d0.y;
+  const double ylo = std::min({double(d0.y), double(d1.y), double(d2.y)});
+  const double yhi = std::max({double(d0.y), double(d1.y), double(d2.y)});
+  t.ymin = std::max(0, static_cast<int>(std::ceil(std::clamp(ylo, -1.0, double(height)))));
+  t.ymax = std::min(height - 1, static_cast<int>(std::floor(std::clamp(yhi, -1.0, double(height)))));
+  (void)width;
+  t.valid = true;
+  return t;
+}
+
+// The pixels [*lo, *hi] of row y inside the triangle (empty when lo > hi).
+void RowSpan(const TriangleSetup& t, int y, int width, int* lo, int* hi) {
+  double xlo = -1, xhi = width;  // inclusive lower bound, exclusive upper bound
+  for (const Edge& e : t.e) {
+    const double k = e.B * y + e.C;
+    if (e.A > 0) {
+      xlo = std::max(xlo, -k / e.A);  // x >= t
+    } else if (e.A < 0) {
+      xhi = std::min(xhi, -k / e.A);  // x < t
+    } else if (!(k > 0 || (k == 0 && e.B > 0))) {
+      *lo = 1;
+      *hi = 0;
+      return;
+    }
+  }
+  *lo = std::max(0, static_cast<int>(std::ceil(std::clamp(xlo, -1.0, double(width)))));
+  *hi = std::min(width - 1, static_cast<int>(std::ceil(std::clamp(xhi, -1.0, double(width)))) - 1);
+}
+
+bool Inside(const TriangleSetup& t, int x, int y) {
+  for (const Edge& e : t.e) {
+    const double k = e.B * y + e.C;
+    if (e.A > 0) {
+      if (!(x >= -k / e.A)) return false;
+    } else if (e.A < 0) {
+      if (!(x < -k / e.A)) return false;
+    } else if (!(k > 0 || (k == 0 && e.B > 0))) {
+      return false;
+    }
+  }
+  return true;
+}
+
+bool SetupTriangle(const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, const Triangle& tri,
+                   int width, int height, TriangleSetup* t) {
+  const size_t n = std::min(src_knots.size(), dst_knots.size());
+  if (tri.a >= n || tri.b >= n || tri.c >= n) return false;
+  *t = Setup(dst_knots[tri.a], dst_knots[tri.b], dst_knots[tri.c], src_knots[tri.a], src_knots[tri.b],
+             src_knots[tri.c], width, height);
+  return t->valid;
+}
+
+}  // namespace
+
+void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+              const std::vector<Triangle>& tris, Image* dst) {
+  const int w = src.width, h = src.height;
+  if (w < 2 || h < 2 || dst->width != w || dst->height != h) return;
+  const int stride = w * 3;
+  const int32_t xmax = ((w - 1) << 16) - 1;  // keeps x0 + 1 inside the row
+  const int32_t ymax = ((h - 1) << 16) - 1;
+  const uint8_t* s = src.pixels.data();
+  TriangleSetup t;
+  for (const Triangle& tri : tris) {
+    if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
+    const int32_t dsx = static_cast<int32_t>(std::lround(t.m[0] * 65536.0));
+    const int32_t dsy = static_cast<int32_t>(std::lround(t.m[3] * 65536.0));
+    for (int y = t.ymin; y <= t.ymax; ++y) {
+      int lo, hi;
+      RowSpan(t, y, w, &lo, &hi);
+      if (lo > hi) continue;
+      double fsx = t.m[0] * lo + t.m[1] * y + t.m[2];
+      double fsy = t.m[3] * lo + t.m[4] * y + t.m[5];
+      fsx = std::clamp(fsx, -2.0 * w, 3.0 * w);  // keeps the fixed-point values in range
+      fsy = std::clamp(fsy, -2.0 * h, 3.0 * h);
+      int32_t sx = static_cast<int32_t>(std::lround(fsx * 65536.0));
+      int32_t sy = static_cast<int32_t>(std::lround(fsy * 65536.0));
+      uint8_t* out = dst->row(y) + lo * 3;
+      for (int x = lo; x <= hi; ++x, sx += dsx, sy += dsy, out += 3) {
+        const int32_t cx = std::clamp(sx, 0, xmax);
+        const int32_t cy = std::clamp(sy, 0, ymax);
+        const int x0 = cx >> 16, y0 = cy >> 16;
+        const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+        const uint8_t* p = s + y0 * stride + x0 * 3;
+        const uint8_t* q = p + stride;
+        for (int c = 0; c < 3; ++c) {
+          const int top = p[c] * (256 - fx) + p[c + 3] * fx;
+          const int bot = q[c] * (256 - fx) + q[c + 3] * fx;
+          out[c] = static_cast<uint8_t>((top * (256 - fy) + bot * fy + 32768) >> 16);
+        }
+      }
+    }
+  }
+}
+
+void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                       const std::vector<Triangle>& tris, Image* dst) {
+  const int w = src.width, h = src.height;
+  if (w < 2 || h < 2 || dst->width != w || dst->height != h) return;
+  std::vector<TriangleSetup> setups;
+  for (const Triangle& tri : tris) {
+    TriangleSetup t;
+    if (SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) setups.push_back(t);
+  }
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const TriangleSetup* owner = nullptr;
+      for (const TriangleSetup& t : setups)
+        if (Inside(t, x, y)) owner = &t;
+      if (!owner) continue;
+      const double sx = std::clamp(owner->m[0] * x + owner->m[1] * y + owner->m[2], 0.0, w - 1.0);
+      const double sy = std::clamp(owner->m[3] * x + owner->m[4] * y + owner->m[5], 0.0, h - 1.0);
+      const int x0 = std::min(static_cast<int>(sx), w - 2), y0 = std::min(static_cast<int>(sy), h - 2);
+      const double fx = sx - x0, fy = sy - y0;
+      for (int c = 0; c < 3; ++c) {
+        auto at = [&](int xx, int yy) { return double(src.row(yy)[xx * 3 + c]); };
+        const double v = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0)) +
+                         fy * ((1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1));
+        dst->row(y)[x * 3 + c] = static_cast<uint8_t>(std::lround(v));
+      }
+    }
+  }
+}
+
+}  // namespace knotcast

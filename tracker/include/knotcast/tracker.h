@@ -1,0 +1,51 @@
+// Knot tracking in video: pyramidal Lucas-Kanade with a forward-backward
+// check, seeded by good-features-to-track, denser on a detected face.
+#ifndef KNOTCAST_TRACKER_H_
+#define KNOTCAST_TRACKER_H_
+
+#include <memory>
+#include <string>
+
+#include "knotcast/encoder.h"
+
+namespace knotcast {
+
+struct TrackerConfig {
+  int max_knots = 48;             // knots seeded, 4..kMaxKnots (the codec adds the border knots)
+  double face_share = 0.6;        // share of the knots placed on the face when one is found, 0..1
+  std::string face_cascade;       // Haar cascade file; empty: Debian's opencv-data frontal-face cascade
+  bool detect_face = true;        // false: spread the knots over the whole frame
+  int pyramid_levels = 3;         // extra pyramid levels, 0..6
+  int window = 21;                // Lucas-Kanade window, pixels, odd, 5..63
+  double max_fb_error = 1.0;      // forward-backward disagreement (pixels) above which a knot is lost
+  double reseed_fraction = 0.5;   // replace the whole set when more than this share is lost at once
+  double quality_level = 0.01;    // goodFeaturesToTrack's corner quality, relative to the best corner
+};
+
+struct FaceBox {
+  int x = 0, y = 0, width = 0, height = 0;  // empty when no face was found
+};
+
+class Tracker : public KnotSource {
+ public:
+  static Result<std::unique_ptr<Tracker>> Create(const TrackerConfig& config);
+  ~Tracker() override = default;
+
+  // The first call seeds. Lost knots are re-predicted from their neighbours'
+  // motion and flagged in KnotSet::repaired; when too many are lost at once
+  // the set is replaced and KnotSet::generation changes.
+  Result<KnotSet> Track(const FrameView& frame) override = 0;
+  Result<KnotSet> Reseed(const FrameView& frame) override = 0;
+
+  // The face found at the last seeding (empty if none).
+  virtual FaceBox face() const = 0;
+  // Why the face detector is not in use, or empty.
+  virtual const std::string& warning() const = 0;
+};
+
+// The face cascade Debian's opencv-data package installs.
+const char* DefaultFaceCascadePath();
+
+}  // namespace knotcast
+
+#endif  // KNOTCAST_TRACKER_H_

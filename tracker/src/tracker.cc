@@ -1,0 +1,202 @@
+#include "knotcast/tracker.h"
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/objdetect.hpp>
+#include <opencv2/video/tracking.hpp>
+
+namespace knotcast {
+
+const char* DefaultFaceCascadePath() { return "/usr/share/opencv4/haarcascades/haarcascade_frontalface_default.xml"; }
+
+namespace {
+
+constexpr int kNeighbours = 4;  // neighbours whose motion re-predicts a lost knot
+
+class TrackerImpl final : public Tracker {
+ public:
+  explicit TrackerImpl(const TrackerConfig& c) : config_(c) {
+    if (!config_.detect_face) return;
+    const std::string path = config_.face_cascade.empty() ? DefaultFaceCascadePath() : config_.face_cascade;
+    if (!std::ifstream(path).good()) {
+      warning_ = "face cascade " + path + " not found (install opencv-data); knots are spread over the whole frame";
+      return;
+    }
+    try {
+      if (!cascade_.load(path)) warning_ = "face cascade " + path + " does not load; knots are spread over the whole frame";
+    } catch (const cv::Exception&) {
+      warning_ = "face cascade " + path + " does not load; knots are spread over the whole frame";
+    }
+  }
+
+  Result<KnotSet> Track(const FrameView& frame) override;
+  Result<KnotSet> Reseed(const FrameView& frame) override;
+  FaceBox face() const override { return face_; }
+  const std::string& warning() const override { return warning_; }
+
+ private:
+  Status Grey(const FrameView& frame, cv::Mat* grey);
+  void Seed(const cv::Mat& grey);
+  KnotSet Report() const;
+
+  TrackerConfig config_;
+  cv::CascadeClassifier cascade_;
+  std::string warning_;
+  FaceBox face_;
+  std::vector<cv::Mat> pyramid_;
+  std::vector<cv::Point2f> points_;
+  std::vector<uint8_t> repaired_;
+  uint32_t generation_ = 0;
+  bool seeded_ = false;
+};
+
+Status TrackerImpl::Grey(const FrameView& frame, cv::Mat* grey) {
+  if (!frame.data || frame.width < 16 || frame.height < 16 || frame.stride < 3 * frame.width)
+    return InvalidArgument("tracker: bad frame");
+  const cv::Mat bgr(frame.height, frame.width, CV_8UC3, const_cast<uint8_t*>(frame.data), size_t(frame.stride));
+  cv::cvtColor(bgr, *grey, cv::COLOR_BGR2GRAY);
+  return Status::Ok();
+}
+
+KnotSet TrackerImpl::Report() const {
+  KnotSet s;
+  s.knots.reserve(points_.size());
+  for (const auto& p : points_) s.knots.push_back(Knot{p.x, p.y});
+  s.repaired = repaired_;
+  s.generation = generation_;
+  return s;
+}
+
+void TrackerImpl::Seed(const cv::Mat& grey) {
+  const int w = grey.cols, h = grey.rows;
+  face_ = FaceBox{};
+  if (!cascade_.empty()) {
+    // Detect on a picture about 320 pixels wide: faces in calls are large.
+    const double scale = std::min(1.0, 320.0 / w);
+    cv::Mat small;
+    cv::resize(grey, small, cv::Size(), scale, scale, cv::INTER_AREA);
+    cv::equalizeHist(small, small);
+    std::vector<cv::Rect> faces;
+    const int min_side = std::max(16, small.cols / 10);
+    cascade_.detectMultiScale(small, faces, 1.1, 4, 0, cv::Size(min_side, min_side));
+    if (!faces.empty()) {
+      const cv::Rect f = *std::max_element(faces.begin(), faces.end(),
+                                           [](const cv::Rect& a, const cv::Rect& b) { return a.area() < b.area(); });
+      face_ = FaceBox{int(f.x / scale), int(f.y / scale), int(f.width / scale), int(f.height / scale)};
+    }
+  }
+  // Keep clear of the frame edge, where the codec's fixed border knots are.
+  const int margin = std::max(4, std::min(w, h) / 40);
+  cv::Mat mask(h, w, CV_8U, cv::Scalar(0));
+  mask(cv::Rect(margin, margin, w - 2 * margin, h - 2 * margin)).setTo(255);
+  points_.clear();
+  const int total = std::clamp(config_.max_knots, 4, kMaxKnots);
+  if (face_.width > 0) {
+    // The face, a little larger than the detector's box, gets most knots.
+    cv::Rect box(face_.x - face_.width / 8, face_.y - face_.height / 8, face_.width * 5 / 4, face_.height * 5 / 4);
+    box &= cv::Rect(margin, margin, w - 2 * margin, h - 2 * margin);
+    cv::Mat face_mask(h, w, CV_8U, cv::Scalar(0));
+    face_mask(box).setTo(255);
+    const int n_face = static_cast<int>(std::lround(total * std::clamp(config_.face_share, 0.0, 1.0)));
+    if (n_face > 0 && box.area() > 0)
+      cv::goodFeaturesToTrack(grey, points_, n_face, config_.quality_level, std::max(3.0, box.width / 12.0), face_mask);
+  }
+  std::vector<cv::Point2f> rest;
+  const int n_rest = total - static_cast<int>(points_.size());
+  const double spacing = std::max(4.0, std::hypot(w, h) / 16.0);
+  for (const auto& p : points_) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
+  if (n_rest > 0) cv::goodFeaturesToTrack(grey, rest, n_rest, config_.quality_level, spacing, mask);
+  points_.insert(points_.end(), rest.begin(), rest.end());
+  repaired_.assign(points_.size(), 0);
+  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
+  const int win = std::clamp(config_.window | 1, 5, 63);
+  pyramid_.clear();
+  cv::buildOpticalFlowPyramid(grey, pyramid_, cv::Size(win, win), levels);
+  ++generation_;
+  seeded_ = true;
+}
+
+Result<KnotSet> TrackerImpl::Reseed(const FrameView& frame) {
+  cv::Mat grey;
+  KNOTCAST_RETURN_IF_ERROR(Grey(frame, &grey));
+  Seed(grey);
+  return Report();
+}
+
+Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
+  cv::Mat grey;
+  KNOTCAST_RETURN_IF_ERROR(Grey(frame, &grey));
+  if (!seeded_ || grey.size() != pyramid_[0].size()) {
+    Seed(grey);
+    return Report();
+  }
+  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
+  const int win = std::clamp(config_.window | 1, 5, 63);
+  std::vector<cv::Mat> pyramid;
+  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(win, win), levels);
+  if (points_.empty()) {
+    pyramid_ = std::move(pyramid);
+    return Report();
+  }
+  const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
+  std::vector<cv::Point2f> next, back;
+  std::vector<uint8_t> ok_fwd, ok_back;
+  std::vector<float> err;
+  cv::calcOpticalFlowPyrLK(pyramid_, pyramid, points_, next, ok_fwd, err, cv::Size(win, win), levels, crit);
+  back = points_;  // the forward start is the natural guess for the way back
+  cv::calcOpticalFlowPyrLK(pyramid, pyramid_, next, back, ok_back, err, cv::Size(win, win), levels, crit,
+                           cv::OPTFLOW_USE_INITIAL_FLOW);
+  const size_t n = points_.size();
+  std::vector<uint8_t> lost(n, 0);
+  size_t n_lost = 0;
+  for (size_t i = 0; i < n; ++i) {
+    const bool inside = next[i].x >= 0 && next[i].y >= 0 && next[i].x <= grey.cols - 1 && next[i].y <= grey.rows - 1;
+    const double fb = std::hypot(back[i].x - points_[i].x, back[i].y - points_[i].y);
+    lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(next[i].x) ||
+              !std::isfinite(next[i].y);
+    n_lost += lost[i];
+  }
+  pyramid_ = std::move(pyramid);
+  if (n_lost > config_.reseed_fraction * n) {
+    Seed(grey);
+    return Report();
+  }
+  // A lost knot moves with its nearest good neighbours (inverse-distance
+  // weighted), so the mesh stays whole and nothing is dropped.
+  for (size_t i = 0; i < n; ++i) {
+    repaired_[i] = lost[i];
+    if (!lost[i]) continue;
+    std::vector<std::pair<float, size_t>> near;
+    for (size_t j = 0; j < n; ++j)
+      if (!lost[j]) near.emplace_back(std::hypot(points_[j].x - points_[i].x, points_[j].y - points_[i].y), j);
+    const size_t k = std::min<size_t>(kNeighbours, near.size());
+    std::partial_sort(near.begin(), near.begin() + k, near.end());
+    double wsum = 0, dx = 0, dy = 0;
+    for (size_t m = 0; m < k; ++m) {
+      const double wgt = 1.0 / (near[m].first + 1.0);
+      dx += wgt * (next[near[m].second].x - points_[near[m].second].x);
+      dy += wgt * (next[near[m].second].y - points_[near[m].second].y);
+      wsum += wgt;
+    }
+    next[i] = points_[i];
+    if (wsum > 0) next[i] += cv::Point2f(float(dx / wsum), float(dy / wsum));
+    next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
+    next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
+  }
+  points_ = std::move(next);
+  return Report();
+}
+
+}  // namespace
+
+Result<std::unique_ptr<Tracker>> Tracker::Create(const TrackerConfig& config) {
+  if (config.max_knots < 4 || config.max_knots > kMaxKnots) return InvalidArgument("max_knots must be 4..1024");
+  if (config.window < 5 || config.window > 63) return InvalidArgument("window must be 5..63");
+  if (config.pyramid_levels < 0 || config.pyramid_levels > 6) return InvalidArgument("pyramid_levels must be 0..6");
+  if (!(config.face_share >= 0 && config.face_share <= 1)) return InvalidArgument("face_share must be 0..1");
+  return std::unique_ptr<Tracker>(new TrackerImpl(config));
+}
+
+}  // namespace knotcast
