@@ -1,0 +1,59 @@
+#!/usr/bin/env bash
+# The saving at equal quality (DESIGN.md, "How figures are counted"): the
+# bitrate x264 (-preset veryslow -tune ssim, constant quality, one keyframe,
+# raw Annex B stream) needs to reach knotcast's SSIM, divided by knotcast's
+# bitrate. Full frame and, with ROI=x,y,w,h, the face region.
+#
+#   bench/saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]
+#
+# Prints one line per region: knotcast kbit/s and SSIM, the x264 kbit/s at the
+# same SSIM (log-rate interpolated between the CRF points that bracket it) and
+# the ratio. Needs build/bin/knotcast and ffmpeg.
+set -euo pipefail
+src=${1:?usage: saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]}
+kbps=${2:?usage: saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]}
+roi=${3:-}
+here=$(cd "$(dirname "$0")/.." && pwd)
+knotcast=${KNOTCAST:-$here/build/bin/knotcast}
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+
+frames=$(ffprobe -v error -count_frames -select_streams v:0 -show_entries stream=nb_read_frames -of csv=p=0 "$src")
+rate=$(ffprobe -v error -select_streams v:0 -show_entries stream=r_frame_rate -of csv=p=0 "$src")
+duration=$(awk -v f="$frames" -v r="$rate" 'BEGIN{split(r,a,"/"); print f*a[2]/a[1]}')
+
+ssim() {  # ssim DISTORTED [crop]
+  local prep=format=yuv420p
+  [ -n "${2:-}" ] && prep="crop=$(echo "$2" | awk -F, '{print $3":"$4":"$1":"$2}'),$prep"
+  ffmpeg -nostdin -hide_banner -nostats -i "$1" -i "$src" -lavfi "[0:v]$prep[a];[1:v]$prep[b];[a][b]ssim" -f null - 2>&1 |
+    sed -n 's/.*All:\([0-9.]*\).*/\1/p' | tail -1
+}
+
+"$knotcast" encode "$src" -o "$work/k.kc" --kbps "$kbps" --stats "$work/k.json" >/dev/null
+"$knotcast" decode "$work/k.kc" -o "$work/k.y4m" >/dev/null
+k_kbps=$(awk -v b="$(stat -c %s "$work/k.kc")" -v d="$duration" 'BEGIN{print b*8/d/1000}')
+
+: > "$work/x264.txt"
+for crf in 51 49 47 45 43 41 39 37 35 33 31 29 27; do
+  ffmpeg -nostdin -v error -y -i "$src" -c:v libx264 -preset veryslow -tune ssim -crf "$crf" -g 100000 -keyint_min 100000 \
+    -sc_threshold 0 -threads 1 -f h264 "$work/x.264"
+  ffmpeg -nostdin -v error -y -i "$work/x.264" -pix_fmt yuv420p "$work/x.y4m"
+  x_kbps=$(awk -v b="$(stat -c %s "$work/x.264")" -v d="$duration" 'BEGIN{print b*8/d/1000}')
+  echo "$crf $x_kbps $(ssim "$work/x.y4m") $( [ -n "$roi" ] && ssim "$work/x.y4m" "$roi" || echo 0)" >> "$work/x264.txt"
+done
+
+report() {  # report NAME KNOTCAST_SSIM COLUMN
+  awk -v name="$1" -v ks="$2" -v kb="$k_kbps" -v col="$3" '
+    { r[NR]=$2; s[NR]=$col; n=NR }
+    END {
+      x=-1
+      for (i=1;i<n;i++) if ((s[i]-ks)*(s[i+1]-ks) <= 0 && s[i]!=s[i+1]) {
+        t=(ks-s[i])/(s[i+1]-s[i]); x=exp(log(r[i])+t*(log(r[i+1])-log(r[i]))); break }
+      if (x<0 && ks<=s[1]) { printf "%-6s knotcast %.2f kbit/s SSIM %.4f | x264 never that low: its floor is %.2f kbit/s at SSIM %.4f | ratio <= %.2f\n", name, kb, ks, r[1], s[1], r[1]/kb; exit }
+      if (x<0) { printf "%-6s knotcast %.2f kbit/s SSIM %.4f | beyond the x264 ladder (top %.2f kbit/s at %.4f) | ratio > %.2f\n", name, kb, ks, r[n], s[n], r[n]/kb; exit }
+      printf "%-6s knotcast %.2f kbit/s SSIM %.4f | x264 needs %.2f kbit/s | ratio %.2f\n", name, kb, ks, x, x/kb }' "$work/x264.txt"
+}
+echo "x264 ladder (crf kbit/s ssim_full ssim_roi):"; sed 's/^/  /' "$work/x264.txt"
+report full "$(ssim "$work/k.y4m")" 3
+[ -n "$roi" ] && report face "$(ssim "$work/k.y4m" "$roi")" 4
+exit 0

@@ -1,0 +1,281 @@
+// knotcast: the command-line program. See ../shared/DESIGN.md for the contract
+// and `knotcast COMMAND --help` for each command.
+#include <sys/stat.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <map>
+#include <set>
+#include <string>
+#include <vector>
+
+#include <opencv2/imgproc.hpp>
+
+#include "pipeline.h"
+#include "quality.h"
+#include "video_io.h"
+
+namespace kd = knotcast::demo;
+
+namespace {
+
+constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+
+const char* kUsage =
+    "usage: knotcast COMMAND [ARGS]\n"
+    "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--no-face] [--stats FILE.json]\n"
+    "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
+    "  demo [INPUT] [--kbps N] [--knots N] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "Run `knotcast COMMAND --help` for details.\n";
+
+const char* kEncodeHelp =
+    "usage: knotcast encode INPUT -o OUT.kc [options]\n"
+    "Encodes any video OpenCV reads (y4m, avi, mp4, ...) into a knotcast stream.\n"
+    "  -o OUT.kc         output file (written whole or not at all)\n"
+    "  --kbps N          target bitrate of the whole stream, keyframes included (default 8); 0: fixed quality\n"
+    "  --quality Q       keyframe WebP quality 1..100 when --kbps 0 (default 50)\n"
+    "  --knots N         tracked knots, 4..1024 (default 48); fixed border knots are added\n"
+    "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
+    "  --no-face         do not look for a face; spread the knots over the frame\n"
+    "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
+
+const char* kDecodeHelp =
+    "usage: knotcast decode IN.kc -o OUT [--stats FILE.json]\n"
+    "Decodes a knotcast stream to OUT.y4m (lossless), OUT.avi (FFV1, lossless) or OUT.mp4 (MPEG-4),\n"
+    "with exactly the input's frame count, size and frame rate.\n";
+
+const char* kDemoHelp =
+    "usage: knotcast demo [INPUT] [options]\n"
+    "Encodes INPUT (default: OpenCV's Megamind.avi from opencv-doc), decodes it, writes DIR/side_by_side.mp4\n"
+    "(source | rebuilt) and prints a report: bitrate, SSIM and PSNR against the source (FFmpeg's filters,\n"
+    "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
+    "  --kbps N          target bitrate (default 8)\n"
+    "  --knots N         tracked knots (default 48)\n"
+    "  --out DIR         where the files go (default knotcast-demo)\n"
+    "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
+    "  --json FILE       write the report as JSON too\n";
+
+struct Args {
+  std::vector<std::string> positional;
+  std::map<std::string, std::string> options;
+  std::set<std::string> flags;
+};
+
+// Parses argv into positionals, --key value options and flags; false on an
+// unknown option or a missing value.
+bool Parse(int argc, char** argv, int first, const std::set<std::string>& with_value,
+           const std::set<std::string>& flag_names, Args* a, std::string* error) {
+  for (int i = first; i < argc; ++i) {
+    std::string s = argv[i];
+    if (s == "-h" || s == "--help") {
+      a->flags.insert("help");
+    } else if (s.size() > 1 && s[0] == '-') {
+      if (with_value.count(s)) {
+        if (i + 1 >= argc) {
+          *error = s + " needs a value";
+          return false;
+        }
+        a->options[s] = argv[++i];
+      } else if (flag_names.count(s)) {
+        a->flags.insert(s);
+      } else {
+        *error = "unknown option " + s;
+        return false;
+      }
+    } else {
+      a->positional.push_back(s);
+    }
+  }
+  return true;
+}
+
+bool ToNumber(const std::string& s, double lo, double hi, double* v) {
+  char* end = nullptr;
+  const double d = std::strtod(s.c_str(), &end);
+  if (s.empty() || *end != '\0' || !(d >= lo && d <= hi)) return false;
+  *v = d;
+  return true;
+}
+
+int Fail(const std::string& msg) {
+  std::fprintf(stderr, "knotcast: %s\n", msg.c_str());
+  return 1;
+}
+
+int Fail(const knotcast::Status& s) { return Fail(s.message()); }
+
+bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
+  double v;
+  if (a.options.count("--kbps")) {
+    if (!ToNumber(a.options.at("--kbps"), 0, 100000, &v)) return *err = "--kbps must be a number 0..100000", false;
+    o->kbps = v;
+  }
+  if (a.options.count("--quality")) {
+    if (!ToNumber(a.options.at("--quality"), 1, 100, &v)) return *err = "--quality must be 1..100", false;
+    o->quality = int(v);
+  }
+  if (a.options.count("--knots")) {
+    if (!ToNumber(a.options.at("--knots"), 4, 1024, &v)) return *err = "--knots must be 4..1024", false;
+    o->knots = int(v);
+  }
+  if (a.options.count("--step")) {
+    if (!ToNumber(a.options.at("--step"), 1, 64, &v)) return *err = "--step must be 1..64", false;
+    o->quant_step = int(v);
+  }
+  o->face = !a.flags.count("--no-face");
+  return true;
+}
+
+int Encode(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--stats"}, {"--no-face"}, &a, &err))
+    return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
+  if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
+  kd::EncodeOptions o;
+  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  auto st = kd::EncodeFile(a.positional[0], a.options["-o"], o);
+  if (!st.ok()) return Fail(st.status());
+  if (!st->warning.empty()) std::fprintf(stderr, "knotcast: note: %s\n", st->warning.c_str());
+  if (a.options.count("--stats")) {
+    auto s = kd::WriteTextFile(a.options["--stats"], st->Json().str());
+    if (!s.ok()) return Fail(s);
+  }
+  std::printf("%zu frames, %.2f kbit/s, %zu keyframes, %zu knots, %.0f fps\n", st->frames, st->kbps(), st->keyframes,
+              st->knots, st->codec_seconds > 0 ? st->frames / st->codec_seconds : 0.0);
+  return 0;
+}
+
+int Decode(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"-o", "--stats"}, {}, &a, &err)) return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kDecodeHelp, stdout), 0;
+  if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("decode needs IN.kc and -o OUT (see --help)");
+  auto st = kd::DecodeFile(a.positional[0], a.options["-o"]);
+  if (!st.ok()) return Fail(st.status());
+  if (a.options.count("--stats")) {
+    auto s = kd::WriteTextFile(a.options["--stats"], st->Json().str());
+    if (!s.ok()) return Fail(s);
+  }
+  std::printf("%zu frames, %.0f fps\n", st->frames, st->codec_seconds > 0 ? st->frames / st->codec_seconds : 0.0);
+  return 0;
+}
+
+// Writes source | rebuilt side by side, and the frozen-first-frame baseline.
+knotcast::Status WriteComparisons(const std::string& input, const std::string& decoded, const std::string& side,
+                                  const std::string& frozen) {
+  auto src = kd::VideoSource::Open(input);
+  if (!src.ok()) return src.status();
+  auto dec = kd::VideoSource::Open(decoded);
+  if (!dec.ok()) return dec.status();
+  const int w = src.value()->width(), h = src.value()->height();
+  auto sbs = kd::VideoSink::Create(side, 2 * w, h, src.value()->fps_num(), src.value()->fps_den());
+  if (!sbs.ok()) return sbs.status();
+  auto frz = kd::VideoSink::Create(frozen, w, h, src.value()->fps_num(), src.value()->fps_den());
+  if (!frz.ok()) return frz.status();
+  cv::Mat a, b, both, first;
+  while (src.value()->Read(&a) && dec.value()->Read(&b)) {
+    if (first.empty()) first = a.clone();
+    cv::hconcat(a, b, both);
+    KNOTCAST_RETURN_IF_ERROR(sbs.value()->Write(both));
+    KNOTCAST_RETURN_IF_ERROR(frz.value()->Write(first));
+  }
+  KNOTCAST_RETURN_IF_ERROR(sbs.value()->Close());
+  return frz.value()->Close();
+}
+
+int Demo(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
+  if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
+  const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];
+  kd::EncodeOptions o;
+  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  kd::Region roi;
+  if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &roi)) return Fail("--roi must be x,y,w,h");
+  const std::string dir = a.options.count("--out") ? a.options["--out"] : "knotcast-demo";
+  if (mkdir(dir.c_str(), 0755) != 0 && errno != EEXIST) return Fail("cannot create " + dir);
+  const std::string kc = dir + "/demo.kc", dec = dir + "/decoded.y4m", side = dir + "/side_by_side.mp4",
+                    frozen = dir + "/frozen.y4m";
+
+  std::printf("knotcast demo: %s at %.1f kbit/s\n", input.c_str(), o.kbps);
+  auto es = kd::EncodeFile(input, kc, o);
+  if (!es.ok()) return Fail(es.status());
+  if (!es->warning.empty()) std::printf("note: %s\n", es->warning.c_str());
+  auto ds = kd::DecodeFile(kc, dec);
+  if (!ds.ok()) return Fail(ds.status());
+  auto cs = WriteComparisons(input, dec, side, frozen);
+  if (!cs.ok()) return Fail(cs);
+  if (roi.whole() && es->face.width > 0) {
+    roi = kd::Region{es->face.x, es->face.y, es->face.width & ~1, es->face.height & ~1};
+    roi.width = std::min(roi.width, (es->width - roi.x) & ~1);
+    roi.height = std::min(roi.height, (es->height - roi.y) & ~1);
+  }
+  auto full = kd::MeasureQuality(input, dec);
+  if (!full.ok()) return Fail(full.status());
+  auto frozen_full = kd::MeasureQuality(input, frozen);
+  if (!frozen_full.ok()) return Fail(frozen_full.status());
+  kd::Quality face{}, frozen_face{};
+  if (!roi.whole()) {
+    auto f = kd::MeasureQuality(input, dec, roi);
+    if (!f.ok()) return Fail(f.status());
+    auto ff = kd::MeasureQuality(input, frozen, roi);
+    if (!ff.ok()) return Fail(ff.status());
+    face = f.value();
+    frozen_face = ff.value();
+  }
+  const double enc_fps = es->codec_seconds > 0 ? es->frames / es->codec_seconds : 0;
+  const double dec_fps = ds->codec_seconds > 0 ? ds->frames / ds->codec_seconds : 0;
+  std::printf("  frames          %zu (%dx%d, %.3f fps, %.2f s)\n", es->frames, es->width, es->height,
+              double(es->fps_num) / es->fps_den, es->duration_s);
+  std::printf("  bitrate         %.2f kbit/s (%llu bytes; keyframes %llu B, parameters %llu B = %.1f bits/frame)\n",
+              es->kbps(), static_cast<unsigned long long>(es->bytes), static_cast<unsigned long long>(es->keyframe_bytes),
+              static_cast<unsigned long long>(es->param_bytes),
+              es->frames > es->keyframes ? es->param_bytes * 8.0 / (es->frames - es->keyframes) : 0.0);
+  std::printf("  keyframes       %zu\n  knots           %zu (border included)\n", es->keyframes, es->knots);
+  std::printf("  full frame      SSIM %.4f  PSNR %.2f dB   (frozen first frame: SSIM %.4f  PSNR %.2f dB)\n", full->ssim,
+              full->psnr, frozen_full->ssim, frozen_full->psnr);
+  if (!roi.whole())
+    std::printf("  face %d,%d,%dx%d SSIM %.4f  PSNR %.2f dB   (frozen first frame: SSIM %.4f  PSNR %.2f dB)\n", roi.x, roi.y,
+                roi.width, roi.height, face.ssim, face.psnr, frozen_face.ssim, frozen_face.psnr);
+  else
+    std::printf("  face            none found (give --roi x,y,w,h)\n");
+  std::printf("  speed           encode %.0f fps, decode %.0f fps (one thread, codec only)\n", enc_fps, dec_fps);
+  std::printf("  output          %s (source | rebuilt), %s\n", side.c_str(), dec.c_str());
+
+  if (a.options.count("--json")) {
+    kd::JsonObject j;
+    j.Add("input", input).Add("encode", es->Json()).Add("decode_fps", dec_fps).Add("encode_fps", enc_fps);
+    j.Add("ssim", full->ssim).Add("psnr", full->psnr).Add("frozen_ssim", frozen_full->ssim).Add("frozen_psnr", frozen_full->psnr);
+    if (!roi.whole()) {
+      kd::JsonObject r;
+      r.Add("x", roi.x).Add("y", roi.y).Add("width", roi.width).Add("height", roi.height);
+      j.Add("roi", r).Add("face_ssim", face.ssim).Add("face_psnr", face.psnr);
+      j.Add("frozen_face_ssim", frozen_face.ssim).Add("frozen_face_psnr", frozen_face.psnr);
+    }
+    auto s = kd::WriteTextFile(a.options["--json"], j.str());
+    if (!s.ok()) return Fail(s);
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  if (argc < 2) return std::fputs(kUsage, stderr), 2;
+  const std::string cmd = argv[1];
+  try {
+    if (cmd == "encode") return Encode(argc, argv);
+    if (cmd == "decode") return Decode(argc, argv);
+    if (cmd == "demo") return Demo(argc, argv);
+    if (cmd == "-h" || cmd == "--help" || cmd == "help") return std::fputs(kUsage, stdout), 0;
+  } catch (const std::exception& e) {
+    return Fail(std::string("internal error: ") + e.what());
+  }
+  std::fprintf(stderr, "knotcast: unknown command %s\n%s", cmd.c_str(), kUsage);
+  return 2;
+}

@@ -1,0 +1,173 @@
+#include "pipeline.h"
+
+#include <chrono>
+#include <cstdio>
+#include <fstream>
+
+#include "knotcast/container.h"
+#include "knotcast/decoder.h"
+#include "video_io.h"
+
+namespace knotcast::demo {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Seconds(Clock::time_point a, Clock::time_point b) { return std::chrono::duration<double>(b - a).count(); }
+
+FrameView ViewOf(const cv::Mat& m) {
+  return FrameView{m.data, m.cols, m.rows, static_cast<std::ptrdiff_t>(m.step[0])};
+}
+
+}  // namespace
+
+Status WriteTextFile(const std::string& path, const std::string& text) {
+  const std::string tmp = path + ".part";
+  {
+    std::ofstream f(tmp, std::ios::trunc);
+    f << text << "\n";
+    f.flush();
+    if (!f) {
+      std::remove(tmp.c_str());
+      return IoError("cannot write " + path);
+    }
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return IoError("cannot write " + path);
+  }
+  return Status::Ok();
+}
+
+JsonObject EncodeStats::Json() const {
+  JsonObject j;
+  const size_t param_frames = frames - keyframes;
+  j.Add("frames", double(frames))
+      .Add("width", width)
+      .Add("height", height)
+      .Add("fps_num", fps_num)
+      .Add("fps_den", fps_den)
+      .Add("duration_s", duration_s)
+      .Add("bytes", double(bytes))
+      .Add("kbps", kbps())
+      .Add("keyframes", double(keyframes))
+      .Add("keyframe_bytes", double(keyframe_bytes))
+      .Add("param_bytes", double(param_bytes))
+      .Add("param_bits_per_frame", param_frames ? param_bytes * 8.0 / param_frames : 0.0)
+      .Add("knots", double(knots))
+      .Add("fps", codec_seconds > 0 ? frames / codec_seconds : 0.0);
+  if (face.width > 0) {
+    JsonObject f;
+    f.Add("x", face.x).Add("y", face.y).Add("width", face.width).Add("height", face.height);
+    j.Add("face", f);
+  }
+  std::vector<JsonObject> pf;
+  for (size_t i = 0; i < per_frame.size(); ++i) {
+    JsonObject o;
+    o.Add("frame", double(i)).Add("bytes", double(per_frame[i].bytes)).Add("keyframe", KeyframeReasonName(per_frame[i].keyframe));
+    o.Add("error", per_frame[i].error);
+    pf.push_back(o);
+  }
+  j.Add("per_frame", pf);
+  return j;
+}
+
+JsonObject DecodeStats::Json() const {
+  JsonObject j;
+  j.Add("frames", double(frames))
+      .Add("duration_s", duration_s)
+      .Add("bytes", double(bytes))
+      .Add("kbps", duration_s > 0 ? bytes * 8.0 / duration_s / 1000.0 : 0.0)
+      .Add("fps", codec_seconds > 0 ? frames / codec_seconds : 0.0);
+  return j;
+}
+
+Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt) {
+  auto source = VideoSource::Open(input);
+  if (!source.ok()) return source.status();
+  VideoSource& src = *source.value();
+  StreamInfo info;
+  info.width = src.width();
+  info.height = src.height();
+  info.fps_num = src.fps_num();
+  info.fps_den = src.fps_den();
+
+  TrackerConfig tc;
+  tc.max_knots = opt.knots;
+  tc.detect_face = opt.face;
+  auto tracker = Tracker::Create(tc);
+  if (!tracker.ok()) return tracker.status();
+  EncoderConfig ec;
+  ec.stream = info;
+  ec.target_kbps = opt.kbps;
+  ec.keyframe_quality = opt.quality;
+  ec.quant_step = opt.quant_step;
+  auto encoder = Encoder::Create(ec, tracker->get());
+  if (!encoder.ok()) return encoder.status();
+  auto writer = ContainerWriter::Create(output, info);
+  if (!writer.ok()) return writer.status();
+
+  EncodeStats st;
+  st.width = info.width;
+  st.height = info.height;
+  st.fps_num = info.fps_num;
+  st.fps_den = info.fps_den;
+  st.warning = tracker.value()->warning();
+  cv::Mat frame;
+  while (src.Read(&frame)) {
+    const auto t0 = Clock::now();
+    auto enc = encoder.value()->Encode(ViewOf(frame));
+    st.codec_seconds += Seconds(t0, Clock::now());
+    if (!enc.ok()) return enc.status();
+    KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(enc->packet));
+    const size_t framed = FramedPacketSize(enc->packet.size());
+    FrameStat fs{framed, enc->keyframe, enc->error};
+    st.per_frame.push_back(fs);
+    if (enc->keyframe != KeyframeReason::kNone) {
+      ++st.keyframes;
+      st.keyframe_bytes += framed;
+    } else {
+      st.param_bytes += framed;
+    }
+    st.knots = std::max(st.knots, enc->knots);
+    if (st.face.width == 0) st.face = tracker.value()->face();
+  }
+  st.frames = st.per_frame.size();
+  if (st.frames == 0) return IoError("no frames in video " + input);
+  KNOTCAST_RETURN_IF_ERROR(writer.value()->Finish());
+  st.bytes = writer.value()->bytes();
+  st.duration_s = st.frames * double(info.fps_den) / info.fps_num;
+  return st;
+}
+
+Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output) {
+  auto reader = ContainerReader::Open(input);
+  if (!reader.ok()) return reader.status();
+  const StreamInfo& info = reader.value()->stream();
+  if (info.frame_count == 0) return Corrupt(input + " holds no frames");
+  auto decoder = Decoder::Create(info);
+  if (!decoder.ok()) return decoder.status();
+  auto sink = VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
+  if (!sink.ok()) return sink.status();
+  DecodeStats st;
+  std::vector<uint8_t> packet;
+  for (;;) {
+    auto more = reader.value()->Next(&packet);
+    if (!more.ok()) return Status(more.status().code(), input + ": " + more.status().message());
+    if (!more.value()) break;
+    const auto t0 = Clock::now();
+    Status s = decoder.value()->Decode(packet.data(), packet.size());
+    st.codec_seconds += Seconds(t0, Clock::now());
+    if (!s.ok()) return Status(s.code(), input + ": frame " + std::to_string(st.frames) + ": " + s.message());
+    const Image& pic = decoder.value()->picture();
+    const cv::Mat m(pic.height, pic.width, CV_8UC3, const_cast<uint8_t*>(pic.pixels.data()));
+    KNOTCAST_RETURN_IF_ERROR(sink.value()->Write(m));
+    ++st.frames;
+  }
+  KNOTCAST_RETURN_IF_ERROR(sink.value()->Close());
+  st.bytes = reader.value()->file_bytes();
+  st.duration_s = st.frames * double(info.fps_den) / info.fps_num;
+  return st;
+}
+
+}  // namespace knotcast::demo

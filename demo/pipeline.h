@@ -1,0 +1,62 @@
+// File-to-file encoding and decoding, shared by the encode, decode and demo commands.
+#ifndef KNOTCAST_DEMO_PIPELINE_H_
+#define KNOTCAST_DEMO_PIPELINE_H_
+
+#include <string>
+#include <vector>
+
+#include "json.h"
+#include "knotcast/encoder.h"
+#include "knotcast/tracker.h"
+
+namespace knotcast::demo {
+
+struct EncodeOptions {
+  double kbps = 8.0;      // <= 0: fixed keyframe quality
+  int quality = 50;       // keyframe quality with kbps <= 0
+  int knots = 48;
+  bool face = true;
+  int quant_step = 0;     // 1/8 pixel; 0 automatic
+  bool quiet = false;
+};
+
+struct FrameStat {
+  size_t bytes = 0;  // container bytes of this frame's packet
+  KeyframeReason keyframe = KeyframeReason::kNone;
+  double error = 0;
+};
+
+struct EncodeStats {
+  int width = 0, height = 0;
+  uint32_t fps_num = 0, fps_den = 1;
+  size_t frames = 0;
+  double duration_s = 0;
+  uint64_t bytes = 0;
+  size_t keyframes = 0;
+  uint64_t keyframe_bytes = 0, param_bytes = 0;
+  size_t knots = 0;              // most knots in any view, border knots included
+  double codec_seconds = 0;      // tracker + encoder, video reading excluded
+  FaceBox face;                  // first face the tracker found
+  std::string warning;
+  std::vector<FrameStat> per_frame;
+
+  double kbps() const { return duration_s > 0 ? bytes * 8.0 / duration_s / 1000.0 : 0; }
+  JsonObject Json() const;
+};
+
+struct DecodeStats {
+  size_t frames = 0;
+  uint64_t bytes = 0;
+  double duration_s = 0;
+  double codec_seconds = 0;      // decoder only, writing excluded
+  JsonObject Json() const;
+};
+
+Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& options);
+Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output);
+
+Status WriteTextFile(const std::string& path, const std::string& text);
+
+}  // namespace knotcast::demo
+
+#endif  // KNOTCAST_DEMO_PIPELINE_H_

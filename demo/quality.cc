@@ -1,0 +1,56 @@
+#include "quality.h"
+
+#include <array>
+#include <cstdio>
+#include <cstdlib>
+#include <regex>
+
+namespace knotcast::demo {
+namespace {
+
+std::string ShellQuote(const std::string& s) {
+  std::string o = "'";
+  for (char c : s) o += (c == '\'') ? std::string("'\\''") : std::string(1, c);
+  return o + "'";
+}
+
+}  // namespace
+
+bool ParseRegion(const std::string& text, Region* r) {
+  int x, y, w, h;
+  char tail;
+  if (std::sscanf(text.c_str(), "%d,%d,%d,%d%c", &x, &y, &w, &h, &tail) != 4) return false;
+  if (x < 0 || y < 0 || w < 8 || h < 8 || w > 16384 || h > 16384) return false;
+  *r = Region{x, y, w & ~1, h & ~1};
+  return true;
+}
+
+Result<Quality> MeasureQuality(const std::string& reference, const std::string& distorted, const Region& region) {
+  std::string prep = "format=yuv420p";
+  if (!region.whole())
+    prep = "crop=" + std::to_string(region.width) + ":" + std::to_string(region.height) + ":" +
+           std::to_string(region.x) + ":" + std::to_string(region.y) + "," + prep;
+  const std::string graph = "[0:v]" + prep + ",split[a0][a1];[1:v]" + prep + ",split[b0][b1];[b0][a0]ssim;[b1][a1]psnr";
+  const std::string cmd = "ffmpeg -nostdin -hide_banner -nostats -i " + ShellQuote(distorted) + " -i " +
+                          ShellQuote(reference) + " -lavfi " + ShellQuote(graph) + " -f null - 2>&1";
+  std::FILE* p = popen(cmd.c_str(), "r");
+  if (!p) return IoError("cannot run ffmpeg");
+  std::string out;
+  std::array<char, 4096> buf;
+  while (std::fgets(buf.data(), buf.size(), p)) out += buf.data();
+  const int rc = pclose(p);
+  std::smatch m;
+  Quality q;
+  bool got_ssim = false, got_psnr = false;
+  if (std::regex_search(out, m, std::regex(R"(SSIM Y:.*All:([0-9.]+))"))) q.ssim = std::stod(m[1]), got_ssim = true;
+  if (std::regex_search(out, m, std::regex(R"(PSNR y:.*average:([0-9.]+|inf))")))
+    q.psnr = m[1] == "inf" ? 100.0 : std::stod(m[1]), got_psnr = true;
+  if (rc != 0 || !got_ssim || !got_psnr) {
+    if (out.find("not found") != std::string::npos && out.find("ffmpeg") != std::string::npos)
+      return IoError("ffmpeg is not installed (apt-get install ffmpeg)");
+    return IoError("ffmpeg could not compare " + distorted + " with " + reference);
+  }
+  return q;
+}
+
+}  // namespace knotcast::demo

@@ -1,0 +1,29 @@
+// SSIM and PSNR measured the way the field does: FFmpeg's ssim and psnr
+// filters on yuv420p, against the source, over every frame.
+#ifndef KNOTCAST_DEMO_QUALITY_H_
+#define KNOTCAST_DEMO_QUALITY_H_
+
+#include <string>
+
+#include "knotcast/status.h"
+
+namespace knotcast::demo {
+
+struct Region {
+  int x = 0, y = 0, width = 0, height = 0;  // width 0: the whole frame
+  bool whole() const { return width <= 0 || height <= 0; }
+};
+
+struct Quality {
+  double ssim = 0;  // FFmpeg's "All"
+  double psnr = 0;  // FFmpeg's "average", dB
+};
+
+Result<Quality> MeasureQuality(const std::string& reference, const std::string& distorted, const Region& region = {});
+
+// Parses "x,y,w,h".
+bool ParseRegion(const std::string& text, Region* region);
+
+}  // namespace knotcast::demo
+
+#endif  // KNOTCAST_DEMO_QUALITY_H_

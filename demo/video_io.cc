@@ -1,0 +1,131 @@
+#include "video_io.h"
+
+#include <cmath>
+#include <fstream>
+#include <opencv2/imgproc.hpp>
+
+namespace knotcast::demo {
+namespace {
+
+std::string Extension(const std::string& path) {
+  const size_t dot = path.find_last_of('.');
+  if (dot == std::string::npos || path.find('/', dot) != std::string::npos) return "";
+  std::string e = path.substr(dot + 1);
+  for (char& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return e;
+}
+
+std::string TempName(const std::string& path) {
+  const size_t slash = path.find_last_of('/');
+  const std::string dir = slash == std::string::npos ? "" : path.substr(0, slash + 1);
+  const std::string name = slash == std::string::npos ? path : path.substr(slash + 1);
+  return dir + ".part-" + name;  // keeps the extension, which OpenCV's writer needs
+}
+
+}  // namespace
+
+void RationalFps(double fps, uint32_t* num, uint32_t* den) {
+  *num = 30;
+  *den = 1;
+  if (!(fps > 0.1 && fps < 1000)) return;
+  double best = 1e9;
+  for (uint32_t d : {1u, 1001u, 125u, 2u, 4u, 100u, 1000u}) {
+    const double n = std::round(fps * d);
+    const double e = std::abs(n / d - fps);
+    if (e < best - 1e-9) {
+      best = e;
+      *num = static_cast<uint32_t>(n);
+      *den = d;
+    }
+    if (e < 1e-6) break;
+  }
+}
+
+Result<std::unique_ptr<VideoSource>> VideoSource::Open(const std::string& path) {
+  if (!std::ifstream(path).good()) return IoError("cannot open " + path + ": no such file or not readable");
+  std::unique_ptr<VideoSource> s(new VideoSource());
+  try {
+    if (!s->cap_.open(path, cv::CAP_FFMPEG) && !s->cap_.open(path)) return IoError("cannot read video " + path);
+    if (!s->cap_.read(s->first_) || s->first_.empty()) return IoError("no frames in video " + path);
+  } catch (const cv::Exception&) {
+    return IoError("cannot read video " + path);
+  }
+  if (s->first_.type() != CV_8UC3) return Unsupported("video " + path + " is not 8-bit colour");
+  RationalFps(s->cap_.get(cv::CAP_PROP_FPS), &s->fps_num_, &s->fps_den_);
+  return s;
+}
+
+bool VideoSource::Read(cv::Mat* frame) {
+  if (first_pending_) {
+    first_pending_ = false;
+    *frame = first_;
+    return true;
+  }
+  try {
+    if (!cap_.read(*frame) || frame->empty()) return false;
+  } catch (const cv::Exception&) {
+    return false;
+  }
+  return frame->cols == first_.cols && frame->rows == first_.rows && frame->type() == CV_8UC3;
+}
+
+Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, int width, int height, uint32_t fps_num,
+                                                     uint32_t fps_den) {
+  std::unique_ptr<VideoSink> s(new VideoSink());
+  s->path_ = path;
+  s->tmp_ = TempName(path);
+  s->width_ = width;
+  s->height_ = height;
+  const std::string ext = Extension(path);
+  if (ext == "y4m") {
+    if ((width | height) & 1) return InvalidArgument("y4m output needs an even width and height");
+    s->y4m_ = std::fopen(s->tmp_.c_str(), "wb");
+    if (!s->y4m_) return IoError("cannot write " + path);
+    std::fprintf(s->y4m_, "YUV4MPEG2 W%d H%d F%u:%u Ip A1:1 C420jpeg\n", width, height, fps_num, fps_den);
+  } else if (ext == "avi" || ext == "mp4") {
+    const int fourcc = ext == "avi" ? cv::VideoWriter::fourcc('F', 'F', 'V', '1') : cv::VideoWriter::fourcc('m', 'p', '4', 'v');
+    try {
+      s->writer_.open(s->tmp_, cv::CAP_FFMPEG, fourcc, double(fps_num) / fps_den, cv::Size(width, height));
+    } catch (const cv::Exception&) {
+    }
+    if (!s->writer_.isOpened()) return IoError("cannot write " + path);
+  } else {
+    return InvalidArgument("output " + path + " must end in .y4m, .avi or .mp4");
+  }
+  return s;
+}
+
+VideoSink::~VideoSink() {
+  if (closed_) return;
+  if (y4m_) std::fclose(y4m_);
+  if (writer_.isOpened()) writer_.release();
+  std::remove(tmp_.c_str());
+}
+
+Status VideoSink::Write(const cv::Mat& bgr) {
+  if (bgr.cols != width_ || bgr.rows != height_ || bgr.type() != CV_8UC3) return InvalidArgument("frame size changed");
+  if (y4m_) {
+    // BT.601 limited range, the same conversion FFmpeg applies to the source.
+    cv::cvtColor(bgr, yuv_, cv::COLOR_BGR2YUV_I420);
+    std::fputs("FRAME\n", y4m_);
+    if (std::fwrite(yuv_.data, 1, yuv_.total(), y4m_) != yuv_.total()) return IoError("cannot write " + path_);
+  } else {
+    writer_.write(bgr);
+  }
+  return Status::Ok();
+}
+
+Status VideoSink::Close() {
+  if (y4m_) {
+    const bool ok = std::fflush(y4m_) == 0;
+    std::fclose(y4m_);
+    y4m_ = nullptr;
+    if (!ok) return IoError("cannot write " + path_);
+  }
+  if (writer_.isOpened()) writer_.release();
+  if (std::rename(tmp_.c_str(), path_.c_str()) != 0) return IoError("cannot write " + path_);
+  closed_ = true;
+  return Status::Ok();
+}
+
+}  // namespace knotcast::demo

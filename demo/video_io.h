@@ -1,0 +1,60 @@
+// Reading any video OpenCV reads, and writing y4m (lossless, our own writer)
+// or avi/mp4 (OpenCV's writer). Outputs go to a temporary name and are renamed
+// into place on Close(), so a failed run leaves no half-written file.
+#ifndef KNOTCAST_DEMO_VIDEO_IO_H_
+#define KNOTCAST_DEMO_VIDEO_IO_H_
+
+#include <cstdint>
+#include <cstdio>
+#include <memory>
+#include <string>
+
+#include <opencv2/core.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "knotcast/status.h"
+
+namespace knotcast::demo {
+
+class VideoSource {
+ public:
+  // Fails with a one-line reason when the file is missing, unreadable or empty.
+  static Result<std::unique_ptr<VideoSource>> Open(const std::string& path);
+  // The first frame is read by Open(); false at the end.
+  bool Read(cv::Mat* frame);
+  int width() const { return first_.cols; }
+  int height() const { return first_.rows; }
+  uint32_t fps_num() const { return fps_num_; }
+  uint32_t fps_den() const { return fps_den_; }
+
+ private:
+  cv::VideoCapture cap_;
+  cv::Mat first_;
+  bool first_pending_ = true;
+  uint32_t fps_num_ = 30, fps_den_ = 1;
+};
+
+class VideoSink {
+ public:
+  // y4m, avi (FFV1, lossless) or mp4 (MPEG-4 part 2), chosen by the extension.
+  static Result<std::unique_ptr<VideoSink>> Create(const std::string& path, int width, int height, uint32_t fps_num,
+                                                   uint32_t fps_den);
+  ~VideoSink();
+  Status Write(const cv::Mat& bgr);
+  Status Close();  // renames the finished file into place
+
+ private:
+  std::string path_, tmp_;
+  int width_ = 0, height_ = 0;
+  std::FILE* y4m_ = nullptr;
+  cv::VideoWriter writer_;
+  cv::Mat yuv_;
+  bool closed_ = false;
+};
+
+// The frame rate as a fraction, e.g. 23.976 -> 24000/1001.
+void RationalFps(double fps, uint32_t* num, uint32_t* den);
+
+}  // namespace knotcast::demo
+
+#endif  // KNOTCAST_DEMO_VIDEO_IO_H_
