@@ -23,7 +23,7 @@ rate=$(ffprobe -v error -select_streams v:0 -show_entries stream=r_frame_rate -o
 duration=$(awk -v f="$frames" -v r="$rate" 'BEGIN{split(r,a,"/"); print f*a[2]/a[1]}')
 
 ssim() {  # ssim DISTORTED [crop]
-  local prep=format=yuv420p
+  local prep="setpts=N/(FRAME_RATE*TB),format=yuv420p"  # pair frames by index
   [ -n "${2:-}" ] && prep="crop=$(echo "$2" | awk -F, '{print $3":"$4":"$1":"$2}'),$prep"
   ffmpeg -nostdin -hide_banner -nostats -i "$1" -i "$src" -lavfi "[0:v]$prep[a];[1:v]$prep[b];[a][b]ssim" -f null - 2>&1 |
     sed -n 's/.*All:\([0-9.]*\).*/\1/p' | tail -1

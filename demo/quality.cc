@@ -26,7 +26,9 @@ bool ParseRegion(const std::string& text, Region* r) {
 }
 
 Result<Quality> MeasureQuality(const std::string& reference, const std::string& distorted, const Region& region) {
-  std::string prep = "format=yuv420p";
+  // Frames are paired by index, not timestamp: sources with irregular
+  // timestamps (Megamind.avi) would otherwise be compared with the wrong frames.
+  std::string prep = "setpts=N/(FRAME_RATE*TB),format=yuv420p";
   if (!region.whole())
     prep = "crop=" + std::to_string(region.width) + ":" + std::to_string(region.height) + ":" +
            std::to_string(region.x) + ":" + std::to_string(region.y) + "," + prep;

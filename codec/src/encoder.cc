@@ -160,19 +160,49 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
   const std::vector<IntPoint>& cur = receiver_.knots();
+  const std::vector<IntPoint>& last = receiver_.last_steps();
   const size_t border = static_cast<size_t>(receiver_.border_count());
-  Motion m;
-  m.sequence = receiver_.frame_number();
-  m.steps.resize(order_.size());
-  for (size_t i = 0; i < order_.size(); ++i) {
+  const size_t n = order_.size();
+  // Where each knot should go, in 1/8 pixel relative to where the receiver has it.
+  std::vector<IntPoint> want(n);
+  for (size_t i = 0; i < n; ++i) {
     const Knot& k = set.knots[order_[i]];
-    const IntPoint target{QuantiseCoordinate(k.x, lx), QuantiseCoordinate(k.y, ly)};
-    m.steps[i] = IntPoint{QuantiseMotion(target.x - cur[border + i].x, quant_step_),
-                          QuantiseMotion(target.y - cur[border + i].y, quant_step_)};
+    want[i] = IntPoint{QuantiseCoordinate(k.x, lx) - cur[border + i].x, QuantiseCoordinate(k.y, ly) - cur[border + i].y};
+  }
+  // Try each predictor, with and without a shared global step, and keep the
+  // shortest packet: every candidate puts each knot within 3/4 step of its target.
+  std::vector<uint8_t> best;
+  bool have_best = false;
+  std::vector<int32_t> xs(n), ys(n);
+  for (int repeat = 0; repeat < 2; ++repeat) {
+    if (repeat && std::all_of(last.begin(), last.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; })) continue;
+    for (int global = 0; global < 2; ++global) {
+      Motion m;
+      m.sequence = receiver_.frame_number();
+      m.repeat = repeat;
+      m.steps.resize(n);
+      auto predicted = [&](size_t i) { return repeat ? last[i] : IntPoint{}; };
+      if (global && n > 0) {
+        for (size_t i = 0; i < n; ++i) {
+          xs[i] = QuantiseMotion(want[i].x - predicted(i).x * quant_step_, quant_step_);
+          ys[i] = QuantiseMotion(want[i].y - predicted(i).y * quant_step_, quant_step_);
+        }
+        std::nth_element(xs.begin(), xs.begin() + n / 2, xs.end());
+        std::nth_element(ys.begin(), ys.begin() + n / 2, ys.end());
+        m.global = IntPoint{xs[n / 2], ys[n / 2]};
+        if (m.global.x == 0 && m.global.y == 0) continue;
+      }
+      for (size_t i = 0; i < n; ++i) {
+        const IntPoint base{(predicted(i).x + m.global.x) * quant_step_, (predicted(i).y + m.global.y) * quant_step_};
+        m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, quant_step_), QuantiseMotion(want[i].y - base.y, quant_step_)};
+      }
+      std::vector<uint8_t> coded = EncodeMotion(m);
+      if (!have_best || coded.size() < best.size()) best = std::move(coded);
+      have_best = true;
+    }
   }
   wire::Packet packet;
-  const std::vector<uint8_t> coded = EncodeMotion(m);
-  packet.set_params(coded.data(), coded.size());
+  packet.set_params(best.data(), best.size());
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }

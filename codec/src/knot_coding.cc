@@ -19,6 +19,11 @@ int BitsFor(int32_t limit) {
 // (so a lost packet never desynchronises the next one).
 struct MotionModels {
   BitModel any_motion{0.5};
+  BitModel repeat{0.5};
+  BitModel global{0.6};
+  BitModel global_zero{0.5};
+  BitModel global_sign{0.5};
+  BitModel global_magnitude[kGolombModels];
   BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};  // context: previous knot moved
   BitModel zero_x{0.5};
   BitModel zero_y{0.6};
@@ -27,6 +32,7 @@ struct MotionModels {
   MotionModels() {
     for (auto& axis : magnitude)
       for (auto& m : axis) m = BitModel(0.7);
+    for (auto& m : global_magnitude) m = BitModel(0.6);
   }
 };
 
@@ -39,6 +45,23 @@ bool DecodeSigned(RangeDecoder& rc, MotionModels& m, int axis, int32_t* v) {
   const int negative = rc.DecodeBit(m.sign[axis]);
   uint32_t mag;
   if (!rc.DecodeGolomb(m.magnitude[axis], &mag) || mag >= uint32_t(kMaxMotionSteps)) return false;
+  *v = negative ? -int32_t(mag + 1) : int32_t(mag + 1);
+  return true;
+}
+
+void EncodeGlobal(RangeEncoder& rc, MotionModels& m, int32_t v) {
+  rc.EncodeBit(m.global_zero, v == 0);
+  if (v == 0) return;
+  rc.EncodeBit(m.global_sign, v < 0);
+  rc.EncodeGolomb(m.global_magnitude, static_cast<uint32_t>(std::abs(v)) - 1);
+}
+
+bool DecodeGlobal(RangeDecoder& rc, MotionModels& m, int32_t* v) {
+  *v = 0;
+  if (rc.DecodeBit(m.global_zero)) return true;
+  const int negative = rc.DecodeBit(m.global_sign);
+  uint32_t mag;
+  if (!rc.DecodeGolomb(m.global_magnitude, &mag) || mag >= uint32_t(kMaxMotionSteps)) return false;
   *v = negative ? -int32_t(mag + 1) : int32_t(mag + 1);
   return true;
 }
@@ -84,10 +107,17 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
-  bool any = false;
+  bool any = motion.repeat || motion.global.x != 0 || motion.global.y != 0;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
   if (any) {
+    rc.EncodeBit(m.repeat, motion.repeat);
+    const bool global = motion.global.x != 0 || motion.global.y != 0;
+    rc.EncodeBit(m.global, global);
+    if (global) {
+      EncodeGlobal(rc, m, motion.global.x);
+      EncodeGlobal(rc, m, motion.global.y);
+    }
     int prev_moved = 0;
     for (const IntPoint& s : motion.steps) {
       const int moved = s.x != 0 || s.y != 0;
@@ -110,6 +140,11 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
   motion.sequence = rc.DecodeRaw(kSequenceBits);
   motion.steps.assign(count, IntPoint{});
   if (rc.DecodeBit(m.any_motion)) {
+    motion.repeat = rc.DecodeBit(m.repeat);
+    if (rc.DecodeBit(m.global)) {
+      if (!DecodeGlobal(rc, m, &motion.global.x) || !DecodeGlobal(rc, m, &motion.global.y))
+        return Corrupt("motion packet: bad code");
+    }
     int prev_moved = 0;
     for (IntPoint& s : motion.steps) {
       const int moved = rc.DecodeBit(m.moved[prev_moved]);

@@ -21,9 +21,15 @@ std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t
 Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
                                               int32_t limit_y);
 
+// Motion of every knot in quantiser steps: prediction + global + steps[i],
+// where the prediction is 0 or, with `repeat`, the knot's motion in the
+// previous frame (velocity), and `global` is shared by all knots (a pan or a
+// head moving as a whole).
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
-  std::vector<IntPoint> steps;    // per knot, in quantiser steps
+  std::vector<IntPoint> steps;    // per knot residual, in quantiser steps
+  bool repeat = false;
+  IntPoint global{};
 };
 
 std::vector<uint8_t> EncodeMotion(const Motion& motion);

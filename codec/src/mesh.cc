@@ -20,9 +20,9 @@ int InCircle(IntPoint a, IntPoint b, IntPoint c, IntPoint d) {
   const Wide det = alift * (Wide(bdx) * cdy - Wide(cdx) * bdy) -
                    blift * (Wide(adx) * cdy - Wide(cdx) * ady) +
                    clift * (Wide(adx) * bdy - Wide(bdx) * ady);
-  // With y pointing down a positive Orient() is clockwise in the usual
-  // y-up sense, which flips the sign of the determinant.
-  return det < 0 ? 1 : (det > 0 ? -1 : 0);
+  // The sign convention holds whatever the axis directions, as long as the
+  // triangle's Orient() is positive in the same coordinates.
+  return det > 0 ? 1 : (det < 0 ? -1 : 0);
 }
 
 }  // namespace

@@ -41,6 +41,8 @@ class ReceiverState {
   const View& view() const { return view_; }
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   int border_count() const { return border_count_; }
+  // Each tracked knot's motion in the last frame, in steps (the velocity predictor).
+  const std::vector<IntPoint>& last_steps() const { return last_steps_; }
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
@@ -57,6 +59,7 @@ class ReceiverState {
   int border_count_ = 0;
   int quant_step_ = 1;
   std::vector<IntPoint> current_;
+  std::vector<IntPoint> last_steps_;
   std::vector<Knot> current_px_;
   Image picture_;
   uint32_t frame_number_ = 0;  // frames seen, packets and losses
