@@ -1,0 +1,496 @@
+// Speed of knotcast's hot paths on 720x528 frames, with Google Benchmark:
+//
+//   build/bin/knotcast_bench [--benchmark_min_time=0.2] [--benchmark_filter=Warp|Remap]
+//
+// - BM_WarpMesh: the decoder's piecewise-affine warp of a whole view.
+// - BM_RemapFloor: a bare cv::remap (bilinear, BGR) of the same frame through
+//   the same displacement, precomputed; the floor for any backward warp. Read
+//   the two together: WarpMesh time / RemapFloor/threads:1 time is the warp's
+//   overhead (threads:0 is OpenCV's multi-threaded default, for reference).
+// - BM_TrackerTrack: knotcast::Tracker on consecutive real frames.
+// - BM_EncodeMotion / BM_DecodeMotion: the knot motion coder, 48 knots.
+// - BM_DecodeParams / BM_DecodeKeyframe: Decoder::Decode of real packets made
+//   by Encoder + Tracker from the clip.
+//
+// Every benchmark counts frames as items, so items_per_second is frames per second.
+// The pictures are Megamind.avi from Debian's opencv-doc (from frame 100); a
+// synthetic textured picture moving slowly stands in when the file is absent.
+#include <benchmark/benchmark.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+
+#include "knot_coding.h"
+#include "knotcast/decoder.h"
+#include "knotcast/encoder.h"
+#include "knotcast/image.h"
+#include "knotcast/tracker.h"
+#include "mesh.h"
+#include "receiver_state.h"
+#include "warp.h"
+
+namespace knotcast {
+namespace {
+
+constexpr int kWidth = 720;
+constexpr int kHeight = 528;
+constexpr int kFirstFrame = 100;     // frame 100 of the clip: a face, not a title card
+constexpr int kClipFrames = 48;      // frames kept in memory for the tracker and the encoder
+constexpr int kInteriorKnots = 48;   // the tracker's default
+constexpr int kBorderPerEdge = 4;    // the encoder's default
+
+const char* ClipPath() {
+  const char* env = std::getenv("KNOTCAST_BENCH_CLIP");
+  return env && *env ? env : "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+}
+
+FrameView ViewOf(const cv::Mat& m) {
+  return FrameView{m.data, m.cols, m.rows, static_cast<std::ptrdiff_t>(m.step[0])};
+}
+
+Image ImageOf(const cv::Mat& m) {
+  Image img(m.cols, m.rows);
+  for (int y = 0; y < m.rows; ++y) std::copy_n(m.ptr<uint8_t>(y), size_t(m.cols) * 3, img.row(y));
+  return img;
+}
+
+// A stand-in for the clip: smooth blobs plus fine texture, drifting a little
+// each frame so that the tracker has corners to follow.
+cv::Mat SyntheticFrame(int t) {
+  cv::Mat big(kHeight + 64, kWidth + 64, CV_8UC3);
+  cv::RNG rng(12345);
+  rng.fill(big, cv::RNG::UNIFORM, cv::Scalar::all(0), cv::Scalar::all(255));
+  cv::GaussianBlur(big, big, cv::Size(0, 0), 3.0);
+  for (int i = 0; i < 40; ++i) {
+    const cv::Point c(rng.uniform(0, big.cols), rng.uniform(0, big.rows));
+    cv::circle(big, c, rng.uniform(10, 60), cv::Scalar(rng.uniform(0, 255), rng.uniform(0, 255), rng.uniform(0, 255)),
+               cv::FILLED, cv::LINE_AA);
+  }
+  const int dx = 32 + int(std::lround(8 * std::sin(t * 0.05))), dy = 32 + int(std::lround(6 * std::cos(t * 0.04)));
+  return big(cv::Rect(dx, dy, kWidth, kHeight)).clone();
+}
+
+struct Clip {
+  std::vector<cv::Mat> frames;  // kClipFrames consecutive frames, 720x528 BGR, continuous
+  bool real = false;
+};
+
+const Clip& GetClip() {
+  static const Clip clip = [] {
+    Clip c;
+    cv::VideoCapture cap(ClipPath());
+    if (cap.isOpened()) {
+      cap.set(cv::CAP_PROP_POS_FRAMES, kFirstFrame);
+      cv::Mat f;
+      while (int(c.frames.size()) < kClipFrames && cap.read(f)) {
+        if (f.cols != kWidth || f.rows != kHeight) cv::resize(f, f, cv::Size(kWidth, kHeight), 0, 0, cv::INTER_AREA);
+        c.frames.push_back(f.clone());
+      }
+    }
+    c.real = int(c.frames.size()) == kClipFrames;
+    if (!c.real) {
+      std::fprintf(stderr, "knotcast_bench: %s not readable; using a synthetic picture\n", ClipPath());
+      c.frames.clear();
+      for (int t = 0; t < kClipFrames; ++t) c.frames.push_back(SyntheticFrame(t));
+    }
+    return c;
+  }();
+  return clip;
+}
+
+// ---------------------------------------------------------------------------
+// The warp and its floor.
+
+struct WarpScene {
+  Image src;
+  std::vector<IntPoint> src_units;  // 1/8 pixel, corners first
+  std::vector<Knot> src_knots, dst_knots;
+  std::vector<Triangle> mesh;
+  cv::Mat map;  // CV_32FC2: for each destination pixel, where WarpMesh samples the source
+};
+
+// A smooth displacement of a few pixels, like a head turning a little.
+Knot Displacement(float x, float y) {
+  const double u = x / kWidth, v = y / kHeight;
+  return Knot{float(3.0 * std::sin(2 * M_PI * (u + 0.3 * v)) + 1.5 * std::cos(2 * M_PI * 2 * v)),
+              float(2.5 * std::cos(2 * M_PI * (v - 0.2 * u)) + 1.0 * std::sin(2 * M_PI * 3 * u))};
+}
+
+// The exact backward map of the piecewise-affine warp, triangle by triangle.
+cv::Mat BackwardMap(const WarpScene& s) {
+  cv::Mat map(kHeight, kWidth, CV_32FC2);
+  for (int y = 0; y < kHeight; ++y)
+    for (int x = 0; x < kWidth; ++x) map.at<cv::Vec2f>(y, x) = cv::Vec2f(float(x), float(y));
+  for (const Triangle& t : s.mesh) {
+    const Knot& d0 = s.dst_knots[t.a];
+    const Knot& d1 = s.dst_knots[t.b];
+    const Knot& d2 = s.dst_knots[t.c];
+    const Knot& s0 = s.src_knots[t.a];
+    const Knot& s1 = s.src_knots[t.b];
+    const Knot& s2 = s.src_knots[t.c];
+    const double det = (double(d1.x) - d0.x) * (double(d2.y) - d0.y) - (double(d2.x) - d0.x) * (double(d1.y) - d0.y);
+    if (std::abs(det) < 1e-9) continue;
+    const int x0 = std::max(0, int(std::floor(std::min({d0.x, d1.x, d2.x}))));
+    const int x1 = std::min(kWidth - 1, int(std::ceil(std::max({d0.x, d1.x, d2.x}))));
+    const int y0 = std::max(0, int(std::floor(std::min({d0.y, d1.y, d2.y}))));
+    const int y1 = std::min(kHeight - 1, int(std::ceil(std::max({d0.y, d1.y, d2.y}))));
+    for (int y = y0; y <= y1; ++y) {
+      for (int x = x0; x <= x1; ++x) {
+        // Barycentric coordinates of (x, y) in the destination triangle.
+        const double l1 = ((x - d0.x) * (double(d2.y) - d0.y) - (double(d2.x) - d0.x) * (y - d0.y)) / det;
+        const double l2 = ((double(d1.x) - d0.x) * (y - d0.y) - (x - d0.x) * (double(d1.y) - d0.y)) / det;
+        const double l0 = 1 - l1 - l2;
+        if (l0 < -1e-9 || l1 < -1e-9 || l2 < -1e-9) continue;
+        map.at<cv::Vec2f>(y, x) = cv::Vec2f(float(l0 * s0.x + l1 * s1.x + l2 * s2.x),
+                                             float(l0 * s0.y + l1 * s1.y + l2 * s2.y));
+      }
+    }
+  }
+  return map;
+}
+
+const WarpScene& GetWarpScene() {
+  static const WarpScene scene = [] {
+    WarpScene s;
+    s.src = ImageOf(GetClip().frames[0]);
+    // Corners first, then the rest of the border, as the codec lays them out.
+    s.src_units = BorderKnots(kWidth, kHeight, kBorderPerEdge);
+    const size_t border = s.src_units.size();
+    std::mt19937 rng(2024);
+    const int32_t margin = 24 * kSubpixel;
+    std::uniform_int_distribution<int32_t> ux(margin, (kWidth - 1) * kSubpixel - margin);
+    std::uniform_int_distribution<int32_t> uy(margin, (kHeight - 1) * kSubpixel - margin);
+    for (int i = 0; i < kInteriorKnots; ++i) s.src_units.push_back({ux(rng), uy(rng)});
+    s.mesh = Triangulate(s.src_units);
+    for (size_t i = 0; i < s.src_units.size(); ++i) {
+      const IntPoint p = s.src_units[i];
+      const Knot k{p.x / float(kSubpixel), p.y / float(kSubpixel)};
+      s.src_knots.push_back(k);
+      if (i < border) {
+        s.dst_knots.push_back(k);  // the border stays put
+      } else {
+        // The receiver's knots are 1/8-pixel integers too.
+        const Knot d = Displacement(k.x, k.y);
+        const int32_t qx = p.x + int32_t(std::lround(d.x * kSubpixel));
+        const int32_t qy = p.y + int32_t(std::lround(d.y * kSubpixel));
+        s.dst_knots.push_back(Knot{qx / float(kSubpixel), qy / float(kSubpixel)});
+      }
+    }
+    s.map = BackwardMap(s);
+    // A triangulation of n points, h of them on the hull, has 2n - 2 - h
+    // triangles; fewer means Triangulate() dropped points and the warp below
+    // is not the decoder's real workload.
+    const size_t expected = 2 * s.src_units.size() - 2 - border;
+    if (s.mesh.size() != expected)
+      std::fprintf(stderr, "knotcast_bench: warning: Triangulate() gave %zu triangles for %zu knots, expected %zu\n",
+                   s.mesh.size(), s.src_units.size(), expected);
+    return s;
+  }();
+  return scene;
+}
+
+double MeanAbsDiff(const Image& a, const cv::Mat& b) {
+  double sum = 0;
+  for (int y = 0; y < a.height; ++y) {
+    const uint8_t* pa = a.row(y);
+    const uint8_t* pb = b.ptr<uint8_t>(y);
+    for (int i = 0; i < a.width * 3; ++i) sum += std::abs(int(pa[i]) - int(pb[i]));
+  }
+  return sum / (double(a.width) * a.height * 3);
+}
+
+void BM_WarpMesh(benchmark::State& state) {
+  const WarpScene& s = GetWarpScene();
+  Image dst(kWidth, kHeight);
+  for (auto _ : state) {
+    WarpMesh(s.src, s.src_knots, s.dst_knots, s.mesh, &dst);
+    benchmark::DoNotOptimize(dst.pixels.data());
+    benchmark::ClobberMemory();
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.SetBytesProcessed(state.iterations() * int64_t(dst.pixels.size()));
+  state.counters["knots"] = double(s.src_knots.size());
+  state.counters["triangles"] = double(s.mesh.size());
+  // The two warps must draw the same picture, or the comparison means nothing.
+  cv::Mat ref;
+  cv::Mat src_mat(kHeight, kWidth, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
+  cv::remap(src_mat, ref, s.map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+  state.counters["mad_vs_remap"] = MeanAbsDiff(dst, ref);
+}
+BENCHMARK(BM_WarpMesh)->Unit(benchmark::kMicrosecond);
+
+// Arg: OpenCV threads for the remap; 1 is the fair floor for the
+// single-threaded WarpMesh, 0 leaves OpenCV's default (all cores).
+void BM_RemapFloor(benchmark::State& state) {
+  const WarpScene& s = GetWarpScene();
+  const cv::Mat src(kHeight, kWidth, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
+  cv::Mat dst(kHeight, kWidth, CV_8UC3);
+  const int saved_threads = cv::getNumThreads();
+  if (state.range(0) > 0) cv::setNumThreads(int(state.range(0)));
+  state.counters["opencv_threads"] = cv::getNumThreads();
+  for (auto _ : state) {
+    cv::remap(src, dst, s.map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+    benchmark::DoNotOptimize(dst.data);
+    benchmark::ClobberMemory();
+  }
+  cv::setNumThreads(saved_threads);
+  state.SetItemsProcessed(state.iterations());
+  state.SetBytesProcessed(state.iterations() * int64_t(dst.total() * dst.elemSize()));
+}
+BENCHMARK(BM_RemapFloor)->ArgName("threads")->Arg(1)->Arg(0)->Unit(benchmark::kMicrosecond);
+
+// ---------------------------------------------------------------------------
+// The tracker.
+
+void BM_TrackerTrack(benchmark::State& state) {
+  const Clip& clip = GetClip();
+  TrackerConfig config;
+  config.detect_face = false;
+  auto tracker = Tracker::Create(config);
+  if (!tracker.ok()) {
+    state.SkipWithError(tracker.status().message().c_str());
+    return;
+  }
+  Tracker& t = *tracker.value();
+  // The first call seeds; time only the frame-to-frame tracking after it.
+  if (auto seeded = t.Track(ViewOf(clip.frames[0])); !seeded.ok()) {
+    state.SkipWithError(seeded.status().message().c_str());
+    return;
+  }
+  // Walk the clip forth and back, so every call sees the next real frame.
+  const int n = int(clip.frames.size());
+  int i = 0, dir = 1;
+  size_t knots = 0;
+  uint32_t first_generation = 0, generation = 0;
+  bool have_generation = false;
+  for (auto _ : state) {
+    if (i + dir < 0 || i + dir >= n) dir = -dir;
+    i += dir;
+    auto set = t.Track(ViewOf(clip.frames[i]));
+    if (!set.ok()) {
+      state.SkipWithError(set.status().message().c_str());
+      return;
+    }
+    knots = set->knots.size();
+    generation = set->generation;
+    if (!have_generation) first_generation = generation, have_generation = true;
+    benchmark::DoNotOptimize(set->knots.data());
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["knots"] = double(knots);
+  state.counters["reseeds"] = double(generation - first_generation);
+}
+BENCHMARK(BM_TrackerTrack)->Unit(benchmark::kMillisecond);
+
+// ---------------------------------------------------------------------------
+// The knot motion coder.
+
+std::vector<Motion> RandomMotions(size_t count) {
+  std::mt19937 rng(7);
+  // Mostly still knots, some one step, a few two or three: a talking head.
+  std::discrete_distribution<int> magnitude({60, 25, 10, 5});
+  std::bernoulli_distribution negative(0.5);
+  std::vector<Motion> out(count);
+  for (size_t f = 0; f < count; ++f) {
+    out[f].sequence = uint32_t(f) & ((1u << kSequenceBits) - 1);
+    out[f].steps.resize(kInteriorKnots);
+    for (IntPoint& s : out[f].steps) {
+      s.x = magnitude(rng) * (negative(rng) ? -1 : 1);
+      s.y = magnitude(rng) * (negative(rng) ? -1 : 1);
+    }
+  }
+  return out;
+}
+
+void BM_EncodeMotion(benchmark::State& state) {
+  const std::vector<Motion> motions = RandomMotions(64);
+  size_t i = 0, bytes = 0;
+  for (auto _ : state) {
+    std::vector<uint8_t> packet = EncodeMotion(motions[i]);
+    bytes += packet.size();
+    benchmark::DoNotOptimize(packet.data());
+    i = (i + 1) % motions.size();
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["bits_per_frame"] = state.iterations() ? 8.0 * bytes / state.iterations() : 0;
+}
+BENCHMARK(BM_EncodeMotion);
+
+void BM_DecodeMotion(benchmark::State& state) {
+  const std::vector<Motion> motions = RandomMotions(64);
+  std::vector<std::vector<uint8_t>> packets;
+  for (const Motion& m : motions) packets.push_back(EncodeMotion(m));
+  // Check the round trip once, outside the timed loop.
+  for (size_t k = 0; k < packets.size(); ++k) {
+    auto back = DecodeMotion(packets[k].data(), packets[k].size(), kInteriorKnots);
+    bool same = back.ok() && back->sequence == motions[k].sequence;
+    for (size_t j = 0; same && j < motions[k].steps.size(); ++j)
+      same = back->steps[j].x == motions[k].steps[j].x && back->steps[j].y == motions[k].steps[j].y;
+    if (!same) {
+      state.SkipWithError("DecodeMotion does not give back what EncodeMotion coded");
+      return;
+    }
+  }
+  size_t i = 0;
+  for (auto _ : state) {
+    auto motion = DecodeMotion(packets[i].data(), packets[i].size(), kInteriorKnots);
+    benchmark::DoNotOptimize(motion);
+    i = (i + 1) % packets.size();
+  }
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_DecodeMotion);
+
+// ---------------------------------------------------------------------------
+// The decoder, on packets the real encoder made.
+
+struct EncodedClip {
+  StreamInfo stream;
+  std::vector<uint8_t> keyframe;              // the first packet
+  std::vector<std::vector<uint8_t>> params;   // the parameter packets that follow it, up to the next keyframe
+  std::string error;                          // why there are none
+};
+
+const EncodedClip& GetEncodedClip() {
+  static const EncodedClip encoded = [] {
+    EncodedClip e;
+    const Clip& clip = GetClip();
+    e.stream.width = kWidth;
+    e.stream.height = kHeight;
+    e.stream.fps_num = 2997;
+    e.stream.fps_den = 125;
+    TrackerConfig tc;
+    tc.detect_face = false;
+    auto tracker = Tracker::Create(tc);
+    if (!tracker.ok()) {
+      e.error = "Tracker::Create: " + tracker.status().message();
+      return e;
+    }
+    EncoderConfig ec;
+    ec.stream = e.stream;
+    auto encoder = Encoder::Create(ec, tracker->get());
+    if (!encoder.ok()) {
+      e.error = "Encoder::Create: " + encoder.status().message();
+      return e;
+    }
+    for (size_t i = 0; i < clip.frames.size(); ++i) {
+      auto frame = encoder.value()->Encode(ViewOf(clip.frames[i]));
+      if (!frame.ok()) {
+        e.error = "Encoder::Encode: " + frame.status().message();
+        return e;
+      }
+      if (i == 0) {
+        e.keyframe = std::move(frame->packet);
+      } else if (frame->keyframe != KeyframeReason::kNone) {
+        break;
+      } else {
+        e.params.push_back(std::move(frame->packet));
+      }
+    }
+    if (e.params.empty()) e.error = "the encoder made no parameter packets after its first keyframe";
+    return e;
+  }();
+  return encoded;
+}
+
+std::unique_ptr<Decoder> DecoderAfterKeyframe(const EncodedClip& e, std::string* error) {
+  auto decoder = Decoder::Create(e.stream);
+  if (!decoder.ok()) {
+    *error = "Decoder::Create: " + decoder.status().message();
+    return nullptr;
+  }
+  if (Status st = decoder.value()->Decode(e.keyframe.data(), e.keyframe.size()); !st.ok()) {
+    *error = "keyframe: " + st.message();
+    return nullptr;
+  }
+  return std::move(decoder.value());
+}
+
+void BM_DecodeParams(benchmark::State& state) {
+  const EncodedClip& e = GetEncodedClip();
+  if (!e.error.empty()) {
+    state.SkipWithError(e.error.c_str());
+    return;
+  }
+  std::string error;
+  std::unique_ptr<Decoder> decoder = DecoderAfterKeyframe(e, &error);
+  if (!decoder) {
+    state.SkipWithError(error.c_str());
+    return;
+  }
+  // Parameter packets carry motion, so they are decoded in stream order; at
+  // the end of the run the decoder starts again from the keyframe, untimed.
+  size_t i = 0, bytes = 0;
+  for (auto _ : state) {
+    if (i == e.params.size()) {
+      state.PauseTiming();
+      decoder = DecoderAfterKeyframe(e, &error);
+      i = 0;
+      state.ResumeTiming();
+      if (!decoder) {
+        state.SkipWithError(error.c_str());
+        return;
+      }
+    }
+    const std::vector<uint8_t>& p = e.params[i++];
+    if (Status st = decoder->Decode(p.data(), p.size()); !st.ok()) {
+      state.SkipWithError(("parameter packet: " + st.message()).c_str());
+      return;
+    }
+    bytes += p.size();
+    benchmark::DoNotOptimize(decoder->picture().pixels.data());
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["packets"] = double(e.params.size());
+  state.counters["packet_bytes"] = state.iterations() ? double(bytes) / state.iterations() : 0;
+}
+BENCHMARK(BM_DecodeParams)->Unit(benchmark::kMicrosecond);
+
+void BM_DecodeKeyframe(benchmark::State& state) {
+  const EncodedClip& e = GetEncodedClip();
+  if (!e.error.empty()) {
+    state.SkipWithError(e.error.c_str());
+    return;
+  }
+  auto decoder = Decoder::Create(e.stream);
+  if (!decoder.ok()) {
+    state.SkipWithError(decoder.status().message().c_str());
+    return;
+  }
+  for (auto _ : state) {
+    if (Status st = decoder.value()->Decode(e.keyframe.data(), e.keyframe.size()); !st.ok()) {
+      state.SkipWithError(("keyframe: " + st.message()).c_str());
+      return;
+    }
+    benchmark::DoNotOptimize(decoder.value()->picture().pixels.data());
+  }
+  state.SetItemsProcessed(state.iterations());
+  state.counters["packet_bytes"] = double(e.keyframe.size());
+}
+BENCHMARK(BM_DecodeKeyframe)->Unit(benchmark::kMillisecond);
+
+}  // namespace
+}  // namespace knotcast
+
+int main(int argc, char** argv) {
+  benchmark::Initialize(&argc, argv);
+  if (benchmark::ReportUnrecognizedArguments(argc, argv)) return 1;
+  const knotcast::Clip& clip = knotcast::GetClip();
+  benchmark::AddCustomContext("knotcast.picture", clip.real ? std::string(knotcast::ClipPath()) + " from frame 100"
+                                                            : std::string("synthetic texture"));
+  benchmark::AddCustomContext("knotcast.size", "720x528");
+  benchmark::RunSpecifiedBenchmarks();
+  benchmark::Shutdown();
+  return 0;
+}
