@@ -267,6 +267,8 @@ int Demo(int argc, char** argv) {
 
 int main(int argc, char** argv) {
   if (argc < 2) return std::fputs(kUsage, stderr), 2;
+  // One thread: the codec is built for one core, and its speed figures are one core's.
+  cv::setNumThreads(1);
   const std::string cmd = argv[1];
   try {
     if (cmd == "encode") return Encode(argc, argv);

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <numeric>
+#include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "knot_coding.h"
@@ -156,45 +157,96 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
 
+// Least-squares fit of d ~ t + L (p - centre) over the knots, refitted once
+// without the knots that disagree most (a hand, a blinking eye).
+bool FitAffine(const std::vector<IntPoint>& pos, const std::vector<IntPoint>& disp, IntPoint centre, double out[6]) {
+  const size_t n = pos.size();
+  if (n < 6) return false;
+  std::vector<uint8_t> use(n, 1);
+  for (int pass = 0; pass < 2; ++pass) {
+    double a[3][3] = {}, bx[3] = {}, by[3] = {};
+    for (size_t i = 0; i < n; ++i) {
+      if (!use[i]) continue;
+      const double v[3] = {1.0, double(pos[i].x - centre.x), double(pos[i].y - centre.y)};
+      for (int r = 0; r < 3; ++r) {
+        for (int c = 0; c < 3; ++c) a[r][c] += v[r] * v[c];
+        bx[r] += v[r] * disp[i].x;
+        by[r] += v[r] * disp[i].y;
+      }
+    }
+    const cv::Matx33d m(a[0][0], a[0][1], a[0][2], a[1][0], a[1][1], a[1][2], a[2][0], a[2][1], a[2][2]);
+    cv::Vec3d sx, sy;
+    if (!cv::solve(m, cv::Vec3d(bx[0], bx[1], bx[2]), sx, cv::DECOMP_CHOLESKY) ||
+        !cv::solve(m, cv::Vec3d(by[0], by[1], by[2]), sy, cv::DECOMP_CHOLESKY))
+      return false;
+    out[0] = sx[0], out[1] = sx[1], out[2] = sx[2], out[3] = sy[0], out[4] = sy[1], out[5] = sy[2];
+    if (pass == 1) break;
+    std::vector<double> err(n);
+    for (size_t i = 0; i < n; ++i) {
+      const double rx = pos[i].x - centre.x, ry = pos[i].y - centre.y;
+      err[i] = std::hypot(disp[i].x - (out[0] + out[1] * rx + out[2] * ry), disp[i].y - (out[3] + out[4] * rx + out[5] * ry));
+    }
+    std::vector<double> sorted = err;
+    std::nth_element(sorted.begin(), sorted.begin() + n / 2, sorted.end());
+    const double limit = 2.5 * sorted[n / 2] + 1.0;
+    size_t kept = 0;
+    for (size_t i = 0; i < n; ++i) kept += use[i] = err[i] <= limit;
+    if (kept < 6) break;
+  }
+  return std::isfinite(out[1]) && std::isfinite(out[2]) && std::isfinite(out[4]) && std::isfinite(out[5]);
+}
+
 std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
-  const std::vector<IntPoint>& cur = receiver_.knots();
-  const std::vector<IntPoint>& last = receiver_.last_steps();
+  const std::vector<IntPoint>& cur_all = receiver_.knots();
+  const std::vector<IntPoint>& last = receiver_.last_motion();
   const size_t border = static_cast<size_t>(receiver_.border_count());
   const size_t n = order_.size();
+  const IntPoint centre = receiver_.centre();
+  const int step = quant_step_;
+  const std::vector<IntPoint> cur(cur_all.begin() + border, cur_all.end());
   // Where each knot should go, in 1/8 pixel relative to where the receiver has it.
   std::vector<IntPoint> want(n);
   for (size_t i = 0; i < n; ++i) {
     const Knot& k = set.knots[order_[i]];
-    want[i] = IntPoint{QuantiseCoordinate(k.x, lx) - cur[border + i].x, QuantiseCoordinate(k.y, ly) - cur[border + i].y};
+    want[i] = IntPoint{QuantiseCoordinate(k.x, lx) - cur[i].x, QuantiseCoordinate(k.y, ly) - cur[i].y};
   }
-  // Try each predictor, with and without a shared global step, and keep the
-  // shortest packet: every candidate puts each knot within 3/4 step of its target.
+  // Try each combination of predictors and keep the shortest packet: every
+  // candidate puts each knot within 3/4 step of its target.
   std::vector<uint8_t> best;
   bool have_best = false;
+  std::vector<IntPoint> rest(n);
   std::vector<int32_t> xs(n), ys(n);
+  const bool moved_before = std::any_of(last.begin(), last.end(), [](const IntPoint& p) { return p.x != 0 || p.y != 0; });
   for (int repeat = 0; repeat < 2; ++repeat) {
-    if (repeat && std::all_of(last.begin(), last.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; })) continue;
-    for (int global = 0; global < 2; ++global) {
+    if (repeat && !moved_before) continue;
+    for (size_t i = 0; i < n; ++i)
+      rest[i] = IntPoint{want[i].x - (repeat ? last[i].x : 0), want[i].y - (repeat ? last[i].y : 0)};
+    for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
       Motion m;
       m.sequence = receiver_.frame_number();
       m.repeat = repeat;
       m.steps.resize(n);
-      auto predicted = [&](size_t i) { return repeat ? last[i] : IntPoint{}; };
-      if (global && n > 0) {
-        for (size_t i = 0; i < n; ++i) {
-          xs[i] = QuantiseMotion(want[i].x - predicted(i).x * quant_step_, quant_step_);
-          ys[i] = QuantiseMotion(want[i].y - predicted(i).y * quant_step_, quant_step_);
-        }
+      if (global == 1 && n > 0) {
+        for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(rest[i].x, step), ys[i] = QuantiseMotion(rest[i].y, step);
         std::nth_element(xs.begin(), xs.begin() + n / 2, xs.end());
         std::nth_element(ys.begin(), ys.begin() + n / 2, ys.end());
         m.global = IntPoint{xs[n / 2], ys[n / 2]};
         if (m.global.x == 0 && m.global.y == 0) continue;
+      } else if (global == 2) {
+        double fit[6];
+        if (!FitAffine(cur, rest, centre, fit)) continue;
+        m.affine = true;
+        m.global = IntPoint{static_cast<int32_t>(std::lround(fit[0] / step)), static_cast<int32_t>(std::lround(fit[3] / step))};
+        const double scale = double(1 << kAffineBits);
+        const double l[4] = {fit[1], fit[2], fit[4], fit[5]};
+        for (int k = 0; k < 4; ++k)
+          m.linear[k] = static_cast<int32_t>(std::clamp(std::lround(l[k] * scale), long(-kMaxAffine + 1), long(kMaxAffine - 1)));
       }
       for (size_t i = 0; i < n; ++i) {
-        const IntPoint base{(predicted(i).x + m.global.x) * quant_step_, (predicted(i).y + m.global.y) * quant_step_};
-        m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, quant_step_), QuantiseMotion(want[i].y - base.y, quant_step_)};
+        const IntPoint base = PredictDisplacement(m, cur[i], last[i], centre, step);
+        m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
       }
       std::vector<uint8_t> coded = EncodeMotion(m);
       if (!have_best || coded.size() < best.size()) best = std::move(coded);

@@ -1,5 +1,6 @@
 #include "knot_coding.h"
 
+#include <algorithm>
 #include <cstdlib>
 
 #include "range_coder.h"
@@ -24,6 +25,10 @@ struct MotionModels {
   BitModel global_zero{0.5};
   BitModel global_sign{0.5};
   BitModel global_magnitude[kGolombModels];
+  BitModel affine{0.7};
+  BitModel linear_zero{0.4};
+  BitModel linear_sign{0.5};
+  BitModel linear_magnitude[kGolombModels];
   BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};  // context: previous knot moved
   BitModel zero_x{0.5};
   BitModel zero_y{0.6};
@@ -33,6 +38,7 @@ struct MotionModels {
     for (auto& axis : magnitude)
       for (auto& m : axis) m = BitModel(0.7);
     for (auto& m : global_magnitude) m = BitModel(0.6);
+    for (auto& m : linear_magnitude) m = BitModel(0.8);
   }
 };
 
@@ -49,24 +55,39 @@ bool DecodeSigned(RangeDecoder& rc, MotionModels& m, int axis, int32_t* v) {
   return true;
 }
 
-void EncodeGlobal(RangeEncoder& rc, MotionModels& m, int32_t v) {
-  rc.EncodeBit(m.global_zero, v == 0);
+// A signed value that is often zero: zero flag, sign, Exp-Golomb magnitude.
+void EncodeSignedOrZero(RangeEncoder& rc, BitModel& zero, BitModel& sign, BitModel* magnitude, int32_t v) {
+  rc.EncodeBit(zero, v == 0);
   if (v == 0) return;
-  rc.EncodeBit(m.global_sign, v < 0);
-  rc.EncodeGolomb(m.global_magnitude, static_cast<uint32_t>(std::abs(v)) - 1);
+  rc.EncodeBit(sign, v < 0);
+  rc.EncodeGolomb(magnitude, static_cast<uint32_t>(std::abs(v)) - 1);
 }
 
-bool DecodeGlobal(RangeDecoder& rc, MotionModels& m, int32_t* v) {
+bool DecodeSignedOrZero(RangeDecoder& rc, BitModel& zero, BitModel& sign, BitModel* magnitude, int32_t limit,
+                        int32_t* v) {
   *v = 0;
-  if (rc.DecodeBit(m.global_zero)) return true;
-  const int negative = rc.DecodeBit(m.global_sign);
+  if (rc.DecodeBit(zero)) return true;
+  const int negative = rc.DecodeBit(sign);
   uint32_t mag;
-  if (!rc.DecodeGolomb(m.global_magnitude, &mag) || mag >= uint32_t(kMaxMotionSteps)) return false;
+  if (!rc.DecodeGolomb(magnitude, &mag) || mag >= uint32_t(limit)) return false;
   *v = negative ? -int32_t(mag + 1) : int32_t(mag + 1);
   return true;
 }
 
 }  // namespace
+
+IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint last, IntPoint centre, int step) {
+  int64_t dx = int64_t(m.global.x) * step, dy = int64_t(m.global.y) * step;
+  if (m.repeat) dx += last.x, dy += last.y;
+  if (m.affine) {
+    const int64_t rx = int64_t(position.x) - centre.x, ry = int64_t(position.y) - centre.y;
+    constexpr int64_t half = int64_t{1} << (kAffineBits - 1);
+    dx += (m.linear[0] * rx + m.linear[1] * ry + half) >> kAffineBits;  // floor division, the same everywhere
+    dy += (m.linear[2] * rx + m.linear[3] * ry + half) >> kAffineBits;
+  }
+  return IntPoint{static_cast<int32_t>(std::clamp<int64_t>(dx, -(1 << 24), 1 << 24)),
+                  static_cast<int32_t>(std::clamp<int64_t>(dy, -(1 << 24), 1 << 24))};
+}
 
 std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y) {
   RangeEncoder rc;
@@ -107,7 +128,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
-  bool any = motion.repeat || motion.global.x != 0 || motion.global.y != 0;
+  bool any = motion.repeat || motion.global.x != 0 || motion.global.y != 0 || motion.affine;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
   if (any) {
@@ -115,9 +136,12 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
     const bool global = motion.global.x != 0 || motion.global.y != 0;
     rc.EncodeBit(m.global, global);
     if (global) {
-      EncodeGlobal(rc, m, motion.global.x);
-      EncodeGlobal(rc, m, motion.global.y);
+      EncodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, motion.global.x);
+      EncodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, motion.global.y);
     }
+    rc.EncodeBit(m.affine, motion.affine);
+    if (motion.affine)
+      for (int32_t l : motion.linear) EncodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, l);
     int prev_moved = 0;
     for (const IntPoint& s : motion.steps) {
       const int moved = s.x != 0 || s.y != 0;
@@ -142,9 +166,15 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
   if (rc.DecodeBit(m.any_motion)) {
     motion.repeat = rc.DecodeBit(m.repeat);
     if (rc.DecodeBit(m.global)) {
-      if (!DecodeGlobal(rc, m, &motion.global.x) || !DecodeGlobal(rc, m, &motion.global.y))
+      if (!DecodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, kMaxMotionSteps, &motion.global.x) ||
+          !DecodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, kMaxMotionSteps, &motion.global.y))
         return Corrupt("motion packet: bad code");
     }
+    motion.affine = rc.DecodeBit(m.affine);
+    if (motion.affine)
+      for (int32_t& l : motion.linear)
+        if (!DecodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, kMaxAffine, &l))
+          return Corrupt("motion packet: bad code");
     int prev_moved = 0;
     for (IntPoint& s : motion.steps) {
       const int moved = rc.DecodeBit(m.moved[prev_moved]);

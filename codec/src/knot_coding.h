@@ -21,16 +21,27 @@ std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t
 Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
                                               int32_t limit_y);
 
-// Motion of every knot in quantiser steps: prediction + global + steps[i],
-// where the prediction is 0 or, with `repeat`, the knot's motion in the
-// previous frame (velocity), and `global` is shared by all knots (a pan or a
-// head moving as a whole).
+constexpr int kAffineBits = 12;  // affine coefficients are in 1/4096
+
+// Motion of every knot: a predicted displacement plus steps[i] quantiser
+// steps. The prediction is the sum of the knot's own displacement in the
+// previous frame (with `repeat`: velocity), `global` steps shared by all
+// knots (a pan), and, with `affine`, a linear map of the knot's position
+// about the picture centre (zoom, rotation, shear: a head turning or leaning).
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
   std::vector<IntPoint> steps;    // per knot residual, in quantiser steps
   bool repeat = false;
   IntPoint global{};
+  bool affine = false;
+  int32_t linear[4] = {0, 0, 0, 0};  // dx = (l0 rx + l1 ry) / 4096, dy = (l2 rx + l3 ry) / 4096
 };
+constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move further than 4x its radius
+
+// The predicted displacement (1/8 pixel) of a knot at `position` that moved
+// by `last` in the previous frame; `centre` is the picture centre. Integer
+// arithmetic, so encoder and decoder agree exactly.
+IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint last, IntPoint centre, int step);
 
 std::vector<uint8_t> EncodeMotion(const Motion& motion);
 Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count);

@@ -78,7 +78,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   quant_step_ = static_cast<int>(kf.quant_step());
   current_ = view_.knots;
   current_px_ = view_.knots_px;
-  last_steps_.assign(tracked->size(), IntPoint{});
+  last_motion_.assign(tracked->size(), IntPoint{});
   picture_ = view_.image;
   return Status::Ok();
 }
@@ -93,20 +93,19 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   // not without bound: the warp's fixed-point arithmetic relies on it.
   const int64_t lx = int64_t(stream_.width) * kSubpixel, ly = int64_t(stream_.height) * kSubpixel;
   std::vector<IntPoint> next = current_;
-  std::vector<IntPoint> steps(tracked);
+  std::vector<IntPoint> moved(tracked);
   for (size_t i = 0; i < tracked; ++i) {
-    const IntPoint pred = motion->repeat ? last_steps_[i] : IntPoint{};
-    const int64_t sx = int64_t(pred.x) + motion->global.x + motion->steps[i].x;
-    const int64_t sy = int64_t(pred.y) + motion->global.y + motion->steps[i].y;
     IntPoint& k = next[border_count_ + i];
-    const int64_t x = k.x + sx * quant_step_;
-    const int64_t y = k.y + sy * quant_step_;
+    const IntPoint pred = PredictDisplacement(*motion, k, last_motion_[i], centre(), quant_step_);
+    const int64_t dx = pred.x + int64_t(motion->steps[i].x) * quant_step_;
+    const int64_t dy = pred.y + int64_t(motion->steps[i].y) * quant_step_;
+    const int64_t x = k.x + dx, y = k.y + dy;
     if (x < -lx || x > 2 * lx || y < -ly || y > 2 * ly) return Corrupt("parameter packet moves a knot far outside the picture");
     k = IntPoint{int32_t(x), int32_t(y)};
-    steps[i] = IntPoint{int32_t(sx), int32_t(sy)};  // |s| * step <= 3 * 8 * kMaxDimension fits
+    moved[i] = IntPoint{int32_t(dx), int32_t(dy)};  // both ends lie within the bound above
   }
   current_.swap(next);
-  last_steps_.swap(steps);
+  last_motion_.swap(moved);
   for (size_t i = 0; i < current_.size(); ++i)
     current_px_[i] = Knot{current_[i].x / float(kSubpixel), current_[i].y / float(kSubpixel)};
   Render();

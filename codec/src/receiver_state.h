@@ -41,8 +41,9 @@ class ReceiverState {
   const View& view() const { return view_; }
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   int border_count() const { return border_count_; }
-  // Each tracked knot's motion in the last frame, in steps (the velocity predictor).
-  const std::vector<IntPoint>& last_steps() const { return last_steps_; }
+  // Each tracked knot's displacement in the last frame, 1/8 pixel (the velocity predictor).
+  const std::vector<IntPoint>& last_motion() const { return last_motion_; }
+  IntPoint centre() const { return IntPoint{(stream_.width - 1) * 4, (stream_.height - 1) * 4}; }  // 1/8 pixel
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
@@ -59,7 +60,7 @@ class ReceiverState {
   int border_count_ = 0;
   int quant_step_ = 1;
   std::vector<IntPoint> current_;
-  std::vector<IntPoint> last_steps_;
+  std::vector<IntPoint> last_motion_;
   std::vector<Knot> current_px_;
   Image picture_;
   uint32_t frame_number_ = 0;  // frames seen, packets and losses
