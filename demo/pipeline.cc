@@ -157,9 +157,9 @@ Result<DecodeStats> DecodeFile(const std::string& input, const std::string& outp
     if (!more.value()) break;
     const auto t0 = Clock::now();
     Status s = decoder.value()->Decode(packet.data(), packet.size());
+    const Image& pic = decoder.value()->picture();  // the picture is rendered here
     st.codec_seconds += Seconds(t0, Clock::now());
     if (!s.ok()) return Status(s.code(), input + ": frame " + std::to_string(st.frames) + ": " + s.message());
-    const Image& pic = decoder.value()->picture();
     const cv::Mat m(pic.height, pic.width, CV_8UC3, const_cast<uint8_t*>(pic.pixels.data()));
     KNOTCAST_RETURN_IF_ERROR(sink.value()->Write(m));
     ++st.frames;

@@ -15,11 +15,11 @@ class DecoderImpl final : public Decoder {
     return st;
   }
   void DecodeLost() override { state_.Hold(); }
-  const Image& picture() const override { return state_.picture(); }
+  const Image& picture() const override { return state_.picture(); }  // renders on first use
   bool has_view() const override { return state_.has_view(); }
 
  private:
-  ReceiverState state_;
+  mutable ReceiverState state_;  // picture() renders lazily
 };
 
 }  // namespace

@@ -75,7 +75,7 @@ class EncoderImpl final : public Encoder {
   }
 
   Result<EncodedFrame> Encode(const FrameView& frame) override;
-  const Image& reconstruction() const override { return receiver_.picture(); }
+  const Image& reconstruction() const override { return receiver_.picture(); }  // renders on first use
 
  private:
   bool SceneCut(const FrameView& frame);
@@ -85,7 +85,7 @@ class EncoderImpl final : public Encoder {
 
   EncoderConfig config_;
   KnotSource* source_;
-  ReceiverState receiver_;
+  mutable ReceiverState receiver_;  // reconstruction() renders lazily
   double fps_;
   int quant_step_;
   uint32_t frame_index_ = 0;
@@ -97,6 +97,7 @@ class EncoderImpl final : public Encoder {
   size_t last_keyframe_bytes_ = 0;
   double keyframe_error_ = 0;
   double last_error_ = 0;
+  int last_quality_ = 0;  // keyframe quality last chosen: the next search starts there
 };
 
 bool EncoderImpl::SceneCut(const FrameView& frame) {
@@ -148,8 +149,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     const double motion_reserve = 0.15 * Budget(ahead);
     const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
     const size_t target = static_cast<size_t>(std::max(avail_bits / 8.0, 64.0));
-    int quality = 0;
-    image = EncodeStillToSize(picture, target, &quality);
+    image = EncodeStillToSize(picture, target, &last_quality_);
   }
   if (!image.ok()) return image.status();
   kf->set_image(image->data(), image->size());
@@ -306,7 +306,7 @@ Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
   Status st_apply = receiver_.Apply(out.packet.data(), out.packet.size());
   if (!st_apply.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + st_apply.message());
   bits_spent_ += 8.0 * FramedPacketSize(out.packet.size());
-  out.error = MeanAbsError(receiver_.picture(), frame);
+  out.error = MeanAbsError(receiver_.SampledPicture(kAnalysisStep), frame);
   out.knots = receiver_.knots().size();
   if (reason != KeyframeReason::kNone) keyframe_error_ = out.error;
   last_error_ = out.error;

@@ -80,6 +80,8 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   current_px_ = view_.knots_px;
   last_motion_.assign(tracked->size(), IntPoint{});
   picture_ = view_.image;
+  picture_valid_ = true;
+  sampled_grid_ = 0;
   return Status::Ok();
 }
 
@@ -108,13 +110,27 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   last_motion_.swap(moved);
   for (size_t i = 0; i < current_.size(); ++i)
     current_px_[i] = Knot{current_[i].x / float(kSubpixel), current_[i].y / float(kSubpixel)};
-  Render();
+  Invalidate();
   return Status::Ok();
 }
 
-void ReceiverState::Render() {
-  std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
-  WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &picture_);
+const Image& ReceiverState::picture() {
+  if (!picture_valid_) {
+    std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
+    WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &picture_);
+    picture_valid_ = true;
+  }
+  return picture_;
+}
+
+const Image& ReceiverState::SampledPicture(int grid) {
+  if (picture_valid_ || grid <= 1) return picture();
+  if (sampled_grid_ != grid) {
+    sampled_ = view_.image;  // uncovered pixels show the view, as in picture()
+    WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &sampled_, grid);
+    sampled_grid_ = grid;
+  }
+  return sampled_;
 }
 
 }  // namespace knotcast

@@ -36,7 +36,11 @@ class ReceiverState {
   // No packet for this frame: keep the knots where they are.
   void Hold();
 
-  const Image& picture() const { return picture_; }
+  // The picture, rendered on first use after a change.
+  const Image& picture();
+  // What the receiver shows on the pixels whose x and y are multiples of
+  // `grid`; other pixels are unspecified. Cheaper than picture().
+  const Image& SampledPicture(int grid);
   bool has_view() const { return has_view_; }
   const View& view() const { return view_; }
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
@@ -51,7 +55,7 @@ class ReceiverState {
  private:
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size);
-  void Render();
+  void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
 
   StreamInfo stream_;
   DecoderConfig limits_;
@@ -63,6 +67,9 @@ class ReceiverState {
   std::vector<IntPoint> last_motion_;
   std::vector<Knot> current_px_;
   Image picture_;
+  bool picture_valid_ = true;
+  Image sampled_;
+  int sampled_grid_ = 0;  // grid of the sampled picture, 0 when stale
   uint32_t frame_number_ = 0;  // frames seen, packets and losses
   uint32_t sequence_gaps_ = 0;
 };

@@ -1,5 +1,7 @@
 #include "still_image.h"
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <opencv2/imgcodecs.hpp>
 
@@ -19,27 +21,42 @@ Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality) {
 }
 
 Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality) {
-  int lo = 1, hi = 100, best_q = 1;
+  // Size grows about exponentially with quality: search on log(size) by
+  // secant steps from the caller's guess, keeping the best fit found, at most
+  // kProbes encodes (a keyframe search is most of an encoder's time otherwise).
+  constexpr int kProbes = 5;
+  int lo_q = 0, hi_q = 101;                // fits at lo_q, does not fit at hi_q
+  double lo_log = 0, hi_log = 0;
   std::vector<uint8_t> best;
-  while (lo <= hi) {
-    const int q = (lo + hi) / 2;
+  int q = std::clamp(quality && *quality > 0 ? *quality : 50, 1, 100);
+  const double target_log = std::log(double(std::max<size_t>(max_bytes, 1)));
+  for (int probe = 0; probe < kProbes && hi_q - lo_q > 1; ++probe) {
     auto r = EncodeStill(image, q);
     if (!r.ok()) return r.status();
+    const double l = std::log(double(std::max<size_t>(r->size(), 1)));
     if (r->size() <= max_bytes) {
-      best = std::move(r.value());
-      best_q = q;
-      lo = q + 1;
+      lo_q = q, lo_log = l, best = std::move(r.value());
     } else {
-      hi = q - 1;
+      hi_q = q, hi_log = l;
     }
+    if (hi_q - lo_q <= 1) break;
+    int next;
+    if (lo_q > 0 && hi_q <= 100) {
+      next = lo_q + static_cast<int>(std::lround((target_log - lo_log) / (hi_log - lo_log + 1e-9) * (hi_q - lo_q)));
+    } else if (lo_q == 0) {
+      next = q - std::max(4, q / 2);  // too big: come down fast
+    } else {
+      next = q + std::max(4, (100 - q) / 3);
+    }
+    q = std::clamp(next, lo_q + 1, hi_q - 1);
   }
-  if (best.empty()) {
+  if (lo_q == 0) {
     auto r = EncodeStill(image, 1);
     if (!r.ok()) return r.status();
     best = std::move(r.value());
-    best_q = 1;
+    lo_q = 1;
   }
-  if (quality) *quality = best_q;
+  if (quality) *quality = lo_q;
   return best;
 }
 

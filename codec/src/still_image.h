@@ -14,7 +14,9 @@ namespace knotcast {
 enum class StillCodec : uint32_t { kWebP = 0 };
 
 Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality);
-// The highest quality whose size is at most `max_bytes` (quality 1 if none is).
+// A quality near the highest whose size is at most `max_bytes` (quality 1 if
+// none fits), found in a few encodes starting from *quality (0: 50). On return
+// *quality holds the quality used.
 Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality);
 // Decodes and checks that the picture is exactly width x height.
 Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height);

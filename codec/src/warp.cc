@@ -108,9 +108,9 @@ bool SetupTriangle(const std::vector<Knot>& src_knots, const std::vector<Knot>& 
 }  // namespace
 
 void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-              const std::vector<Triangle>& tris, Image* dst) {
+              const std::vector<Triangle>& tris, Image* dst, int grid) {
   const int w = src.width, h = src.height;
-  if (w < 2 || h < 2 || dst->width != w || dst->height != h) return;
+  if (w < 2 || h < 2 || dst->width != w || dst->height != h || grid < 1) return;
   const int stride = w * 3;
   const int32_t xmax = ((w - 1) << 16) - 1;  // keeps x0 + 1 inside the row
   const int32_t ymax = ((h - 1) << 16) - 1;
@@ -120,7 +120,8 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
     const int32_t dsx = static_cast<int32_t>(std::lround(t.m[0] * 65536.0));
     const int32_t dsy = static_cast<int32_t>(std::lround(t.m[3] * 65536.0));
-    for (int y = t.ymin; y <= t.ymax; ++y) {
+    const int32_t gsx = dsx * grid, gsy = dsy * grid;
+    for (int y = t.ymin + (grid - t.ymin % grid) % grid; y <= t.ymax; y += grid) {
       int lo, hi;
       RowSpan(t, y, w, &lo, &hi);
       if (lo > hi) continue;
@@ -130,8 +131,11 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
       fsy = std::clamp(fsy, -2.0 * h, 3.0 * h);
       int32_t sx = static_cast<int32_t>(std::lround(fsx * 65536.0));
       int32_t sy = static_cast<int32_t>(std::lround(fsy * 65536.0));
-      uint8_t* out = dst->row(y) + lo * 3;
-      for (int x = lo; x <= hi; ++x, sx += dsx, sy += dsy, out += 3) {
+      const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
+      sx += (first - lo) * dsx;
+      sy += (first - lo) * dsy;
+      uint8_t* out = dst->row(y) + first * 3;
+      for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy, out += 3 * grid) {
         const int32_t cx = std::clamp(sx, 0, xmax);
         const int32_t cy = std::clamp(sy, 0, ymax);
         const int x0 = cx >> 16, y0 = cy >> 16;

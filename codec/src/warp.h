@@ -16,8 +16,12 @@ namespace knotcast {
 // a top-left fill rule, so pixels on shared edges are drawn exactly once; where
 // the mesh folds, later triangles are drawn over earlier ones. Pixels covered
 // by no triangle keep what `dst` held.
+//
+// With `grid` > 1 only pixels whose x and y are multiples of `grid` are drawn,
+// each with exactly the value the full render gives it: the encoder measures
+// its error on such a grid at a fraction of the cost.
 void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-              const std::vector<Triangle>& tris, Image* dst);
+              const std::vector<Triangle>& tris, Image* dst, int grid = 1);
 
 // The same picture computed the obvious way: for every pixel, the last
 // triangle that contains it, its affine map in double precision and a

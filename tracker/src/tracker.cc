@@ -79,8 +79,9 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
     cv::resize(grey, small, cv::Size(), scale, scale, cv::INTER_AREA);
     cv::equalizeHist(small, small);
     std::vector<cv::Rect> faces;
-    const int min_side = std::max(16, small.cols / 10);
-    cascade_.detectMultiScale(small, faces, 1.1, 4, 0, cv::Size(min_side, min_side));
+    // A face in a call fills a good part of the frame: no need to look for small ones.
+    const int min_side = std::max(24, small.cols / 7);
+    cascade_.detectMultiScale(small, faces, 1.15, 4, 0, cv::Size(min_side, min_side));
     if (!faces.empty()) {
       const cv::Rect f = *std::max_element(faces.begin(), faces.end(),
                                            [](const cv::Rect& a, const cv::Rect& b) { return a.area() < b.area(); });
