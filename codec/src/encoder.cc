@@ -67,9 +67,10 @@ class EncoderImpl final : public Encoder {
   EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
     const StreamInfo& st = c.stream;
     fps_ = st.fps();
-    quant_step_ = c.quant_step > 0 ? c.quant_step
-                                   : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
-                                                int(kMaxQuantStep));
+    base_step_ = c.quant_step > 0 ? c.quant_step
+                                  : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
+                                               int(kMaxQuantStep));
+    quant_step_ = base_step_;
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
   }
@@ -82,12 +83,17 @@ class EncoderImpl final : public Encoder {
   Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
   std::vector<uint8_t> MakeMotion(const KnotSet& knots);
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+  void AdaptStep();
 
   EncoderConfig config_;
   KnotSource* source_;
   mutable ReceiverState receiver_;  // reconstruction() renders lazily
   double fps_;
+  int base_step_;   // the knot step for the frame size; rate control moves quant_step_ from it
   int quant_step_;
+  double motion_bits_ = 0;     // parameter bits since the last keyframe
+  uint32_t motion_frames_ = 0;
+  double motion_share_ = 0.3;  // parameter bits' share of the budget, as last measured
   uint32_t frame_index_ = 0;
   uint32_t generation_ = 0;
   std::vector<size_t> order_;  // stream order of tracked knots -> index in the KnotSet
@@ -99,6 +105,24 @@ class EncoderImpl final : public Encoder {
   double last_error_ = 0;
   int last_quality_ = 0;  // keyframe quality last chosen: the next search starts there
 };
+
+// At each new view, the knot step follows what the knots cost since the last
+// one: coarser when they take more than their share of the budget, finer
+// again (never finer than the base step) when they take little.
+void EncoderImpl::AdaptStep() {
+  const double seconds = motion_frames_ / fps_;
+  if (config_.target_kbps > 0 && seconds >= 1.0) {
+    motion_share_ = std::clamp(motion_bits_ / seconds / Budget(1.0), 0.05, 0.8);
+    if (config_.quant_step == 0) {
+      constexpr double kHigh = 0.35, kLow = 0.15;
+      const int max_step = std::min(int(kMaxQuantStep), 4 * base_step_);
+      if (motion_share_ > kHigh) quant_step_ = std::min(max_step, std::max(quant_step_ + 1, quant_step_ * 3 / 2));
+      else if (motion_share_ < kLow) quant_step_ = std::max(base_step_, quant_step_ * 4 / 5);
+    }
+  }
+  motion_bits_ = 0;
+  motion_frames_ = 0;
+}
 
 bool EncoderImpl::SceneCut(const FrameView& frame) {
   cv::Mat small, grey;
@@ -135,24 +159,32 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   kf->set_knot_count(static_cast<uint32_t>(sorted.size()));
   const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly);
   kf->set_knots(knot_bytes.data(), knot_bytes.size());
+  AdaptStep();
   kf->set_quant_step(static_cast<uint32_t>(quant_step_));
   kf->set_image_codec(static_cast<uint32_t>(StillCodec::kWebP));
 
-  Result<std::vector<uint8_t>> image = std::vector<uint8_t>();
+  Result<CodedPicture> image = CodedPicture();
   if (config_.target_kbps <= 0) {
-    image = EncodeStill(picture, config_.keyframe_quality);
+    auto full = EncodeStill(picture, config_.keyframe_quality);
+    if (!full.ok()) return full.status();
+    image = CodedPicture{std::move(full.value()), 1, config_.keyframe_quality};
   } else {
     // The picture may take what the budget holds one refresh interval ahead
     // (the first one borrows a few seconds), less what the knots will need.
     const double now = (frame_index_ + 1) / fps_;
     const double ahead = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
-    const double motion_reserve = 0.15 * Budget(ahead);
+    const double motion_reserve = motion_share_ * Budget(ahead);
     const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
-    const size_t target = static_cast<size_t>(std::max(avail_bits / 8.0, 64.0));
-    image = EncodeStillToSize(picture, target, &last_quality_);
+    // However overspent the stream is, a new view gets at least a fair share
+    // of one interval's budget: the frames after it repay the debt, because
+    // refreshes wait until the budget is positive again.
+    const double floor_bits = 0.5 * Budget(config_.min_keyframe_interval_s);
+    const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
+    image = EncodePicture(picture, target, &last_quality_);
   }
   if (!image.ok()) return image.status();
-  kf->set_image(image->data(), image->size());
+  kf->set_image(image->bytes.data(), image->bytes.size());
+  if (image->scale > 1) kf->set_image_scale(static_cast<uint32_t>(image->scale));
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -306,6 +338,7 @@ Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
   Status st_apply = receiver_.Apply(out.packet.data(), out.packet.size());
   if (!st_apply.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + st_apply.message());
   bits_spent_ += 8.0 * FramedPacketSize(out.packet.size());
+  if (reason == KeyframeReason::kNone) motion_bits_ += 8.0 * FramedPacketSize(out.packet.size()), ++motion_frames_;
   out.error = MeanAbsError(receiver_.SampledPicture(kAnalysisStep), frame);
   out.knots = receiver_.knots().size();
   if (reason != KeyframeReason::kNone) keyframe_error_ = out.error;

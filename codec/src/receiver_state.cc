@@ -60,8 +60,9 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
   auto tracked = DecodeViewKnots(std::vector<uint8_t>(kf.knots().begin(), kf.knots().end()), kf.knot_count(), lx, ly);
   if (!tracked.ok()) return tracked.status();
-  auto image = DecodeStill(std::vector<uint8_t>(kf.image().begin(), kf.image().end()), kf.image_codec(),
-                           stream_.width, stream_.height);
+  if (kf.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("keyframe picture scale out of range");
+  auto image = DecodePicture(std::vector<uint8_t>(kf.image().begin(), kf.image().end()), kf.image_codec(),
+                             std::max<int>(1, static_cast<int>(kf.image_scale())), stream_.width, stream_.height);
   if (!image.ok()) return image.status();
 
   View v;

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstring>
 #include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
 
 namespace knotcast {
 
@@ -75,6 +76,104 @@ Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int 
   Image img(width, height);
   for (int y = 0; y < height; ++y) std::memcpy(img.row(y), mat.ptr(y), static_cast<size_t>(width) * 3);
   return img;
+}
+
+namespace {
+
+cv::Mat MatOf(const Image& img) {
+  return cv::Mat(img.height, img.width, CV_8UC3, const_cast<uint8_t*>(img.pixels.data()));
+}
+
+Image ImageOf(const cv::Mat& m) {
+  Image img(m.cols, m.rows);
+  for (int y = 0; y < m.rows; ++y) std::memcpy(img.row(y), m.ptr(y), static_cast<size_t>(m.cols) * 3);
+  return img;
+}
+
+// Bit-exact on every platform, so encoder and decoder hold the same view.
+Image Enlarge(const Image& small, int width, int height) {
+  if (small.width == width && small.height == height) return small;
+  cv::Mat big;
+  cv::resize(MatOf(small), big, cv::Size(width, height), 0, 0, cv::INTER_LINEAR_EXACT);
+  return ImageOf(big);
+}
+
+// 1 - SSIM of the luma (Gaussian 11x11 window, sigma 1.5): the codec is judged
+// by SSIM, and at these rates SSIM and squared error disagree on how much
+// sharpness is worth.
+double Dissimilarity(const Image& a, const Image& b) {
+  cv::Mat ga, gb;
+  cv::cvtColor(MatOf(a), ga, cv::COLOR_BGR2GRAY);
+  cv::cvtColor(MatOf(b), gb, cv::COLOR_BGR2GRAY);
+  ga.convertTo(ga, CV_32F);
+  gb.convertTo(gb, CV_32F);
+  const cv::Size win(11, 11);
+  const double sigma = 1.5, c1 = 6.5025, c2 = 58.5225;  // (0.01 * 255)^2, (0.03 * 255)^2
+  cv::Mat mu_a, mu_b, aa, bb, ab;
+  cv::GaussianBlur(ga, mu_a, win, sigma);
+  cv::GaussianBlur(gb, mu_b, win, sigma);
+  cv::GaussianBlur(ga.mul(ga), aa, win, sigma);
+  cv::GaussianBlur(gb.mul(gb), bb, win, sigma);
+  cv::GaussianBlur(ga.mul(gb), ab, win, sigma);
+  const cv::Mat mu_ab = mu_a.mul(mu_b), mu_aa = mu_a.mul(mu_a), mu_bb = mu_b.mul(mu_b);
+  const cv::Mat num = (2 * mu_ab + c1).mul(2 * (ab - mu_ab) + c2);
+  const cv::Mat den = (mu_aa + mu_bb + c1).mul((aa - mu_aa) + (bb - mu_bb) + c2);
+  cv::Mat ssim;
+  cv::divide(num, den, ssim);
+  return 1.0 - cv::mean(ssim)[0];
+}
+
+// Below this quality a smaller picture is worth trying.
+constexpr int kTrySmallerBelowQuality = 30;
+constexpr int kMinScaledSide = 32;
+
+}  // namespace
+
+int ScaledSize(int size, int scale) { return (size + scale - 1) / scale; }
+
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, int* quality_hint) {
+  CodedPicture best;
+  double best_error = -1;
+  int hint = quality_hint ? *quality_hint : 0;
+  for (int scale = 1; scale <= kMaxImageScale; ++scale) {
+    const int sw = ScaledSize(picture.width, scale), sh = ScaledSize(picture.height, scale);
+    if (scale > 1 && std::min(sw, sh) < kMinScaledSide) break;
+    Image small;
+    if (scale == 1) {
+      small = picture;
+    } else {
+      cv::Mat m;
+      cv::resize(MatOf(picture), m, cv::Size(sw, sh), 0, 0, cv::INTER_AREA);
+      small = ImageOf(m);
+    }
+    int q = scale == 1 ? hint : std::min(100, best.quality * 2 + 10);
+    auto bytes = EncodeStillToSize(small, max_bytes, &q);
+    if (!bytes.ok()) return bytes.status();
+    auto decoded = DecodePicture(bytes.value(), static_cast<uint32_t>(StillCodec::kWebP), scale, picture.width,
+                                 picture.height);
+    if (!decoded.ok()) return decoded.status();
+    const double error = Dissimilarity(decoded.value(), picture);
+    // A picture that fits the budget beats one that does not; then the closest wins.
+    const bool fits = bytes->size() <= max_bytes, best_fits = best.bytes.size() <= max_bytes;
+    if (best_error < 0 || (fits && !best_fits) || (fits == best_fits && error < best_error)) {
+      best_error = error;
+      best.bytes = std::move(bytes.value());
+      best.scale = scale;
+      best.quality = q;
+      if (scale == 1 && quality_hint) *quality_hint = q;
+    } else if (fits) {
+      break;  // smaller still will not do better
+    }
+    if (q >= kTrySmallerBelowQuality) break;
+  }
+  return best;
+}
+
+Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height) {
+  if (scale < 1 || scale > kMaxImageScale) return Corrupt("keyframe picture scale out of range");
+  auto small = DecodeStill(data, codec, ScaledSize(width, scale), ScaledSize(height, scale));
+  if (!small.ok()) return small.status();
+  return Enlarge(small.value(), width, height);
 }
 
 }  // namespace knotcast

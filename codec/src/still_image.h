@@ -21,6 +21,26 @@ Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_by
 // Decodes and checks that the picture is exactly width x height.
 Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height);
 
+constexpr int kMaxImageScale = 4;
+
+// A view's picture, possibly coded at a reduced size: at a few hundred bytes a
+// smaller picture enlarged again is closer to the original than a full-size
+// one coded that coarsely.
+struct CodedPicture {
+  std::vector<uint8_t> bytes;
+  int scale = 1;    // 1..kMaxImageScale
+  int quality = 0;  // still-image quality used
+};
+
+// The size of the picture coded at 1/scale.
+int ScaledSize(int size, int scale);
+// Fits the picture into `max_bytes`, trying smaller scales while the budget
+// forces a low quality, and keeps the one closest to `picture` once enlarged.
+// *quality_hint starts the quality search and is updated.
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, int* quality_hint);
+// Decodes a picture coded at 1/scale and enlarges it to width x height.
+Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);
+
 }  // namespace knotcast
 
 #endif  // KNOTCAST_CODEC_STILL_IMAGE_H_

@@ -14,6 +14,8 @@ const char* DefaultFaceCascadePath() { return "/usr/share/opencv4/haarcascades/h
 namespace {
 
 constexpr int kNeighbours = 4;  // neighbours whose motion re-predicts a lost knot
+// Knots off the face are at least diagonal / kSpacingDivisor apart.
+constexpr double kSpacingDivisor = 16.0;
 
 class TrackerImpl final : public Tracker {
  public:
@@ -106,7 +108,7 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   }
   std::vector<cv::Point2f> rest;
   const int n_rest = total - static_cast<int>(points_.size());
-  const double spacing = std::max(4.0, std::hypot(w, h) / 16.0);
+  const double spacing = std::max(4.0, std::hypot(w, h) / kSpacingDivisor);
   for (const auto& p : points_) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
   if (n_rest > 0) cv::goodFeaturesToTrack(grey, rest, n_rest, config_.quality_level, spacing, mask);
   points_.insert(points_.end(), rest.begin(), rest.end());
