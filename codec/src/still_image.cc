@@ -101,10 +101,16 @@ Image Enlarge(const Image& small, int width, int height) {
 // 1 - SSIM of the luma (Gaussian 11x11 window, sigma 1.5): the codec is judged
 // by SSIM, and at these rates SSIM and squared error disagree on how much
 // sharpness is worth.
+// Measured at most 360 pixels wide, which ranks candidates just as well.
 double Dissimilarity(const Image& a, const Image& b) {
   cv::Mat ga, gb;
   cv::cvtColor(MatOf(a), ga, cv::COLOR_BGR2GRAY);
   cv::cvtColor(MatOf(b), gb, cv::COLOR_BGR2GRAY);
+  if (ga.cols > 360) {
+    const double f = 360.0 / ga.cols;
+    cv::resize(ga, ga, cv::Size(), f, f, cv::INTER_AREA);
+    cv::resize(gb, gb, cv::Size(), f, f, cv::INTER_AREA);
+  }
   ga.convertTo(ga, CV_32F);
   gb.convertTo(gb, CV_32F);
   const cv::Size win(11, 11);

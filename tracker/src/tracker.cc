@@ -90,28 +90,39 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
       face_ = FaceBox{int(f.x / scale), int(f.y / scale), int(f.width / scale), int(f.height / scale)};
     }
   }
+  // Corners are looked for on a picture at most ~360 pixels wide: seeding is
+  // then cheap at any size, and a seed's exact position does not matter (the
+  // view's knot is wherever the tracker starts it).
+  const int f = std::max(1, w / 360);
+  cv::Mat small = grey;
+  if (f > 1) cv::resize(grey, small, cv::Size(w / f, h / f), 0, 0, cv::INTER_AREA);
+  const int sw = small.cols, sh = small.rows;
   // Keep clear of the frame edge, where the codec's fixed border knots are.
-  const int margin = std::max(4, std::min(w, h) / 40);
-  cv::Mat mask(h, w, CV_8U, cv::Scalar(0));
-  mask(cv::Rect(margin, margin, w - 2 * margin, h - 2 * margin)).setTo(255);
-  points_.clear();
+  const int margin = std::max(2, std::min(w, h) / 40 / f);
+  const cv::Rect inner(margin, margin, sw - 2 * margin, sh - 2 * margin);
+  cv::Mat mask(sh, sw, CV_8U, cv::Scalar(0));
+  mask(inner).setTo(255);
+  std::vector<cv::Point2f> found;
   const int total = std::clamp(config_.max_knots, 4, kMaxKnots);
   if (face_.width > 0) {
     // The face, a little larger than the detector's box, gets most knots.
-    cv::Rect box(face_.x - face_.width / 8, face_.y - face_.height / 8, face_.width * 5 / 4, face_.height * 5 / 4);
-    box &= cv::Rect(margin, margin, w - 2 * margin, h - 2 * margin);
-    cv::Mat face_mask(h, w, CV_8U, cv::Scalar(0));
-    face_mask(box).setTo(255);
+    cv::Rect box((face_.x - face_.width / 8) / f, (face_.y - face_.height / 8) / f, face_.width * 5 / 4 / f,
+                 face_.height * 5 / 4 / f);
+    box &= inner;
+    cv::Mat face_mask(sh, sw, CV_8U, cv::Scalar(0));
+    if (box.area() > 0) face_mask(box).setTo(255);
     const int n_face = static_cast<int>(std::lround(total * std::clamp(config_.face_share, 0.0, 1.0)));
     if (n_face > 0 && box.area() > 0)
-      cv::goodFeaturesToTrack(grey, points_, n_face, config_.quality_level, std::max(3.0, box.width / 12.0), face_mask);
+      cv::goodFeaturesToTrack(small, found, n_face, config_.quality_level, std::max(2.0, box.width / 12.0), face_mask);
   }
   std::vector<cv::Point2f> rest;
-  const int n_rest = total - static_cast<int>(points_.size());
-  const double spacing = std::max(4.0, std::hypot(w, h) / kSpacingDivisor);
-  for (const auto& p : points_) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
-  if (n_rest > 0) cv::goodFeaturesToTrack(grey, rest, n_rest, config_.quality_level, spacing, mask);
-  points_.insert(points_.end(), rest.begin(), rest.end());
+  const int n_rest = total - static_cast<int>(found.size());
+  const double spacing = std::max(3.0, std::hypot(sw, sh) / kSpacingDivisor);
+  for (const auto& p : found) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
+  if (n_rest > 0) cv::goodFeaturesToTrack(small, rest, n_rest, config_.quality_level, spacing, mask);
+  found.insert(found.end(), rest.begin(), rest.end());
+  points_.clear();
+  for (const auto& p : found) points_.emplace_back((p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f);
   repaired_.assign(points_.size(), 0);
   const int levels = std::clamp(config_.pyramid_levels, 0, 6);
   const int win = std::clamp(config_.window | 1, 5, 63);
