@@ -280,7 +280,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
         const IntPoint base = PredictDisplacement(m, cur[i], last[i], centre, step);
         m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
       }
-      std::vector<uint8_t> coded = EncodeMotion(m);
+      std::vector<uint8_t> coded = EncodeMotion(m, &last);
       if (!have_best || coded.size() < best.size()) best = std::move(coded);
       have_best = true;
     }

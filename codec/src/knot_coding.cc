@@ -29,10 +29,13 @@ struct MotionModels {
   BitModel linear_zero{0.4};
   BitModel linear_sign{0.5};
   BitModel linear_magnitude[kGolombModels];
-  BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};  // context: previous knot moved
+  // Context: did the previous knot (a spatial neighbour: knots are sorted by
+  // row) move, and did this knot move in the previous frame.
+  BitModel moved[2][2] = {{BitModel(0.9), BitModel(0.6)}, {BitModel(0.6), BitModel(0.4)}};
   BitModel zero_x{0.5};
   BitModel zero_y{0.6};
-  BitModel sign[2] = {BitModel(0.5), BitModel(0.5)};
+  // Context: the sign of this knot's displacement on that axis in the previous frame.
+  BitModel sign[2][3] = {{BitModel(0.5), BitModel(0.75), BitModel(0.25)}, {BitModel(0.5), BitModel(0.75), BitModel(0.25)}};
   BitModel magnitude[2][kGolombModels];
   MotionModels() {
     for (auto& axis : magnitude)
@@ -42,13 +45,15 @@ struct MotionModels {
   }
 };
 
-void EncodeSigned(RangeEncoder& rc, MotionModels& m, int axis, int32_t v) {
-  rc.EncodeBit(m.sign[axis], v < 0);
+int SignContext(int32_t previous) { return previous == 0 ? 0 : (previous > 0 ? 1 : 2); }
+
+void EncodeSigned(RangeEncoder& rc, MotionModels& m, int axis, int sign_ctx, int32_t v) {
+  rc.EncodeBit(m.sign[axis][sign_ctx], v < 0);
   rc.EncodeGolomb(m.magnitude[axis], static_cast<uint32_t>(std::abs(v)) - 1);
 }
 
-bool DecodeSigned(RangeDecoder& rc, MotionModels& m, int axis, int32_t* v) {
-  const int negative = rc.DecodeBit(m.sign[axis]);
+bool DecodeSigned(RangeDecoder& rc, MotionModels& m, int axis, int sign_ctx, int32_t* v) {
+  const int negative = rc.DecodeBit(m.sign[axis][sign_ctx]);
   uint32_t mag;
   if (!rc.DecodeGolomb(m.magnitude[axis], &mag) || mag >= uint32_t(kMaxMotionSteps)) return false;
   *v = negative ? -int32_t(mag + 1) : int32_t(mag + 1);
@@ -124,7 +129,7 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
   return knots;
 }
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion) {
+std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoint>* history) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
@@ -143,21 +148,23 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
     if (motion.affine)
       for (int32_t l : motion.linear) EncodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, l);
     int prev_moved = 0;
-    for (const IntPoint& s : motion.steps) {
+    for (size_t i = 0; i < motion.steps.size(); ++i) {
+      const IntPoint& s = motion.steps[i];
+      const IntPoint last = history && i < history->size() ? (*history)[i] : IntPoint{};
       const int moved = s.x != 0 || s.y != 0;
-      rc.EncodeBit(m.moved[prev_moved], moved);
+      rc.EncodeBit(m.moved[prev_moved][last.x != 0 || last.y != 0], moved);
       prev_moved = moved;
       if (!moved) continue;
       rc.EncodeBit(m.zero_x, s.x == 0);
-      if (s.x != 0) EncodeSigned(rc, m, 0, s.x);
+      if (s.x != 0) EncodeSigned(rc, m, 0, SignContext(last.x), s.x);
       if (s.x != 0) rc.EncodeBit(m.zero_y, s.y == 0);  // when x is 0, y cannot be
-      if (s.y != 0) EncodeSigned(rc, m, 1, s.y);
+      if (s.y != 0) EncodeSigned(rc, m, 1, SignContext(last.y), s.y);
     }
   }
   return rc.Finish();
 }
 
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, const std::vector<IntPoint>* history) {
   RangeDecoder rc(data, size);
   MotionModels m;
   Motion motion;
@@ -176,14 +183,16 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
         if (!DecodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, kMaxAffine, &l))
           return Corrupt("motion packet: bad code");
     int prev_moved = 0;
-    for (IntPoint& s : motion.steps) {
-      const int moved = rc.DecodeBit(m.moved[prev_moved]);
+    for (size_t i = 0; i < count; ++i) {
+      IntPoint& s = motion.steps[i];
+      const IntPoint last = history && i < history->size() ? (*history)[i] : IntPoint{};
+      const int moved = rc.DecodeBit(m.moved[prev_moved][last.x != 0 || last.y != 0]);
       prev_moved = moved;
       if (!moved) continue;
       const bool x_zero = rc.DecodeBit(m.zero_x);
-      if (!x_zero && !DecodeSigned(rc, m, 0, &s.x)) return Corrupt("motion packet: bad code");
+      if (!x_zero && !DecodeSigned(rc, m, 0, SignContext(last.x), &s.x)) return Corrupt("motion packet: bad code");
       const bool y_zero = x_zero ? false : rc.DecodeBit(m.zero_y);
-      if (!y_zero && !DecodeSigned(rc, m, 1, &s.y)) return Corrupt("motion packet: bad code");
+      if (!y_zero && !DecodeSigned(rc, m, 1, SignContext(last.y), &s.y)) return Corrupt("motion packet: bad code");
     }
   }
   return motion;

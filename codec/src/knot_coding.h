@@ -43,8 +43,12 @@ constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move fu
 // arithmetic, so encoder and decoder agree exactly.
 IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint last, IntPoint centre, int step);
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion);
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count);
+// `history`, when given, holds each knot's displacement in the previous frame
+// (what both sides know): it selects the contexts, so knots that kept moving
+// cost less. Encoder and decoder must pass the same history.
+std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoint>* history = nullptr);
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count,
+                            const std::vector<IntPoint>* history = nullptr);
 
 }  // namespace knotcast
 

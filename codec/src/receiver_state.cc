@@ -89,7 +89,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
 Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
   const size_t tracked = current_.size() - border_count_;
-  auto motion = DecodeMotion(data, size, tracked);
+  auto motion = DecodeMotion(data, size, tracked, &last_motion_);
   if (!motion.ok()) return motion.status();
   if (motion->sequence != (frame_number_ & ((1u << kSequenceBits) - 1))) ++sequence_gaps_;
   // Knots may leave the picture a little (a head turning out of frame) but
