@@ -114,7 +114,7 @@ void EncoderImpl::AdaptStep() {
   if (config_.target_kbps > 0 && seconds >= 1.0) {
     motion_share_ = std::clamp(motion_bits_ / seconds / Budget(1.0), 0.05, 0.8);
     if (config_.quant_step == 0) {
-      constexpr double kHigh = 0.35, kLow = 0.15;
+      constexpr double kHigh = 0.25, kLow = 0.12;
       const int max_step = std::min(int(kMaxQuantStep), 4 * base_step_);
       if (motion_share_ > kHigh) quant_step_ = std::min(max_step, std::max(quant_step_ + 1, quant_step_ * 3 / 2));
       else if (motion_share_ < kLow) quant_step_ = std::max(base_step_, quant_step_ * 4 / 5);
