@@ -78,7 +78,6 @@ Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, in
   s->height_ = height;
   const std::string ext = Extension(path);
   if (ext == "y4m") {
-    if ((width | height) & 1) return InvalidArgument("y4m output needs an even width and height");
     s->y4m_ = std::fopen(s->tmp_.c_str(), "wb");
     if (!s->y4m_) return IoError("cannot write " + path);
     std::fprintf(s->y4m_, "YUV4MPEG2 W%d H%d F%u:%u Ip A1:1 C420jpeg\n", width, height, fps_num, fps_den);
@@ -106,9 +105,21 @@ Status VideoSink::Write(const cv::Mat& bgr) {
   if (bgr.cols != width_ || bgr.rows != height_ || bgr.type() != CV_8UC3) return InvalidArgument("frame size changed");
   if (y4m_) {
     // BT.601 limited range, the same conversion FFmpeg applies to the source.
-    cv::cvtColor(bgr, yuv_, cv::COLOR_BGR2YUV_I420);
+    // Odd sizes are padded to even for the conversion; the file then holds the
+    // luma cropped back and chroma planes of ceil(w/2) x ceil(h/2), as y4m wants.
+    const int ew = (width_ + 1) & ~1, eh = (height_ + 1) & ~1;
+    if (ew != width_ || eh != height_) {
+      cv::copyMakeBorder(bgr, padded_, 0, eh - height_, 0, ew - width_, cv::BORDER_REPLICATE);
+      cv::cvtColor(padded_, yuv_, cv::COLOR_BGR2YUV_I420);
+    } else {
+      cv::cvtColor(bgr, yuv_, cv::COLOR_BGR2YUV_I420);
+    }
     std::fputs("FRAME\n", y4m_);
-    if (std::fwrite(yuv_.data, 1, yuv_.total(), y4m_) != yuv_.total()) return IoError("cannot write " + path_);
+    bool ok = true;
+    for (int y = 0; y < height_; ++y) ok &= std::fwrite(yuv_.data + size_t(y) * ew, 1, width_, y4m_) == size_t(width_);
+    const size_t chroma = size_t(ew / 2) * (eh / 2);
+    ok &= std::fwrite(yuv_.data + size_t(ew) * eh, 1, 2 * chroma, y4m_) == 2 * chroma;
+    if (!ok) return IoError("cannot write " + path_);
   } else {
     writer_.write(bgr);
   }

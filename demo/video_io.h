@@ -48,7 +48,7 @@ class VideoSink {
   int width_ = 0, height_ = 0;
   std::FILE* y4m_ = nullptr;
   cv::VideoWriter writer_;
-  cv::Mat yuv_;
+  cv::Mat yuv_, padded_;
   bool closed_ = false;
 };
 
