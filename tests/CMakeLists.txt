@@ -1,0 +1,45 @@
+# GoogleTest suite: one binary per module, registered with gtest_discover_tests.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# The synthetic clip with known motion, shared by the tracker, round-trip and CLI tests.
+add_library(knotcast_synthetic_clip STATIC synthetic_clip.cc)
+target_include_directories(knotcast_synthetic_clip PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(knotcast_synthetic_clip PUBLIC knotcast_codec knotcast_demo_support opencv_core opencv_imgproc)
+
+# knotcast_add_test(NAME SOURCE [INTERNAL] [LIBS ...]): INTERNAL tests also see codec/src.
+function(knotcast_add_test name source)
+  cmake_parse_arguments(ARG "INTERNAL" "" "LIBS" ${ARGN})
+  add_executable(${name} ${source})
+  target_link_libraries(${name} PRIVATE knotcast_codec ${ARG_LIBS} GTest::gtest_main)
+  if(ARG_INTERNAL)
+    target_include_directories(${name} PRIVATE ${PROJECT_SOURCE_DIR}/codec/src ${PROJECT_BINARY_DIR}/proto)
+    target_link_libraries(${name} PRIVATE knotcast_proto opencv_core opencv_imgproc opencv_imgcodecs opencv_videoio
+                                          opencv_video)
+  endif()
+  gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60 PROPERTIES TIMEOUT 120)
+endfunction()
+
+knotcast_add_test(mesh_test mesh_test.cc INTERNAL)
+knotcast_add_test(warp_test warp_test.cc INTERNAL)
+knotcast_add_test(range_coder_test range_coder_test.cc INTERNAL)
+knotcast_add_test(knot_coding_test knot_coding_test.cc INTERNAL)
+knotcast_add_test(container_test container_test.cc INTERNAL)
+knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
+knotcast_add_test(roundtrip_test roundtrip_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
+
+if(TARGET knotcast)
+  knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_synthetic_clip)
+  target_compile_definitions(cli_test PRIVATE KNOTCAST_BIN="$<TARGET_FILE:knotcast>")
+  add_dependencies(cli_test knotcast)
+endif()
+
+# The installed package: cmake --install into a temporary prefix, then build
+# and run a consumer with find_package(knotcast), and check pkg-config.
+add_test(NAME install_consumer_cmake
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install_consumer.sh cmake ${CMAKE_BINARY_DIR}
+          ${CMAKE_CURRENT_SOURCE_DIR}/consumer ${CMAKE_CURRENT_BINARY_DIR}/install_cmake ${CMAKE_COMMAND})
+add_test(NAME install_consumer_pkgconfig
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/install_consumer.sh pkgconfig ${CMAKE_BINARY_DIR}
+          ${CMAKE_CURRENT_SOURCE_DIR}/consumer ${CMAKE_CURRENT_BINARY_DIR}/install_pkgconfig ${CMAKE_COMMAND})
+set_tests_properties(install_consumer_cmake install_consumer_pkgconfig PROPERTIES TIMEOUT 300)

@@ -1,0 +1,524 @@
+// The `knotcast` program, run as a user runs it: real files in a temporary
+// directory, the process forked and exec'd with a deadline, its exit status,
+// stderr and leftover files checked.
+#include <fcntl.h>
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <random>
+#include <regex>
+#include <thread>
+
+#include <opencv2/videoio.hpp>
+
+#include "knotcast.pb.h"
+#include "knotcast/stream.h"
+#include "synthetic_clip.h"
+
+#ifndef KNOTCAST_BIN
+#error "KNOTCAST_BIN must name the knotcast program"
+#endif
+
+namespace knotcast {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+
+struct RunResult {
+  bool timed_out = false;
+  bool signaled = false;
+  int signal = 0;
+  int code = -1;  // exit status when it exited
+  std::string out, err;
+  double seconds = 0;
+};
+
+std::string ReadText(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(f), {});
+}
+
+std::vector<uint8_t> ReadBytes(const fs::path& p) {
+  std::ifstream f(p, std::ios::binary);
+  return std::vector<uint8_t>(std::istreambuf_iterator<char>(f), {});
+}
+
+void WriteBytes(const fs::path& p, const std::vector<uint8_t>& d) {
+  std::ofstream f(p, std::ios::binary | std::ios::trunc);
+  f.write(reinterpret_cast<const char*>(d.data()), std::streamsize(d.size()));
+}
+
+std::string Describe(const RunResult& r) {
+  std::string s = r.timed_out ? "timed out" : r.signaled ? "killed by signal " + std::to_string(r.signal)
+                                                           : "exit " + std::to_string(r.code);
+  return s + "; stderr: [" + r.err + "]";
+}
+
+class CliTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    char tmpl[] = "/tmp/knotcast_cli_XXXXXX";
+    ASSERT_NE(mkdtemp(tmpl), nullptr);
+    dir_ = tmpl;
+  }
+  void TearDown() override {
+    if (!HasFailure()) fs::remove_all(dir_);
+    else std::printf("files kept in %s\n", dir_.c_str());
+  }
+  fs::path P(const std::string& name) const { return dir_ / name; }
+
+  // Runs knotcast with `args` in the temporary directory; kills it (by its
+  // pid) after `timeout_s` seconds.
+  RunResult Knotcast(const std::vector<std::string>& args, int timeout_s = 60) {
+    RunResult r;
+    const fs::path out = P(".stdout"), err = P(".stderr");
+    const auto t0 = Clock::now();
+    const pid_t pid = fork();
+    if (pid == 0) {
+      const int o = open(out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      const int e = open(err.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
+      if (o < 0 || e < 0 || chdir(dir_.c_str()) != 0) _exit(127);
+      dup2(o, 1);
+      dup2(e, 2);
+      std::vector<char*> argv;
+      std::string bin = KNOTCAST_BIN;
+      argv.push_back(bin.data());
+      std::vector<std::string> copy = args;
+      for (std::string& a : copy) argv.push_back(a.data());
+      argv.push_back(nullptr);
+      execv(bin.c_str(), argv.data());
+      _exit(127);
+    }
+    EXPECT_GT(pid, 0);
+    int status = 0;
+    for (;;) {
+      const pid_t w = waitpid(pid, &status, WNOHANG);
+      if (w == pid) break;
+      if (Clock::now() - t0 > std::chrono::seconds(timeout_s)) {
+        kill(pid, SIGKILL);
+        waitpid(pid, &status, 0);
+        r.timed_out = true;
+        break;
+      }
+      std::this_thread::sleep_for(std::chrono::milliseconds(5));
+    }
+    r.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+    if (!r.timed_out) {
+      r.signaled = WIFSIGNALED(status);
+      if (r.signaled) r.signal = WTERMSIG(status);
+      if (WIFEXITED(status)) r.code = WEXITSTATUS(status);
+    }
+    r.out = ReadText(out);
+    r.err = ReadText(err);
+    fs::remove(out);
+    fs::remove(err);
+    return r;
+  }
+
+  // No half-written file: neither the output nor a temporary beside it.
+  void ExpectNoOutput(const fs::path& output) {
+    EXPECT_FALSE(fs::exists(output)) << output << " was left behind";
+    for (const auto& e : fs::directory_iterator(dir_)) {
+      const std::string name = e.path().filename().string();
+      EXPECT_EQ(name.find(".part"), std::string::npos) << "temporary file " << name << " was left behind";
+    }
+  }
+
+  // Bad input: a clean refusal with one line on stderr and nothing written.
+  void ExpectCleanFailure(const RunResult& r, const fs::path& output, const std::string& what) {
+    SCOPED_TRACE(what);
+    EXPECT_FALSE(r.timed_out) << Describe(r);
+    EXPECT_FALSE(r.signaled) << Describe(r);
+    EXPECT_NE(r.code, 0) << Describe(r);
+    EXPECT_EQ(r.err.rfind("knotcast:", 0), 0u) << Describe(r);
+    EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << "exactly one line on stderr: " << Describe(r);
+    EXPECT_TRUE(!r.err.empty() && r.err.back() == '\n') << Describe(r);
+    ExpectNoOutput(output);
+  }
+
+  // A synthetic clip as y4m; returns its path.
+  fs::path WriteClip(const std::string& name, int frames, uint32_t fps_num = 30, uint32_t fps_den = 1, int w = 240,
+                     int h = 176) {
+    testing::ClipConfig c;
+    c.frames = frames;
+    c.fps_num = fps_num;
+    c.fps_den = fps_den;
+    c.width = w;
+    c.height = h;
+    const testing::SyntheticClip clip(c);
+    const fs::path p = P(name);
+    const Status st = clip.WriteVideo(p.string());
+    EXPECT_TRUE(st.ok()) << st.message();
+    return p;
+  }
+
+  // A short clip encoded to .kc (fixed quality, so the keyframe is a good size).
+  fs::path EncodedClip(int frames = 20) {
+    const fs::path src = WriteClip("src.y4m", frames);
+    const fs::path kc = P("src.kc");
+    const RunResult r = Knotcast({"encode", src.string(), "-o", kc.string(), "--no-face"});
+    EXPECT_EQ(r.code, 0) << Describe(r);
+    EXPECT_TRUE(fs::exists(kc));
+    return kc;
+  }
+
+  fs::path dir_;
+};
+
+struct Y4m {
+  int width = 0, height = 0;
+  std::string rate;  // "num:den"
+  int frames = 0;
+  bool well_formed = false;
+};
+
+// Parses a 4:2:0 y4m file and counts its frames, checking every frame's length.
+Y4m ParseY4m(const fs::path& p) {
+  Y4m y;
+  const std::vector<uint8_t> d = ReadBytes(p);
+  const auto nl = std::find(d.begin(), d.end(), uint8_t('\n'));
+  if (nl == d.end()) return y;
+  const std::string header(d.begin(), nl);
+  std::smatch m;
+  if (!std::regex_search(header, m, std::regex(R"(^YUV4MPEG2 )"))) return y;
+  if (std::regex_search(header, m, std::regex(R"( W(\d+))"))) y.width = std::stoi(m[1]);
+  if (std::regex_search(header, m, std::regex(R"( H(\d+))"))) y.height = std::stoi(m[1]);
+  if (std::regex_search(header, m, std::regex(R"( F(\d+:\d+))"))) y.rate = m[1];
+  const size_t frame_bytes = size_t(y.width) * y.height + 2 * (size_t((y.width + 1) / 2) * ((y.height + 1) / 2));
+  size_t pos = size_t(nl - d.begin()) + 1;
+  while (pos < d.size()) {
+    const auto e = std::find(d.begin() + pos, d.end(), uint8_t('\n'));
+    if (e == d.end() || std::string(d.begin() + pos, d.begin() + pos + 5) != "FRAME") return y;
+    pos = size_t(e - d.begin()) + 1 + frame_bytes;
+    if (pos > d.size()) return y;
+    ++y.frames;
+  }
+  y.well_formed = true;
+  return y;
+}
+
+// The value of "key": NUMBER in a flat JSON object; NaN when missing.
+double JsonNumber(const std::string& json, const std::string& key) {
+  std::smatch m;
+  if (!std::regex_search(json, m, std::regex("\"" + key + "\": *(-?[0-9.eE+-]+)"))) return std::nan("");
+  return std::stod(m[1]);
+}
+
+struct Probe {
+  int width = 0, height = 0, frames = 0;
+  std::string rate;
+};
+
+// What ffprobe, an independent reader, sees in a video file.
+Probe FfProbe(const fs::path& p) {
+  Probe r;
+  const std::string cmd = "ffprobe -v error -count_frames -select_streams v:0 -show_entries "
+                          "stream=width,height,nb_read_frames,r_frame_rate -of default=noprint_wrappers=1 '" +
+                          p.string() + "' 2>/dev/null";
+  std::FILE* f = popen(cmd.c_str(), "r");
+  if (!f) return r;
+  char line[256];
+  while (std::fgets(line, sizeof line, f)) {
+    std::string s(line);
+    if (!s.empty() && s.back() == '\n') s.pop_back();
+    const size_t eq = s.find('=');
+    if (eq == std::string::npos) continue;
+    const std::string k = s.substr(0, eq), v = s.substr(eq + 1);
+    if (k == "width") r.width = std::atoi(v.c_str());
+    if (k == "height") r.height = std::atoi(v.c_str());
+    if (k == "nb_read_frames") r.frames = std::atoi(v.c_str());
+    if (k == "r_frame_rate") r.rate = v;
+  }
+  pclose(f);
+  return r;
+}
+
+TEST_F(CliTest, EncodeDecodeKeepsFrameCountSizeAndRate) {
+  const fs::path src = WriteClip("clip.y4m", 60, 30000, 1001);
+  const Y4m in = ParseY4m(src);
+  ASSERT_TRUE(in.well_formed);
+  ASSERT_EQ(in.frames, 60);
+  ASSERT_EQ(in.rate, "30000:1001");
+  const RunResult enc = Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--stats", "s.json"});
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  EXPECT_FALSE(enc.signaled);
+  ASSERT_TRUE(fs::exists(P("a.kc")));
+  const RunResult dec = Knotcast({"decode", "a.kc", "-o", "out.y4m", "--stats", "d.json"});
+  ASSERT_EQ(dec.code, 0) << Describe(dec);
+  const Y4m out = ParseY4m(P("out.y4m"));
+  EXPECT_TRUE(out.well_formed);
+  EXPECT_EQ(out.frames, in.frames);
+  EXPECT_EQ(out.width, in.width);
+  EXPECT_EQ(out.height, in.height);
+  EXPECT_EQ(out.rate, in.rate);
+  const Probe probe = FfProbe(P("out.y4m"));
+  EXPECT_EQ(probe.frames, 60);
+  EXPECT_EQ(probe.width, 240);
+  EXPECT_EQ(probe.height, 176);
+  EXPECT_EQ(probe.rate, "30000/1001");
+  ExpectNoOutput(P("nothing"));  // no temporaries beside the outputs
+
+  const std::string s = ReadText(P("s.json"));
+  for (const char* key : {"frames", "duration_s", "bytes", "kbps", "keyframes", "keyframe_bytes", "param_bytes",
+                          "param_bits_per_frame", "knots", "fps"})
+    EXPECT_FALSE(std::isnan(JsonNumber(s, key))) << "stats lack a number \"" << key << "\": " << s.substr(0, 400);
+  EXPECT_EQ(JsonNumber(s, "frames"), 60);
+  EXPECT_NEAR(JsonNumber(s, "duration_s"), 60 * 1001 / 30000.0, 1e-4);
+  const double bytes = JsonNumber(s, "bytes");
+  EXPECT_EQ(bytes, double(fs::file_size(P("a.kc")))) << "bytes is the .kc file's size";
+  EXPECT_NEAR(JsonNumber(s, "kbps"), bytes * 8 / JsonNumber(s, "duration_s") / 1000, 0.01);
+  EXPECT_GE(JsonNumber(s, "keyframes"), 1);
+  const double framing = bytes - JsonNumber(s, "keyframe_bytes") - JsonNumber(s, "param_bytes");
+  EXPECT_GT(framing, 4) << "the file is its header plus keyframe and parameter packets";
+  EXPECT_LT(framing, 64);
+  const double param_frames = 60 - JsonNumber(s, "keyframes");
+  EXPECT_NEAR(JsonNumber(s, "param_bits_per_frame"), JsonNumber(s, "param_bytes") * 8 / param_frames, 0.01);
+  EXPECT_GT(JsonNumber(s, "knots"), 4);
+  EXPECT_GT(JsonNumber(s, "fps"), 0);
+  const std::string d = ReadText(P("d.json"));
+  EXPECT_EQ(JsonNumber(d, "frames"), 60) << d;
+}
+
+TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
+  WriteClip("clip.y4m", 30);
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
+  const RunResult dec = Knotcast({"decode", "a.kc", "-o", "out.avi"});
+  ASSERT_EQ(dec.code, 0) << Describe(dec);
+  cv::VideoCapture cap(P("out.avi").string(), cv::CAP_FFMPEG);
+  ASSERT_TRUE(cap.isOpened());
+  cv::Mat f;
+  int n = 0;
+  while (cap.read(f)) {
+    EXPECT_EQ(f.cols, 240);
+    EXPECT_EQ(f.rows, 176);
+    ++n;
+  }
+  EXPECT_EQ(n, 30);
+  EXPECT_NEAR(cap.get(cv::CAP_PROP_FPS), 30.0, 1e-3);
+}
+
+TEST_F(CliTest, OddSizeRoundTrip) {
+  // An odd-sized input (a webcam crop) encodes; its decode must keep the
+  // size in every output format.
+  const fs::path src = WriteClip("odd.y4m", 12, 30, 1, 241, 177);
+  const Probe in = FfProbe(src);
+  ASSERT_EQ(in.width, 241) << "the test's own input";
+  ASSERT_EQ(in.height, 177);
+  ASSERT_EQ(in.frames, 12);
+  const RunResult enc = Knotcast({"encode", "odd.y4m", "-o", "odd.kc", "--no-face"});
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  for (const char* name : {"out.y4m", "out.avi", "out.mp4"}) {
+    const RunResult dec = Knotcast({"decode", "odd.kc", "-o", name});
+    ASSERT_EQ(dec.code, 0) << name << ": " << Describe(dec);
+    const Probe out = FfProbe(P(name));
+    EXPECT_EQ(out.width, 241) << name;
+    EXPECT_EQ(out.height, 177) << name;
+    EXPECT_EQ(out.frames, 12) << name;
+  }
+}
+
+TEST_F(CliTest, HelpExitsZero) {
+  for (const char* cmd : {"encode", "decode", "demo"}) {
+    const RunResult r = Knotcast({cmd, "--help"});
+    EXPECT_EQ(r.code, 0) << cmd << ": " << Describe(r);
+    EXPECT_EQ(r.out.rfind("usage: knotcast", 0), 0u) << cmd << ": " << r.out;
+    EXPECT_TRUE(r.err.empty()) << cmd << ": " << r.err;
+  }
+  const RunResult top = Knotcast({"--help"});
+  EXPECT_EQ(top.code, 0);
+  EXPECT_NE(top.out.find("encode"), std::string::npos);
+}
+
+TEST_F(CliTest, MissingInputFile) {
+  ExpectCleanFailure(Knotcast({"encode", "missing.y4m", "-o", "a.kc"}), P("a.kc"), "encode missing");
+  ExpectCleanFailure(Knotcast({"decode", "missing.kc", "-o", "out.y4m"}), P("out.y4m"), "decode missing");
+}
+
+TEST_F(CliTest, EmptyFile) {
+  WriteBytes(P("empty.y4m"), {});
+  WriteBytes(P("empty.kc"), {});
+  ExpectCleanFailure(Knotcast({"encode", "empty.y4m", "-o", "a.kc"}), P("a.kc"), "encode empty");
+  ExpectCleanFailure(Knotcast({"decode", "empty.kc", "-o", "out.y4m"}), P("out.y4m"), "decode empty");
+}
+
+TEST_F(CliTest, TextFileNamedAvi) {
+  std::ofstream(P("notes.avi")) << "these are not the frames you are looking for\n";
+  ExpectCleanFailure(Knotcast({"encode", "notes.avi", "-o", "a.kc"}), P("a.kc"), "encode text .avi");
+  // And a text file given to decode.
+  ExpectCleanFailure(Knotcast({"decode", "notes.avi", "-o", "out.y4m"}), P("out.y4m"), "decode text");
+}
+
+TEST_F(CliTest, DirectoryAsInput) {
+  fs::create_directory(P("dir.y4m"));
+  fs::create_directory(P("dir.kc"));
+  ExpectCleanFailure(Knotcast({"encode", "dir.y4m", "-o", "a.kc"}), P("a.kc"), "encode directory");
+  ExpectCleanFailure(Knotcast({"decode", "dir.kc", "-o", "out.y4m"}), P("out.y4m"), "decode directory");
+}
+
+// Offsets of each packet's payload in a .kc file: [begin, end).
+std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d, size_t* header_end) {
+  auto varint = [&](size_t* pos) {
+    uint64_t v = 0;
+    for (int s = 0; *pos < d.size(); s += 7) {
+      const uint8_t b = d[(*pos)++];
+      v |= uint64_t(b & 0x7F) << s;
+      if (!(b & 0x80)) break;
+    }
+    return v;
+  };
+  size_t pos = 4;
+  pos += varint(&pos);
+  *header_end = pos;
+  std::vector<std::pair<size_t, size_t>> spans;
+  while (pos < d.size()) {
+    const uint64_t len = varint(&pos);
+    spans.push_back({pos, pos + len});
+    pos += len;
+  }
+  return spans;
+}
+
+TEST_F(CliTest, TruncatedKc) {
+  const fs::path kc = EncodedClip();
+  const std::vector<uint8_t> full = ReadBytes(kc);
+  size_t header_end = 0;
+  const auto spans = PacketSpans(full, &header_end);
+  ASSERT_EQ(spans.size(), 20u);
+  const std::vector<size_t> cuts = {1, 3, 4, 5, header_end - 1, header_end, header_end + 1,
+                                    (spans[0].first + spans[0].second) / 2, spans[0].second, spans[1].second,
+                                    (spans[10].first + spans[10].second) / 2, spans[10].first, full.size() - 1};
+  for (size_t cut : cuts) {
+    WriteBytes(P("cut.kc"), std::vector<uint8_t>(full.begin(), full.begin() + cut));
+    ExpectCleanFailure(Knotcast({"decode", "cut.kc", "-o", "out.y4m"}), P("out.y4m"),
+                       "truncated at " + std::to_string(cut) + " of " + std::to_string(full.size()));
+  }
+}
+
+TEST_F(CliTest, CorruptedKc) {
+  // Flipped bytes in the keyframe (its picture and its knots) and in
+  // parameter packets. A corruption may decode to another valid picture;
+  // what matters is no crash, no hang, and on error no output.
+  const fs::path kc = EncodedClip();
+  const std::vector<uint8_t> full = ReadBytes(kc);
+  size_t header_end = 0;
+  const auto spans = PacketSpans(full, &header_end);
+  ASSERT_EQ(spans.size(), 20u);
+  wire::Packet first;
+  ASSERT_TRUE(first.ParseFromArray(full.data() + spans[0].first, int(spans[0].second - spans[0].first)));
+  ASSERT_TRUE(first.has_keyframe());
+  std::vector<std::vector<size_t>> flips;  // each: positions to flip together
+  const size_t k0 = spans[0].first, k1 = spans[0].second;
+  for (int i = 1; i < 8; ++i) flips.push_back({k0 + (k1 - k0) * i / 8});
+  flips.push_back({k0, k0 + 1, k0 + 2, k0 + 3});  // the keyframe's field tags
+  for (size_t p = 1; p < spans.size(); p += 3) {
+    const size_t b = spans[p].first, e = spans[p].second;
+    flips.push_back({b});
+    if (e > b + 2) flips.push_back({b + 2, e - 1});
+  }
+  std::mt19937 rng(3);
+  for (int i = 0; i < 6; ++i) {
+    std::vector<size_t> many;
+    for (int j = 0; j < 30; ++j) many.push_back(header_end + rng() % (full.size() - header_end));
+    flips.push_back(many);
+  }
+  int refused = 0, decoded = 0;
+  for (const auto& f : flips) {
+    std::vector<uint8_t> bad = full;
+    for (size_t pos : f) bad[pos] ^= 0xFF;
+    WriteBytes(P("bad.kc"), bad);
+    const RunResult r = Knotcast({"decode", "bad.kc", "-o", "out.y4m"}, 60);
+    const std::string what = "flip at " + std::to_string(f[0]);
+    ASSERT_FALSE(r.timed_out) << what;
+    ASSERT_FALSE(r.signaled) << what << ": " << Describe(r);
+    if (r.code != 0) {
+      ExpectCleanFailure(r, P("out.y4m"), what);
+      ++refused;
+    } else {
+      const Y4m out = ParseY4m(P("out.y4m"));
+      EXPECT_EQ(out.frames, 20) << what;
+      fs::remove(P("out.y4m"));
+      ++decoded;
+    }
+  }
+  std::printf("corruptions: %d refused, %d decoded to some picture\n", refused, decoded);
+  EXPECT_GT(refused, 0);
+}
+
+TEST_F(CliTest, NewerVersionRefused) {
+  const fs::path kc = EncodedClip(5);
+  const std::vector<uint8_t> full = ReadBytes(kc);
+  size_t header_end = 0;
+  PacketSpans(full, &header_end);
+  wire::StreamHeader h;
+  size_t pos = 4, len = 0;
+  for (int s = 0;; s += 7) {
+    const uint8_t b = full[pos++];
+    len |= size_t(b & 0x7F) << s;
+    if (!(b & 0x80)) break;
+  }
+  ASSERT_TRUE(h.ParseFromArray(full.data() + pos, int(len)));
+  EXPECT_EQ(h.version(), kBitstreamVersion);
+  auto with_header = [&](const wire::StreamHeader& hd) {
+    std::vector<uint8_t> out = {'K', 'N', 'C', 'T'};
+    const std::string b = hd.SerializeAsString();
+    out.push_back(static_cast<uint8_t>(b.size()));  // headers are short: one-byte varint
+    out.insert(out.end(), b.begin(), b.end());
+    out.insert(out.end(), full.begin() + header_end, full.end());
+    return out;
+  };
+  // The rewriting itself is faithful: the same header decodes.
+  WriteBytes(P("same.kc"), with_header(h));
+  EXPECT_EQ(Knotcast({"decode", "same.kc", "-o", "same.y4m"}).code, 0);
+  h.set_version(kBitstreamVersion + 1);
+  WriteBytes(P("new.kc"), with_header(h));
+  const RunResult r = Knotcast({"decode", "new.kc", "-o", "out.y4m"});
+  ExpectCleanFailure(r, P("out.y4m"), "newer version");
+  EXPECT_NE(r.err.find("version"), std::string::npos) << r.err;
+
+  wire::StreamHeader big = h;
+  big.set_version(kBitstreamVersion);
+  big.set_width(100000);
+  big.set_height(100000);
+  WriteBytes(P("big.kc"), with_header(big));
+  ExpectCleanFailure(Knotcast({"decode", "big.kc", "-o", "out.y4m"}), P("out.y4m"), "100000x100000");
+  big.set_width(0);
+  big.set_height(0);
+  WriteBytes(P("zero.kc"), with_header(big));
+  ExpectCleanFailure(Knotcast({"decode", "zero.kc", "-o", "out.y4m"}), P("out.y4m"), "0x0");
+  // A size within limits but not the keyframe's: the picture is refused.
+  big.set_width(480);
+  big.set_height(352);
+  WriteBytes(P("other.kc"), with_header(big));
+  ExpectCleanFailure(Knotcast({"decode", "other.kc", "-o", "out.y4m"}), P("out.y4m"), "wrong size");
+}
+
+TEST_F(CliTest, UnknownOptionsAndMissingArguments) {
+  WriteClip("clip.y4m", 5);
+  const fs::path a = P("a.kc");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--frobnicate"}), a, "unknown option");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m"}), a, "missing -o");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o"}), a, "-o without value");
+  ExpectCleanFailure(Knotcast({"encode", "-o", "a.kc"}), a, "missing input");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--kbps", "lots"}), a, "bad --kbps");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--knots", "2"}), a, "bad --knots");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--step", "0"}), a, "bad --step");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "x.y4m", "-o", "a.kc"}), a, "two inputs");
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
+  const fs::path out = P("out.y4m");
+  ExpectCleanFailure(Knotcast({"decode", "a.kc", "-o", "out.y4m", "--bogus"}), out, "decode unknown option");
+  ExpectCleanFailure(Knotcast({"decode", "a.kc"}), out, "decode missing -o");
+  ExpectCleanFailure(Knotcast({"decode", "a.kc", "-o", "out.txt"}), P("out.txt"), "unknown output format");
+  ExpectCleanFailure(Knotcast({"decode", "a.kc", "-o", "no/such/dir/out.y4m"}), P("no/such/dir/out.y4m"),
+                     "unwritable output");
+  ExpectCleanFailure(Knotcast({"demo", "--bogus"}), P("knotcast-demo"), "demo unknown option");
+}
+
+}  // namespace
+}  // namespace knotcast

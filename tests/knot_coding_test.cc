@@ -1,0 +1,240 @@
+// Knot coding: view knot positions and per-frame motion round-trip exactly,
+// and garbage never crashes the decoders nor yields values out of range.
+#include "knot_coding.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+namespace knotcast {
+namespace {
+
+std::vector<IntPoint> SortedKnots(std::mt19937& rng, size_t n, int32_t lx, int32_t ly) {
+  std::vector<IntPoint> k(n);
+  for (IntPoint& p : k) {
+    p.x = static_cast<int32_t>(rng() % (uint32_t(lx) + 1));
+    p.y = static_cast<int32_t>(rng() % (uint32_t(ly) + 1));
+    if (rng() % 16 == 0) p.x = (rng() & 1) ? lx : 0;  // on the limits
+    if (rng() % 16 == 0) p.y = (rng() & 1) ? ly : 0;
+  }
+  std::sort(k.begin(), k.end(), [](IntPoint a, IntPoint b) { return a.y != b.y ? a.y < b.y : a.x < b.x; });
+  return k;
+}
+
+void ExpectSame(const std::vector<IntPoint>& a, const std::vector<IntPoint>& b) {
+  ASSERT_EQ(a.size(), b.size());
+  for (size_t i = 0; i < a.size(); ++i) {
+    ASSERT_EQ(a[i].x, b[i].x) << "knot " << i;
+    ASSERT_EQ(a[i].y, b[i].y) << "knot " << i;
+  }
+}
+
+TEST(KnotCodingTest, ViewKnotsRoundTrip) {
+  std::mt19937 rng(1);
+  const std::pair<int32_t, int32_t> limits[] = {{15 * 8, 15 * 8}, {239 * 8, 175 * 8}, {1279 * 8, 719 * 8},
+                                                {8191 * 8, 8191 * 8}, {8191 * 8, 15 * 8}, {1, 1}};
+  for (const auto& [lx, ly] : limits) {
+    for (size_t n : {0, 1, 2, 5, 48, 200, 1024}) {
+      const auto knots = SortedKnots(rng, n, lx, ly);
+      const auto data = EncodeViewKnots(knots, lx, ly);
+      auto back = DecodeViewKnots(data, n, lx, ly);
+      ASSERT_TRUE(back.ok()) << back.status().message() << " (" << n << " knots, limits " << lx << "x" << ly << ")";
+      ExpectSame(knots, back.value());
+      if (HasFatalFailure()) return;
+    }
+  }
+}
+
+TEST(KnotCodingTest, ViewKnotsDuplicatesAndCorners) {
+  const int32_t lx = 239 * 8, ly = 175 * 8;
+  const std::vector<IntPoint> knots = {{0, 0}, {0, 0}, {lx, 0}, {5, 7}, {5, 7}, {5, 7}, {0, ly}, {lx, ly}, {lx, ly}};
+  auto back = DecodeViewKnots(EncodeViewKnots(knots, lx, ly), knots.size(), lx, ly);
+  ASSERT_TRUE(back.ok()) << back.status().message();
+  ExpectSame(knots, back.value());
+}
+
+TEST(KnotCodingTest, ViewKnotsCompact) {
+  // 48 knots on a 240x176 picture: x takes 11 raw bits, y a small Golomb
+  // delta; the whole set should be well under 3 bytes a knot.
+  std::mt19937 rng(2);
+  const auto knots = SortedKnots(rng, 48, 239 * 8, 175 * 8);
+  EXPECT_LE(EncodeViewKnots(knots, 239 * 8, 175 * 8).size(), 48u * 3);
+}
+
+TEST(KnotCodingTest, ViewKnotsGarbageStaysInRange) {
+  std::mt19937 rng(3);
+  int errors = 0, decoded = 0;
+  for (int trial = 0; trial < 20000; ++trial) {
+    std::vector<uint8_t> data(rng() % 80);
+    for (uint8_t& b : data) b = static_cast<uint8_t>(rng());
+    if (trial % 4 == 0) std::fill(data.begin(), data.end(), uint8_t(0xFF));
+    const size_t count = rng() % 1025;
+    const int32_t lx = 16 + rng() % (8191 * 8), ly = 16 + rng() % (8191 * 8);
+    auto r = DecodeViewKnots(data, count, lx, ly);
+    if (!r.ok()) {
+      EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
+      ++errors;
+      continue;
+    }
+    ++decoded;
+    ASSERT_EQ(r->size(), count);
+    int32_t prev_y = 0;
+    for (const IntPoint& p : r.value()) {
+      ASSERT_GE(p.x, 0);
+      ASSERT_LE(p.x, lx);
+      ASSERT_GE(p.y, prev_y) << "decoded knots must be sorted by y";
+      ASSERT_LE(p.y, ly);
+      prev_y = p.y;
+    }
+  }
+  EXPECT_GT(errors, 0);
+  EXPECT_GT(decoded, 0);
+}
+
+Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
+  Motion m;
+  m.sequence = rng() % (1u << kSequenceBits);
+  m.steps.resize(n);
+  auto step = [&]() -> int32_t {
+    switch (style) {
+      case 0: return 0;
+      case 1: return (rng() % 5 == 0) ? static_cast<int32_t>(rng() % 5) - 2 : 0;           // typical: mostly still
+      case 2: return static_cast<int32_t>(rng() % 201) - 100;                             // busy
+      default: return static_cast<int32_t>(rng() % (2 * kMaxMotionSteps + 1)) - kMaxMotionSteps;  // the limits
+    }
+  };
+  for (IntPoint& s : m.steps) s = IntPoint{step(), step()};
+  if (style == 3 && n > 1) {
+    m.steps[0] = IntPoint{kMaxMotionSteps, -kMaxMotionSteps};
+    m.steps[1] = IntPoint{0, kMaxMotionSteps};
+  }
+  m.repeat = rng() & 1;
+  if (rng() % 3 == 0)
+    m.global = IntPoint{static_cast<int32_t>(rng() % 21) - 10, static_cast<int32_t>(rng() % 21) - 10};
+  if (style == 3 && rng() % 2) m.global = IntPoint{-kMaxMotionSteps, kMaxMotionSteps};
+  m.affine = rng() % 3 == 0;
+  if (m.affine)
+    for (int32_t& l : m.linear)
+      l = style == 3 ? ((rng() & 1) ? kMaxAffine : -kMaxAffine) : static_cast<int32_t>(rng() % 81) - 40;
+  return m;
+}
+
+void ExpectSameMotion(const Motion& a, const Motion& b) {
+  EXPECT_EQ(a.sequence, b.sequence);
+  EXPECT_EQ(a.repeat, b.repeat);
+  EXPECT_EQ(a.global.x, b.global.x);
+  EXPECT_EQ(a.global.y, b.global.y);
+  EXPECT_EQ(a.affine, b.affine);
+  for (int k = 0; k < 4; ++k) EXPECT_EQ(a.linear[k], b.linear[k]) << "linear " << k;
+  ExpectSame(a.steps, b.steps);
+}
+
+TEST(KnotCodingTest, MotionRoundTrip) {
+  std::mt19937 rng(4);
+  for (int trial = 0; trial < 3000; ++trial) {
+    const size_t n = (trial % 50 == 0) ? 1024 : rng() % 120;
+    const Motion m = RandomMotion(rng, n, trial % 4);
+    const auto data = EncodeMotion(m);
+    auto back = DecodeMotion(data.data(), data.size(), n);
+    ASSERT_TRUE(back.ok()) << back.status().message() << " trial " << trial;
+    ExpectSameMotion(m, back.value());
+    if (HasFailure()) {
+      ADD_FAILURE() << "trial " << trial << " style " << trial % 4 << " knots " << n;
+      return;
+    }
+  }
+}
+
+TEST(KnotCodingTest, StillFrameCostsAtMostOneByte) {
+  // The common case of a packet: nothing moved by a whole step.
+  for (uint32_t seq = 0; seq < 16; ++seq) {
+    Motion m;
+    m.sequence = seq;
+    m.steps.assign(48, IntPoint{});
+    const auto data = EncodeMotion(m);
+    EXPECT_LE(data.size(), 1u) << "sequence " << seq;
+    auto back = DecodeMotion(data.data(), data.size(), 48);
+    ASSERT_TRUE(back.ok());
+    ExpectSameMotion(m, back.value());
+  }
+}
+
+TEST(KnotCodingTest, MotionGarbageStaysInRange) {
+  std::mt19937 rng(5);
+  int errors = 0, decoded = 0;
+  for (int trial = 0; trial < 20000; ++trial) {
+    std::vector<uint8_t> data(rng() % 64);
+    for (uint8_t& b : data) b = static_cast<uint8_t>(rng());
+    if (trial % 5 == 0) std::fill(data.begin(), data.end(), uint8_t(0xFF));
+    const size_t count = rng() % 1025;
+    auto r = DecodeMotion(data.data(), data.size(), count);
+    if (!r.ok()) {
+      EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
+      ++errors;
+      continue;
+    }
+    ++decoded;
+    const Motion& m = r.value();
+    ASSERT_LT(m.sequence, 1u << kSequenceBits);
+    ASSERT_EQ(m.steps.size(), count);
+    for (const IntPoint& s : m.steps) {
+      ASSERT_LE(std::abs(s.x), kMaxMotionSteps);
+      ASSERT_LE(std::abs(s.y), kMaxMotionSteps);
+    }
+    ASSERT_LE(std::abs(m.global.x), kMaxMotionSteps);
+    ASSERT_LE(std::abs(m.global.y), kMaxMotionSteps);
+    for (int32_t l : m.linear) ASSERT_LE(std::abs(l), kMaxAffine);
+    if (!m.affine) {
+      for (int32_t l : m.linear) ASSERT_EQ(l, 0);
+    }
+  }
+  EXPECT_GT(errors, 0);
+  EXPECT_GT(decoded, 0);
+}
+
+TEST(KnotCodingTest, TruncatedMotionDecodesOrFails) {
+  // Every prefix of a real packet: no crash, values in range (the decoder
+  // reads zeros past the end, so a prefix may decode to other values).
+  std::mt19937 rng(6);
+  for (int trial = 0; trial < 200; ++trial) {
+    const Motion m = RandomMotion(rng, 60, 1 + trial % 3);
+    const auto data = EncodeMotion(m);
+    for (size_t cut = 0; cut <= data.size(); ++cut) {
+      auto r = DecodeMotion(data.data(), cut, 60);
+      if (!r.ok()) continue;
+      ASSERT_EQ(r->steps.size(), 60u);
+      for (const IntPoint& s : r->steps) ASSERT_LE(std::abs(s.x), kMaxMotionSteps);
+      if (cut == data.size()) ExpectSameMotion(m, r.value());
+    }
+  }
+}
+
+TEST(KnotCodingTest, PredictDisplacement) {
+  const IntPoint centre{960, 704};
+  Motion m;
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 0);
+  m.repeat = true;
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 5);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).y, -3);
+  m.global = IntPoint{2, -1};
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 5 + 6);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).y, -3 - 3);
+  // A small rotation about the centre: the integer prediction follows the
+  // real one to within rounding.
+  Motion r;
+  r.affine = true;
+  const double a = 0.01;
+  const int32_t c = static_cast<int32_t>(std::lround((std::cos(a) - 1) * 4096)), s = static_cast<int32_t>(std::lround(std::sin(a) * 4096));
+  r.linear[0] = c, r.linear[1] = -s, r.linear[2] = s, r.linear[3] = c;
+  for (const IntPoint p : {IntPoint{0, 0}, IntPoint{1912, 1400}, IntPoint{500, 1200}, IntPoint{960, 704}}) {
+    const double rx = p.x - centre.x, ry = p.y - centre.y;
+    const IntPoint d = PredictDisplacement(r, p, {}, centre, 3);
+    EXPECT_NEAR(d.x, (r.linear[0] * rx + r.linear[1] * ry) / 4096.0, 1.0);
+    EXPECT_NEAR(d.y, (r.linear[2] * rx + r.linear[3] * ry) / 4096.0, 1.0);
+  }
+}
+
+}  // namespace
+}  // namespace knotcast

@@ -1,0 +1,295 @@
+// The tracker against the synthetic clip's ground truth: accuracy after 60
+// frames, lost knots repaired in place, reseeding, and a missing face cascade.
+#include "knotcast/tracker.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <fstream>
+
+#include <opencv2/imgproc.hpp>
+
+#include "synthetic_clip.h"
+
+namespace knotcast {
+namespace {
+
+using testing::SyntheticClip;
+using testing::ViewOf;
+
+std::unique_ptr<Tracker> MakeTracker(TrackerConfig config = {}) {
+  config.detect_face = false;
+  auto t = Tracker::Create(config);
+  EXPECT_TRUE(t.ok()) << t.status().message();
+  return t.ok() ? std::move(t).value() : nullptr;
+}
+
+double Median(std::vector<double> v) {
+  std::nth_element(v.begin(), v.begin() + v.size() / 2, v.end());
+  return v[v.size() / 2];
+}
+
+struct Errors {
+  std::vector<double> all, repaired, good;
+};
+
+Errors ErrorsAt(const SyntheticClip& clip, int t, const std::vector<cv::Point2d>& origins, const KnotSet& set) {
+  Errors e;
+  for (size_t i = 0; i < origins.size(); ++i) {
+    const cv::Point2d truth = clip.Forward(t, origins[i]);
+    const double d = std::hypot(set.knots[i].x - truth.x, set.knots[i].y - truth.y);
+    e.all.push_back(d);
+    (set.repaired[i] ? e.repaired : e.good).push_back(d);
+  }
+  return e;
+}
+
+TEST(SyntheticClipTest, ForwardAndInverseAgree) {
+  const SyntheticClip clip;
+  double worst = 0, moved = 0;
+  for (int t : {0, 1, 17, 30, 60}) {
+    for (double y = -10; y < clip.height() + 10; y += 13.7)
+      for (double x = -10; x < clip.width() + 10; x += 11.3) {
+        const cv::Point2d q = clip.Forward(t, clip.Inverse(t, {x, y}));
+        worst = std::max(worst, std::hypot(q.x - x, q.y - y));
+        if (t == 60) moved = std::max(moved, std::hypot(clip.Inverse(t, {x, y}).x - x, clip.Inverse(t, {x, y}).y - y));
+      }
+  }
+  EXPECT_LT(worst, 1e-9);
+  EXPECT_GT(moved, 4.0) << "the clip should move several pixels by frame 60";
+  // Frame 0 is undeformed.
+  EXPECT_NEAR(clip.Forward(0, {12.5, 40.25}).x, 12.5, 1e-12);
+  EXPECT_NEAR(clip.Forward(0, {12.5, 40.25}).y, 40.25, 1e-12);
+}
+
+TEST(SyntheticClipTest, FramesShowTheTextureWhereForwardSays) {
+  // Without noise, a small patch around p in frame 0 matches the patch
+  // around Forward(t, p) in frame t, sampled through the map.
+  const SyntheticClip clip;
+  const cv::Mat f0 = clip.Frame(0, false), f40 = clip.Frame(40, false);
+  double sum = 0, frozen = 0;
+  int n = 0;
+  for (int y = 30; y < 150; y += 7)
+    for (int x = 30; x < 210; x += 7) {
+      const cv::Point2d q = clip.Forward(40, {double(x), double(y)});
+      cv::Mat px;
+      cv::getRectSubPix(f40, {1, 1}, cv::Point2f(float(q.x), float(q.y)), px);
+      for (int c = 0; c < 3; ++c) {
+        sum += std::abs(double(px.at<cv::Vec3b>(0, 0)[c]) - f0.at<cv::Vec3b>(y, x)[c]);
+        frozen += std::abs(double(f40.at<cv::Vec3b>(y, x)[c]) - f0.at<cv::Vec3b>(y, x)[c]);
+      }
+      n += 3;
+    }
+  EXPECT_LT(sum / n, 2.0);
+  EXPECT_GT(frozen / n, 10.0);
+  // Noise: about 2 grey levels, different in every frame, deterministic.
+  const cv::Mat noisy = clip.Frame(40);
+  cv::Mat diff;
+  cv::subtract(noisy, f40, diff, cv::noArray(), CV_32F);
+  cv::Scalar mean, dev;
+  cv::meanStdDev(diff.reshape(1), mean, dev);
+  EXPECT_NEAR(dev[0], 2.0, 0.3);
+  EXPECT_EQ(cv::norm(clip.Frame(40), noisy, cv::NORM_INF), 0.0);
+  EXPECT_GT(cv::norm(clip.Frame(41), clip.Frame(41, false), cv::NORM_L1), 0.0);
+}
+
+TEST(TrackerTest, MedianErrorAfter60FramesIsSubpixel) {
+  const SyntheticClip clip;
+  auto tracker = MakeTracker();
+  ASSERT_TRUE(tracker);
+  EXPECT_TRUE(tracker->warning().empty());
+  auto seed = tracker->Reseed(ViewOf(clip.Frame(0)));
+  ASSERT_TRUE(seed.ok()) << seed.status().message();
+  ASSERT_GE(seed->knots.size(), 24u);
+  const uint32_t generation = seed->generation;
+  std::vector<cv::Point2d> origins;
+  for (const Knot& k : seed->knots) origins.emplace_back(k.x, k.y);
+  KnotSet set;
+  for (int t = 1; t <= 60; ++t) {
+    auto r = tracker->Track(ViewOf(clip.Frame(t)));
+    ASSERT_TRUE(r.ok()) << r.status().message();
+    set = std::move(r).value();
+    ASSERT_EQ(set.generation, generation) << "the tracker reseeded at frame " << t << " on a smooth clip";
+    ASSERT_EQ(set.knots.size(), origins.size());
+    ASSERT_EQ(set.repaired.size(), origins.size());
+  }
+  const Errors e = ErrorsAt(clip, 60, origins, set);
+  const double median = Median(e.all);
+  RecordProperty("median_error_px", std::to_string(median));
+  std::printf("tracker: %zu knots, median error after 60 frames %.3f px, %zu repaired\n", e.all.size(), median,
+              e.repaired.size());
+  EXPECT_LE(median, 0.3) << "issue requirement: median error <= 0.3 px after 60 frames";
+}
+
+TEST(TrackerTest, LostKnotsAreRepairedNotDropped) {
+  // From frame 10 on, a block of the scene turns flat (a patch of the face
+  // in deep shadow; the block moves with the scene): knots deep inside it
+  // have nothing to track and are lost in every frame. They must be flagged,
+  // kept in place in the set, and carried along with their neighbours' motion.
+  const SyntheticClip clip;
+  auto tracker = MakeTracker();
+  ASSERT_TRUE(tracker);
+  const cv::Rect block(120, 40, 90, 80);
+  const cv::Rect deep(block.x + 14, block.y + 14, block.width - 28, block.height - 28);  // window 21 fully inside
+  auto seed = tracker->Reseed(ViewOf(clip.Frame(0)));
+  ASSERT_TRUE(seed.ok());
+  std::vector<cv::Point2d> origins;
+  std::vector<size_t> deep_knots;
+  size_t under_block = 0;
+  for (size_t i = 0; i < seed->knots.size(); ++i) {
+    const Knot& k = seed->knots[i];
+    origins.emplace_back(k.x, k.y);
+    under_block += block.contains(cv::Point(int(k.x), int(k.y)));
+    if (deep.contains(cv::Point(int(k.x), int(k.y)))) deep_knots.push_back(i);
+  }
+  ASSERT_GE(deep_knots.size(), 1u) << "the test needs knots deep under the occluder";
+  ASSERT_LT(under_block * 2, origins.size()) << "the occluder must not take half the knots";
+  const uint32_t generation = seed->generation;
+  std::vector<double> repaired_errors, hold_errors;
+  std::vector<Knot> at_loss;
+  for (int t = 1; t <= 40; ++t) {
+    cv::Mat frame = clip.Frame(t);
+    if (t >= 10) {
+      for (int y = 0; y < frame.rows; ++y)
+        for (int x = 0; x < frame.cols; ++x) {
+          const cv::Point2d p = clip.Inverse(t, cv::Point2d(x, y));
+          if (block.contains(cv::Point(int(std::floor(p.x)), int(std::floor(p.y)))))
+            frame.at<cv::Vec3b>(y, x) = cv::Vec3b(128, 128, 128);
+        }
+    }
+    auto r = tracker->Track(ViewOf(frame));
+    ASSERT_TRUE(r.ok());
+    ASSERT_EQ(r->generation, generation) << "frame " << t;
+    ASSERT_EQ(r->knots.size(), origins.size()) << "frame " << t << ": knots dropped or added without a new generation";
+    ASSERT_EQ(r->repaired.size(), origins.size());
+    size_t repaired = 0;
+    for (size_t i = 0; i < origins.size(); ++i) {
+      ASSERT_TRUE(std::isfinite(r->knots[i].x) && std::isfinite(r->knots[i].y));
+      ASSERT_GE(r->knots[i].x, 0.f);
+      ASSERT_LE(r->knots[i].x, clip.width() - 1.f);
+      ASSERT_GE(r->knots[i].y, 0.f);
+      ASSERT_LE(r->knots[i].y, clip.height() - 1.f);
+      ASSERT_LE(r->repaired[i], 1);
+      repaired += r->repaired[i];
+    }
+    if (t < 10) {
+      EXPECT_EQ(repaired, 0u) << "frame " << t << " has no occlusion";
+    } else {
+      for (size_t i : deep_knots) EXPECT_EQ(r->repaired[i], 1) << "frame " << t << ": knot " << i << " under the block";
+    }
+    if (t == 9) at_loss = r->knots;
+    if (t == 40) {
+      repaired_errors = ErrorsAt(clip, t, origins, r.value()).repaired;
+      for (size_t i : deep_knots) {
+        const cv::Point2d truth = clip.Forward(t, origins[i]);
+        hold_errors.push_back(std::hypot(at_loss[i].x - truth.x, at_loss[i].y - truth.y));
+      }
+    }
+  }
+  // A repaired knot follows the motion of its neighbours. Over 30 frames of
+  // a non-rigid motion it drifts (measured: 2.3 px), but it must stay far
+  // closer to the truth than a knot that stood still (measured: 10.3 px).
+  ASSERT_FALSE(repaired_errors.empty());
+  const double median = Median(repaired_errors);
+  std::printf("tracker: %zu knots under the occluder (%zu deep), median error of the repaired ones %.2f px "
+              "(%.2f px had they stood still)\n", under_block, deep_knots.size(), median, Median(hold_errors));
+  EXPECT_LT(median, 3.0);
+  EXPECT_LT(median, 0.35 * Median(hold_errors));
+}
+
+TEST(TrackerTest, ReseedOnCutChangesGeneration) {
+  const SyntheticClip a;
+  testing::ClipConfig other;
+  other.seed = 777;
+  const SyntheticClip b(other);
+  auto tracker = MakeTracker();
+  ASSERT_TRUE(tracker);
+  auto s0 = tracker->Reseed(ViewOf(a.Frame(0)));
+  ASSERT_TRUE(s0.ok());
+  for (int t = 1; t <= 3; ++t) {
+    auto r = tracker->Track(ViewOf(a.Frame(t)));
+    ASSERT_TRUE(r.ok());
+    EXPECT_EQ(r->generation, s0->generation);
+  }
+  // The encoder reseeds on a scene cut.
+  auto s1 = tracker->Reseed(ViewOf(b.Frame(0)));
+  ASSERT_TRUE(s1.ok());
+  EXPECT_NE(s1->generation, s0->generation);
+  EXPECT_FALSE(s1->knots.empty());
+  EXPECT_EQ(s1->repaired.size(), s1->knots.size());
+  EXPECT_TRUE(std::none_of(s1->repaired.begin(), s1->repaired.end(), [](uint8_t v) { return v != 0; }));
+  // Tracking straight into a cut loses most knots: the tracker replaces the
+  // set by itself and says so with a new generation.
+  auto r = tracker->Track(ViewOf(a.Frame(10)));
+  ASSERT_TRUE(r.ok());
+  EXPECT_NE(r->generation, s1->generation);
+}
+
+TEST(TrackerTest, MissingCascadeWarnsAndStillWorks) {
+  TrackerConfig config;
+  config.detect_face = true;
+  config.face_cascade = "/nonexistent.xml";
+  auto t = Tracker::Create(config);
+  ASSERT_TRUE(t.ok()) << t.status().message();
+  Tracker& tracker = *t.value();
+  EXPECT_FALSE(tracker.warning().empty());
+  EXPECT_NE(tracker.warning().find("/nonexistent.xml"), std::string::npos) << tracker.warning();
+  const SyntheticClip clip;
+  auto s = tracker.Reseed(ViewOf(clip.Frame(0)));
+  ASSERT_TRUE(s.ok()) << s.status().message();
+  EXPECT_GE(s->knots.size(), 24u);
+  EXPECT_EQ(tracker.face().width, 0);
+  for (int i = 1; i <= 5; ++i) {
+    auto r = tracker.Track(ViewOf(clip.Frame(i)));
+    ASSERT_TRUE(r.ok());
+    EXPECT_EQ(r->knots.size(), s->knots.size());
+  }
+}
+
+TEST(TrackerTest, DefaultCascadeLoads) {
+  if (!std::ifstream(DefaultFaceCascadePath()).good()) GTEST_SKIP() << "opencv-data is not installed";
+  auto t = Tracker::Create(TrackerConfig{});
+  ASSERT_TRUE(t.ok());
+  EXPECT_TRUE(t.value()->warning().empty()) << t.value()->warning();
+}
+
+TEST(TrackerTest, BadConfigAndFramesAreErrors) {
+  TrackerConfig c;
+  c.max_knots = 3;
+  EXPECT_FALSE(Tracker::Create(c).ok());
+  c = TrackerConfig{};
+  c.window = 4;
+  EXPECT_FALSE(Tracker::Create(c).ok());
+  c = TrackerConfig{};
+  c.face_share = 2;
+  EXPECT_FALSE(Tracker::Create(c).ok());
+  auto tracker = MakeTracker();
+  ASSERT_TRUE(tracker);
+  EXPECT_FALSE(tracker->Track(FrameView{}).ok());
+  const cv::Mat tiny(8, 8, CV_8UC3, cv::Scalar(1, 2, 3));
+  EXPECT_FALSE(tracker->Reseed(ViewOf(tiny)).ok());
+}
+
+TEST(TrackerTest, RespectsMaxKnotsAndMargin) {
+  const SyntheticClip clip;
+  for (int n : {4, 16, 48, 120}) {
+    TrackerConfig c;
+    c.max_knots = n;
+    auto tracker = MakeTracker(c);
+    ASSERT_TRUE(tracker);
+    auto s = tracker->Reseed(ViewOf(clip.Frame(0)));
+    ASSERT_TRUE(s.ok());
+    EXPECT_LE(s->knots.size(), size_t(n));
+    EXPECT_GE(s->knots.size(), std::min<size_t>(n, 24));
+    for (const Knot& k : s->knots) {
+      EXPECT_GE(k.x, 4.f);
+      EXPECT_GE(k.y, 4.f);
+      EXPECT_LE(k.x, clip.width() - 4.f);
+      EXPECT_LE(k.y, clip.height() - 4.f);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace knotcast

@@ -1,0 +1,366 @@
+// WarpMesh (the decoder's fixed-point warp) against WarpMeshReference (the
+// obvious per-pixel, double-precision one), on random meshes and pictures.
+#include "warp.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <random>
+
+#include "mesh.h"
+
+namespace knotcast {
+namespace {
+
+constexpr int kSub = 8;  // knots are built from integer points in 1/8 pixel, like the codec's
+
+Image RandomPicture(std::mt19937& rng, int w, int h, bool smooth) {
+  Image img(w, h);
+  std::uniform_int_distribution<int> u(0, 255);
+  if (!smooth) {
+    for (uint8_t& v : img.pixels) v = static_cast<uint8_t>(u(rng));
+    return img;
+  }
+  // Sum of a few random plane waves per channel: smooth, every value in range.
+  std::uniform_real_distribution<double> f(0.05, 0.6), ph(0, 6.283);
+  for (int c = 0; c < 3; ++c) {
+    const double fx1 = f(rng), fy1 = f(rng), fx2 = f(rng) / 3, fy2 = f(rng) / 3, p1 = ph(rng), p2 = ph(rng);
+    for (int y = 0; y < h; ++y)
+      for (int x = 0; x < w; ++x)
+        img.row(y)[3 * x + c] =
+            static_cast<uint8_t>(std::lround(127.5 + 70 * std::sin(fx1 * x + fy1 * y + p1) + 55 * std::sin(fx2 * x - fy2 * y + p2)));
+  }
+  return img;
+}
+
+struct Mesh {
+  std::vector<IntPoint> points;  // 1/8 pixel
+  std::vector<Knot> knots;       // pixels
+  std::vector<Triangle> tris;
+};
+
+// Random integer points with the four frame corners first, triangulated.
+Mesh RandomMesh(std::mt19937& rng, int w, int h, int n) {
+  Mesh m;
+  const int32_t W = (w - 1) * kSub, H = (h - 1) * kSub;
+  m.points = {{0, 0}, {W, 0}, {W, H}, {0, H}};
+  std::uniform_int_distribution<int32_t> dx(0, W), dy(0, H);
+  for (int i = 0; i < n; ++i) m.points.push_back({dx(rng), dy(rng)});
+  m.tris = Triangulate(m.points);
+  for (const IntPoint& p : m.points) m.knots.push_back(Knot{p.x / float(kSub), p.y / float(kSub)});
+  return m;
+}
+
+// Destination knots: every knot displaced by up to `amplitude` pixels; with
+// `fixed_hull`, knots on the frame edge stay where they are.
+std::vector<Knot> Displace(std::mt19937& rng, const Mesh& m, int w, int h, double amplitude, bool fixed_hull) {
+  std::uniform_real_distribution<double> d(-amplitude, amplitude);
+  std::vector<Knot> out = m.knots;
+  for (size_t i = 0; i < out.size(); ++i) {
+    const IntPoint p = m.points[i];
+    if (fixed_hull && (p.x == 0 || p.y == 0 || p.x == (w - 1) * kSub || p.y == (h - 1) * kSub)) continue;
+    out[i].x += static_cast<float>(d(rng));
+    out[i].y += static_cast<float>(d(rng));
+  }
+  return out;
+}
+
+bool Folds(const std::vector<Knot>& k, const std::vector<Triangle>& tris) {
+  for (const Triangle& t : tris) {
+    const double o = (double(k[t.b].x) - k[t.a].x) * (double(k[t.c].y) - k[t.a].y) -
+                     (double(k[t.b].y) - k[t.a].y) * (double(k[t.c].x) - k[t.a].x);
+    if (!(o > 0)) return true;  // flipped or degenerate
+  }
+  return false;
+}
+
+Image Filled(int w, int h, uint8_t v) {
+  Image img(w, h);
+  std::fill(img.pixels.begin(), img.pixels.end(), v);
+  return img;
+}
+
+// Warps into pictures prefilled with 0 and with 255: a pixel is covered iff
+// both agree (any covered value is the same in both).
+struct Warped {
+  Image zero, full;
+  bool covered(int x, int y) const {
+    const uint8_t* a = zero.row(y) + 3 * x;
+    const uint8_t* b = full.row(y) + 3 * x;
+    return a[0] == b[0] && a[1] == b[1] && a[2] == b[2];
+  }
+};
+
+void Fast(const Image& src, const std::vector<Knot>& sk, const std::vector<Knot>& dk, const std::vector<Triangle>& tris,
+          Image* dst) {
+  WarpMesh(src, sk, dk, tris, dst);
+}
+void Reference(const Image& src, const std::vector<Knot>& sk, const std::vector<Knot>& dk,
+               const std::vector<Triangle>& tris, Image* dst) {
+  WarpMeshReference(src, sk, dk, tris, dst);
+}
+
+template <typename WarpFn>
+Warped WarpBoth(WarpFn warp, const Image& src, const std::vector<Knot>& sk, const std::vector<Knot>& dk,
+           const std::vector<Triangle>& tris) {
+  Warped r{Filled(src.width, src.height, 0), Filled(src.width, src.height, 255)};
+  warp(src, sk, dk, tris, &r.zero);
+  warp(src, sk, dk, tris, &r.full);
+  return r;
+}
+
+struct Comparison {
+  int max_diff = 0;
+  size_t samples = 0, identical = 0, off_by_one = 0, covered = 0, coverage_mismatch = 0;
+};
+
+Comparison Compare(const Warped& fast, const Warped& ref) {
+  Comparison c;
+  const int w = fast.zero.width, h = fast.zero.height;
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      const bool fc = fast.covered(x, y), rc = ref.covered(x, y);
+      if (fc != rc) {
+        ++c.coverage_mismatch;
+        continue;
+      }
+      if (!fc) continue;
+      ++c.covered;
+      for (int ch = 0; ch < 3; ++ch) {
+        const int d = std::abs(fast.zero.row(y)[3 * x + ch] - ref.zero.row(y)[3 * x + ch]);
+        c.max_diff = std::max(c.max_diff, d);
+        c.identical += d == 0;
+        c.off_by_one += d == 1;
+        ++c.samples;
+      }
+    }
+  }
+  return c;
+}
+
+struct Case {
+  int w, h;
+  bool smooth;
+  double amplitude;
+  bool fixed_hull;
+};
+
+void CheckAgainstReference(const Case& cs, int trials, uint32_t seed, double min_identical) {
+  std::mt19937 rng(seed);
+  size_t samples = 0, identical = 0, off_by_more = 0;
+  int worst = 0, worst_trial = -1;
+  for (int trial = 0; trial < trials; ++trial) {
+    const Image src = RandomPicture(rng, cs.w, cs.h, cs.smooth);
+    const Mesh m = RandomMesh(rng, cs.w, cs.h, 3 + trial % 40);
+    ASSERT_FALSE(m.tris.empty());
+    const std::vector<Knot> dst = Displace(rng, m, cs.w, cs.h, cs.amplitude, cs.fixed_hull);
+    const Warped fast = WarpBoth(Fast, src, m.knots, dst, m.tris);
+    const Warped ref = WarpBoth(Reference, src, m.knots, dst, m.tris);
+    const Comparison c = Compare(fast, ref);
+    ASSERT_EQ(c.coverage_mismatch, 0u) << "trial " << trial << ": the fast warp covers other pixels than the reference";
+    ASSERT_GT(c.covered, 0u);
+    if (c.max_diff > worst) worst = c.max_diff, worst_trial = trial;
+    off_by_more += c.samples - c.identical - c.off_by_one;
+    samples += c.samples;
+    identical += c.identical;
+  }
+  const double share = double(identical) / samples;
+  std::printf("%dx%d %s, displacement %.1f px: %.4f of %zu samples identical, %zu off by more than 1 (worst %d)\n",
+              cs.w, cs.h, cs.smooth ? "smooth" : "noise", cs.amplitude, share, samples, off_by_more, worst);
+  EXPECT_LE(worst, 1) << "first in trial " << worst_trial << ": " << off_by_more << " of " << samples
+                      << " samples differ from the reference by more than one grey level";
+  EXPECT_GE(double(samples - off_by_more) / samples, 0.99) << "identical or within one grey level";
+  EXPECT_GE(share, min_identical) << "share of samples identical to the reference (measured golden figure)";
+  ::testing::Test::RecordProperty("identical_share", std::to_string(share));
+}
+
+TEST(WarpTest, SubpixelTranslationOfCheckerboard) {
+  // The smallest case: the two-triangle mesh of a 16x16 0/255 checkerboard
+  // moved by a sub-pixel shift. Pixel (0,0) samples the source at
+  // (0.03302, 0.09721): bilinear 31.57 -> 32. Truncating the fraction to
+  // 1/256 pixel (8/256, 24/256) gives 30.38 -> 30.
+  const int w = 16, h = 16;
+  Image src(w, h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      for (int c = 0; c < 3; ++c) src.row(y)[3 * x + c] = ((x + y) & 1) ? 255 : 0;
+  const std::vector<IntPoint> pts = {{0, 0}, {(w - 1) * kSub, 0}, {(w - 1) * kSub, (h - 1) * kSub}, {0, (h - 1) * kSub}};
+  const std::vector<Triangle> tris = Triangulate(pts);
+  std::vector<Knot> sk, dk;
+  for (const IntPoint& p : pts) sk.push_back(Knot{p.x / float(kSub), p.y / float(kSub)});
+  for (const Knot& k : sk) dk.push_back(Knot{k.x - 0.03302f, k.y - 0.09721f});
+  Image fast(w, h), ref(w, h);
+  WarpMesh(src, sk, dk, tris, &fast);
+  WarpMeshReference(src, sk, dk, tris, &ref);
+  EXPECT_EQ(ref.row(0)[0], 32);
+  EXPECT_LE(std::abs(fast.row(0)[0] - ref.row(0)[0]), 1) << "fast " << int(fast.row(0)[0]) << ", reference " << int(ref.row(0)[0]);
+}
+
+TEST(WarpTest, MatchesReferenceSmoothPictureNoFolds) {
+  CheckAgainstReference({64, 48, true, 1.5, true}, 120, 1, 0.93);
+}
+
+TEST(WarpTest, MatchesReferenceSmoothPictureOddSize) {
+  CheckAgainstReference({97, 61, true, 2.5, true}, 120, 2, 0.93);
+}
+
+TEST(WarpTest, MatchesReferenceNoisePicture) {
+  // Pure noise has the steepest gradients, where the fast path's fixed-point
+  // sampling differs from the reference most: still never by more than one.
+  CheckAgainstReference({64, 48, false, 2.0, true}, 80, 3, 0.77);
+  CheckAgainstReference({97, 61, false, 2.0, true}, 80, 4, 0.77);
+}
+
+TEST(WarpTest, MatchesReferenceWithFoldsAndKnotsOutside) {
+  // Large displacements fold the mesh (later triangles drawn over earlier
+  // ones) and move the hull: coverage and overdraw order must still agree.
+  CheckAgainstReference({64, 48, true, 12.0, false}, 120, 5, 0.93);
+  CheckAgainstReference({97, 61, true, 20.0, false}, 80, 6, 0.93);
+}
+
+TEST(WarpTest, IdentityReproducesSource) {
+  std::mt19937 rng(7);
+  for (const auto& [w, h] : {std::pair{64, 48}, std::pair{97, 61}}) {
+    for (int trial = 0; trial < 30; ++trial) {
+      const Image src = RandomPicture(rng, w, h, trial % 2);
+      const Mesh m = RandomMesh(rng, w, h, 2 + trial);
+      // Into a copy of the source: the whole picture must come out unchanged.
+      Image dst = src;
+      WarpMesh(src, m.knots, m.knots, m.tris, &dst);
+      ASSERT_EQ(dst.pixels, src.pixels) << w << "x" << h << " trial " << trial;
+      // Into black: every pixel the mesh covers is the source pixel, and the
+      // mesh covers everything but the right column and bottom row (the
+      // top-left rule leaves the hull's right and bottom edges out).
+      const Warped fast = WarpBoth(Fast, src, m.knots, m.knots, m.tris);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          const bool inner = x < w - 1 && y < h - 1;
+          ASSERT_EQ(fast.covered(x, y), inner) << "pixel " << x << "," << y;
+          if (inner) {
+            for (int c = 0; c < 3; ++c) ASSERT_EQ(fast.zero.row(y)[3 * x + c], src.row(y)[3 * x + c]);
+          }
+        }
+    }
+  }
+}
+
+// Draws the mesh one triangle at a time and counts how often each pixel is drawn.
+std::vector<int> CoverageCount(const Image& src, const std::vector<Knot>& sk, const std::vector<Knot>& dk,
+                               const std::vector<Triangle>& tris) {
+  std::vector<int> count(static_cast<size_t>(src.width) * src.height, 0);
+  for (const Triangle& t : tris) {
+    const Warped one = WarpBoth(Fast, src, sk, dk, {t});
+    for (int y = 0; y < src.height; ++y)
+      for (int x = 0; x < src.width; ++x) count[static_cast<size_t>(y) * src.width + x] += one.covered(x, y);
+  }
+  return count;
+}
+
+TEST(WarpTest, EachPixelDrawnOnceWithoutFolds) {
+  std::mt19937 rng(8);
+  int meshes = 0;
+  for (const auto& [w, h] : {std::pair{64, 48}, std::pair{97, 61}}) {
+    for (int trial = 0; trial < 40; ++trial) {
+      const Image src = RandomPicture(rng, w, h, true);
+      const Mesh m = RandomMesh(rng, w, h, 4 + trial);
+      std::vector<Knot> dst = Displace(rng, m, w, h, 2.0, true);
+      if (Folds(dst, m.tris)) dst = m.knots;  // keep to meshes without folds
+      const std::vector<int> count = CoverageCount(src, m.knots, dst, m.tris);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x) {
+          const int n = count[static_cast<size_t>(y) * w + x];
+          if (x < w - 1 && y < h - 1) {
+            ASSERT_EQ(n, 1) << w << "x" << h << " trial " << trial << ": pixel " << x << "," << y << " drawn " << n
+                            << " times";
+          } else {
+            ASSERT_EQ(n, 0) << "pixel " << x << "," << y << " on the right or bottom hull edge";
+          }
+        }
+      ++meshes;
+    }
+  }
+  EXPECT_EQ(meshes, 80);
+}
+
+TEST(WarpTest, SharedEdgesThroughPixelCentres) {
+  // Knots at whole pixels put many pixel centres exactly on edges and
+  // vertices, the case the top-left rule exists for.
+  std::mt19937 rng(9);
+  const int w = 64, h = 48;
+  for (int trial = 0; trial < 30; ++trial) {
+    Mesh m;
+    const int32_t W = (w - 1) * kSub, H = (h - 1) * kSub;
+    m.points = {{0, 0}, {W, 0}, {W, H}, {0, H}};
+    for (int i = 0; i < 10 + trial; ++i)
+      m.points.push_back({int32_t(rng() % w) * kSub, int32_t(rng() % h) * kSub});
+    m.points.push_back({W / 2 / kSub * kSub, 0});
+    m.tris = Triangulate(m.points);
+    for (const IntPoint& p : m.points) m.knots.push_back(Knot{p.x / float(kSub), p.y / float(kSub)});
+    const Image src = RandomPicture(rng, w, h, false);
+    const std::vector<int> count = CoverageCount(src, m.knots, m.knots, m.tris);
+    for (int y = 0; y < h - 1; ++y)
+      for (int x = 0; x < w - 1; ++x) ASSERT_EQ(count[y * w + x], 1) << "trial " << trial << " pixel " << x << "," << y;
+    const Warped fast = WarpBoth(Fast, src, m.knots, m.knots, m.tris);
+    const Warped ref = WarpBoth(Reference, src, m.knots, m.knots, m.tris);
+    const Comparison c = Compare(fast, ref);
+    EXPECT_EQ(c.coverage_mismatch, 0u);
+    EXPECT_EQ(c.max_diff, 0);
+  }
+}
+
+TEST(WarpTest, GridRenderEqualsFullRenderOnItsPixels) {
+  // The encoder's sparse analysis render: pixels on the grid get exactly the
+  // full render's value, all others are left alone.
+  std::mt19937 rng(11);
+  for (int grid : {2, 3, 4}) {
+    for (int trial = 0; trial < 30; ++trial) {
+      const int w = trial % 2 ? 97 : 64, h = trial % 2 ? 61 : 48;
+      const Image src = RandomPicture(rng, w, h, trial % 3 != 0);
+      const Mesh m = RandomMesh(rng, w, h, 3 + trial);
+      const std::vector<Knot> dst = Displace(rng, m, w, h, trial % 4 == 0 ? 15.0 : 2.0, trial % 4 != 0);
+      Image full = Filled(w, h, 0), sparse = Filled(w, h, 0), sparse255 = Filled(w, h, 255);
+      WarpMesh(src, m.knots, dst, m.tris, &full);
+      WarpMesh(src, m.knots, dst, m.tris, &sparse, grid);
+      WarpMesh(src, m.knots, dst, m.tris, &sparse255, grid);
+      Image full255 = Filled(w, h, 255);
+      WarpMesh(src, m.knots, dst, m.tris, &full255);
+      for (int y = 0; y < h; ++y)
+        for (int x = 0; x < w; ++x)
+          for (int c = 0; c < 3; ++c) {
+            const size_t i = (static_cast<size_t>(y) * w + x) * 3 + c;
+            if (x % grid == 0 && y % grid == 0) {
+              ASSERT_EQ(sparse.pixels[i], full.pixels[i]) << "grid " << grid << " trial " << trial << " pixel " << x << "," << y;
+              ASSERT_EQ(sparse255.pixels[i], full255.pixels[i]);
+            } else {
+              ASSERT_EQ(sparse.pixels[i], 0) << "grid " << grid << ": off-grid pixel " << x << "," << y << " drawn";
+              ASSERT_EQ(sparse255.pixels[i], 255);
+            }
+          }
+    }
+  }
+}
+
+TEST(WarpTest, BadInputsLeaveDestinationAlone) {
+  std::mt19937 rng(10);
+  const Image src = RandomPicture(rng, 32, 24, true);
+  const Mesh m = RandomMesh(rng, 32, 24, 6);
+  // Wrong destination size: nothing drawn.
+  Image small = Filled(16, 12, 7);
+  WarpMesh(src, m.knots, m.knots, m.tris, &small);
+  EXPECT_TRUE(std::all_of(small.pixels.begin(), small.pixels.end(), [](uint8_t v) { return v == 7; }));
+  // Triangles naming knots that do not exist are skipped, not read.
+  Image dst = Filled(32, 24, 7);
+  const std::vector<Triangle> bad = {Triangle{0, 1, 999}};
+  WarpMesh(src, m.knots, m.knots, bad, &dst);
+  WarpMeshReference(src, m.knots, m.knots, bad, &dst);
+  EXPECT_TRUE(std::all_of(dst.pixels.begin(), dst.pixels.end(), [](uint8_t v) { return v == 7; }));
+  // Degenerate (zero-area) destination triangles draw nothing.
+  std::vector<Knot> flat = m.knots;
+  for (Knot& k : flat) k.y = 5.f;
+  WarpMesh(src, m.knots, flat, m.tris, &dst);
+  EXPECT_TRUE(std::all_of(dst.pixels.begin(), dst.pixels.end(), [](uint8_t v) { return v == 7; }));
+}
+
+}  // namespace
+}  // namespace knotcast
