@@ -379,23 +379,28 @@ const EncodedClip& GetEncodedClip() {
     }
     EncoderConfig ec;
     ec.stream = e.stream;
+    ec.packet_interval = 1;  // a motion packet every frame: the decoder's heaviest case
     auto encoder = Encoder::Create(ec, tracker->get());
     if (!encoder.ok()) {
       e.error = "Encoder::Create: " + encoder.status().message();
       return e;
     }
-    for (size_t i = 0; i < clip.frames.size(); ++i) {
-      auto frame = encoder.value()->Encode(ViewOf(clip.frames[i]));
-      if (!frame.ok()) {
-        e.error = "Encoder::Encode: " + frame.status().message();
+    bool ended = false;
+    for (size_t i = 0; i < clip.frames.size() && !ended; ++i) {
+      auto records = encoder.value()->Encode(ViewOf(clip.frames[i]));
+      if (!records.ok()) {
+        e.error = "Encoder::Encode: " + records.status().message();
         return e;
       }
-      if (i == 0) {
-        e.keyframe = std::move(frame->packet);
-      } else if (frame->keyframe != KeyframeReason::kNone) {
-        break;
-      } else {
-        e.params.push_back(std::move(frame->packet));
+      for (EncodedFrame& frame : records.value()) {
+        if (e.keyframe.empty()) {
+          e.keyframe = std::move(frame.packet);
+        } else if (frame.keyframe != KeyframeReason::kNone) {
+          ended = true;
+          break;
+        } else if (!frame.packet.empty()) {
+          e.params.push_back(std::move(frame.packet));
+        }
       }
     }
     if (e.params.empty()) e.error = "the encoder made no parameter packets after its first keyframe";

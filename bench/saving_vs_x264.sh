@@ -8,7 +8,8 @@
 #
 # Prints one line per region: knotcast kbit/s and SSIM, the x264 kbit/s at the
 # same SSIM (log-rate interpolated between the CRF points that bracket it) and
-# the ratio. Needs build/bin/knotcast and ffmpeg.
+# the ratio; then the SSIM of the first frame held still. Needs
+# build/bin/knotcast (or $KNOTCAST) and ffmpeg.
 set -euo pipefail
 src=${1:?usage: saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]}
 kbps=${2:?usage: saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]}
@@ -56,4 +57,7 @@ report() {  # report NAME KNOTCAST_SSIM COLUMN
 echo "x264 ladder (crf kbit/s ssim_full ssim_roi):"; sed 's/^/  /' "$work/x264.txt"
 report full "$(ssim "$work/k.y4m")" 3
 [ -n "$roi" ] && report face "$(ssim "$work/k.y4m" "$roi")" 4
+# The baseline to beat: the first frame held still.
+ffmpeg -nostdin -v error -y -i "$src" -vf "trim=end_frame=1,loop=loop=$((frames - 1)):size=1" -pix_fmt yuv420p "$work/frozen.y4m"
+echo "frozen first frame: SSIM full $(ssim "$work/frozen.y4m")$( [ -n "$roi" ] && echo " face $(ssim "$work/frozen.y4m" "$roi")")"
 exit 0

@@ -23,7 +23,8 @@ constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Me
 
 const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
-    "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--no-face] [--stats FILE.json]\n"
+    "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
+    "         [--no-face] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  demo [INPUT] [--kbps N] [--knots N] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "Run `knotcast COMMAND --help` for details.\n";
@@ -36,6 +37,8 @@ const char* kEncodeHelp =
     "  --quality Q       keyframe WebP quality 1..100 when --kbps 0 (default 50)\n"
     "  --knots N         tracked knots, 4..1024 (default 48); fixed border knots are added\n"
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
+    "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
+    "                    frames of latency; default: about 8 per second below 24 kbit/s, else 1)\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
@@ -51,6 +54,7 @@ const char* kDemoHelp =
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N         tracked knots (default 48)\n"
+    "  --packet-interval N  knots every N frames (default: automatic, see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -118,6 +122,10 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
     if (!ToNumber(a.options.at("--knots"), 4, 1024, &v)) return *err = "--knots must be 4..1024", false;
     o->knots = int(v);
   }
+  if (a.options.count("--packet-interval")) {
+    if (!ToNumber(a.options.at("--packet-interval"), 1, 16, &v)) return *err = "--packet-interval must be 1..16", false;
+    o->packet_interval = int(v);
+  }
   if (a.options.count("--step")) {
     if (!ToNumber(a.options.at("--step"), 1, 64, &v)) return *err = "--step must be 1..64", false;
     o->quant_step = int(v);
@@ -129,7 +137,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--stats"}, {"--no-face"}, &a, &err))
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--stats"}, {"--no-face"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -189,7 +197,7 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];

@@ -102,6 +102,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.target_kbps = opt.kbps;
   ec.keyframe_quality = opt.quality;
   ec.quant_step = opt.quant_step;
+  ec.packet_interval = opt.packet_interval;
   auto encoder = Encoder::Create(ec, tracker->get());
   if (!encoder.ok()) return encoder.status();
   auto writer = ContainerWriter::Create(output, info);
@@ -113,25 +114,35 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.fps_num = info.fps_num;
   st.fps_den = info.fps_den;
   st.warning = tracker.value()->warning();
+  auto store = [&](const std::vector<EncodedFrame>& records) -> Status {
+    for (const EncodedFrame& e : records) {
+      KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
+      const size_t framed = FramedPacketSize(e.packet.size());
+      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error});
+      if (e.keyframe != KeyframeReason::kNone) {
+        ++st.keyframes;
+        st.keyframe_bytes += framed;
+      } else {
+        st.param_bytes += framed;
+      }
+      st.knots = std::max(st.knots, e.knots);
+    }
+    return Status::Ok();
+  };
   cv::Mat frame;
   while (src.Read(&frame)) {
     const auto t0 = Clock::now();
     auto enc = encoder.value()->Encode(ViewOf(frame));
     st.codec_seconds += Seconds(t0, Clock::now());
     if (!enc.ok()) return enc.status();
-    KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(enc->packet));
-    const size_t framed = FramedPacketSize(enc->packet.size());
-    FrameStat fs{framed, enc->keyframe, enc->error};
-    st.per_frame.push_back(fs);
-    if (enc->keyframe != KeyframeReason::kNone) {
-      ++st.keyframes;
-      st.keyframe_bytes += framed;
-    } else {
-      st.param_bytes += framed;
-    }
-    st.knots = std::max(st.knots, enc->knots);
+    KNOTCAST_RETURN_IF_ERROR(store(enc.value()));
     if (st.face.width == 0) st.face = tracker.value()->face();
   }
+  const auto t0 = Clock::now();
+  auto rest = encoder.value()->Flush();
+  st.codec_seconds += Seconds(t0, Clock::now());
+  if (!rest.ok()) return rest.status();
+  KNOTCAST_RETURN_IF_ERROR(store(rest.value()));
   st.frames = st.per_frame.size();
   if (st.frames == 0) return IoError("no frames in video " + input);
   KNOTCAST_RETURN_IF_ERROR(writer.value()->Finish());

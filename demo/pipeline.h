@@ -17,6 +17,7 @@ struct EncodeOptions {
   int knots = 48;
   bool face = true;
   int quant_step = 0;     // 1/8 pixel; 0 automatic
+  int packet_interval = 0;  // knots every N frames; 0 automatic
   bool quiet = false;
 };
 

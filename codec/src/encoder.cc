@@ -62,6 +62,13 @@ int32_t QuantiseMotion(int32_t delta, int step) {
   return delta < 0 ? -q : q;
 }
 
+// Below about 24 kbit/s the knots cost much of the stream, and sending them
+// about eight times a second, in-betweened, costs little picture (FINDINGS.md).
+int AutoPacketInterval(const EncoderConfig& c) {
+  if (c.target_kbps <= 0 || c.target_kbps >= 24) return 1;
+  return std::clamp(static_cast<int>(std::lround(c.stream.fps() / 8.0)), 1, 4);
+}
+
 class EncoderImpl final : public Encoder {
  public:
   EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
@@ -71,17 +78,27 @@ class EncoderImpl final : public Encoder {
                                   : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
                                                int(kMaxQuantStep));
     quant_step_ = base_step_;
+    packet_interval_ = c.packet_interval > 0 ? c.packet_interval : AutoPacketInterval(c);
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
   }
 
-  Result<EncodedFrame> Encode(const FrameView& frame) override;
+  Result<std::vector<EncodedFrame>> Encode(const FrameView& frame) override;
+  Result<std::vector<EncodedFrame>> Flush() override;
   const Image& reconstruction() const override { return receiver_.picture(); }  // renders on first use
 
  private:
   bool SceneCut(const FrameView& frame);
   Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
-  std::vector<uint8_t> MakeMotion(const KnotSet& knots);
+  std::vector<uint8_t> MakeMotion(const KnotSet& knots, uint32_t span, Motion* chosen);
+  Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
+              std::vector<EncodedFrame>* out);
+  Status EmitSpan(std::vector<EncodedFrame>* out);
+
+  struct Held {  // a frame waiting for the end of its span
+    Image image;
+    KnotSet knots;
+  };
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
   void AdaptStep();
 
@@ -104,6 +121,8 @@ class EncoderImpl final : public Encoder {
   double keyframe_error_ = 0;
   double last_error_ = 0;
   int last_quality_ = 0;  // keyframe quality last chosen: the next search starts there
+  int packet_interval_ = 1;
+  std::vector<Held> held_;
 };
 
 // At each new view, the knot step follows what the knots cost since the last
@@ -228,7 +247,7 @@ bool FitAffine(const std::vector<IntPoint>& pos, const std::vector<IntPoint>& di
   return std::isfinite(out[1]) && std::isfinite(out[2]) && std::isfinite(out[4]) && std::isfinite(out[5]);
 }
 
-std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
+std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, Motion* chosen) {
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
   const std::vector<IntPoint>& cur_all = receiver_.knots();
@@ -258,6 +277,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
     for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
       Motion m;
       m.sequence = receiver_.frame_number();
+      m.span = span;
       m.repeat = repeat;
       m.steps.resize(n);
       if (global == 1 && n > 0) {
@@ -281,7 +301,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
         m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
       }
       std::vector<uint8_t> coded = EncodeMotion(m, &last);
-      if (!have_best || coded.size() < best.size()) best = std::move(coded);
+      if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
       have_best = true;
     }
   }
@@ -291,7 +311,43 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set) {
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
 
-Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
+Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
+                          std::vector<EncodedFrame>* out) {
+  Status applied = receiver_.Apply(packet.data(), packet.size());
+  if (!applied.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + applied.message());
+  const double bits = 8.0 * FramedPacketSize(packet.size());
+  bits_spent_ += bits;
+  if (reason == KeyframeReason::kNone) motion_bits_ += bits, ++motion_frames_;
+  EncodedFrame e;
+  e.packet = packet;
+  e.keyframe = reason;
+  e.error = MeanAbsError(receiver_.SampledPicture(kAnalysisStep), frame);
+  e.knots = receiver_.knots().size();
+  if (reason != KeyframeReason::kNone) keyframe_error_ = e.error;
+  last_error_ = e.error;
+  out->push_back(std::move(e));
+  return Status::Ok();
+}
+
+// The held-back frames go out as one span: the first record carries the
+// knots of the last frame, the others are empty and in-betweened. A span that
+// moves nothing is all empty records.
+Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
+  if (held_.empty()) return Status::Ok();
+  const uint32_t span = static_cast<uint32_t>(held_.size());
+  Motion motion;
+  std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, &motion);
+  const bool still = !motion.repeat && !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
+                     std::all_of(motion.steps.begin(), motion.steps.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; });
+  for (uint32_t j = 0; j < span; ++j) {
+    const std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
+    KNOTCAST_RETURN_IF_ERROR(Emit(record, KeyframeReason::kNone, held_[j].image.view(), out));
+  }
+  held_.clear();
+  return Status::Ok();
+}
+
+Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   const StreamInfo& st = config_.stream;
   if (!frame.data || frame.width != st.width || frame.height != st.height || frame.stride < 3 * frame.width)
     return InvalidArgument("frame does not match the stream's size");
@@ -318,8 +374,9 @@ Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
     if (config_.target_kbps <= 0 || avail >= 0.7 * 8.0 * last_keyframe_bytes_) reason = KeyframeReason::kRefresh;
   }
 
-  EncodedFrame out;
+  std::vector<EncodedFrame> out;
   if (reason != KeyframeReason::kNone) {
+    KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
     if (!first && reason != KeyframeReason::kTrackingLost) {
       set = source_->Reseed(frame);
       if (!set.ok()) return set.status();
@@ -327,23 +384,26 @@ Result<EncodedFrame> EncoderImpl::Encode(const FrameView& frame) {
     }
     auto packet = MakeKeyframe(frame, set.value(), first);
     if (!packet.ok()) return packet.status();
-    out.packet = std::move(packet.value());
     generation_ = set->generation;
     last_keyframe_ = frame_index_;
-    last_keyframe_bytes_ = out.packet.size();
+    last_keyframe_bytes_ = packet->size();
+    KNOTCAST_RETURN_IF_ERROR(Emit(packet.value(), reason, frame, &out));
   } else {
-    out.packet = MakeMotion(set.value());
+    Held h;
+    h.image = Image(st.width, st.height);
+    for (int y = 0; y < st.height; ++y)
+      std::memcpy(h.image.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
+    h.knots = std::move(set.value());
+    held_.push_back(std::move(h));
+    if (held_.size() >= size_t(packet_interval_)) KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
   }
-  out.keyframe = reason;
-  Status st_apply = receiver_.Apply(out.packet.data(), out.packet.size());
-  if (!st_apply.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + st_apply.message());
-  bits_spent_ += 8.0 * FramedPacketSize(out.packet.size());
-  if (reason == KeyframeReason::kNone) motion_bits_ += 8.0 * FramedPacketSize(out.packet.size()), ++motion_frames_;
-  out.error = MeanAbsError(receiver_.SampledPicture(kAnalysisStep), frame);
-  out.knots = receiver_.knots().size();
-  if (reason != KeyframeReason::kNone) keyframe_error_ = out.error;
-  last_error_ = out.error;
   ++frame_index_;
+  return out;
+}
+
+Result<std::vector<EncodedFrame>> EncoderImpl::Flush() {
+  std::vector<EncodedFrame> out;
+  KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
   return out;
 }
 
@@ -357,6 +417,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (config.quant_step < 0 || config.quant_step > int(kMaxQuantStep)) return InvalidArgument("quant_step must be 0..64");
   if (config.keyframe_quality < 1 || config.keyframe_quality > 100) return InvalidArgument("keyframe_quality must be 1..100");
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
+  if (config.packet_interval < 0 || config.packet_interval > int(kMaxSpan))
+    return InvalidArgument("packet_interval must be 0..16");
   return std::unique_ptr<Encoder>(new EncoderImpl(config, source));
 }
 

@@ -19,6 +19,7 @@ int BitsFor(int32_t limit) {
 // packet holds only a few dozen knots and models start afresh in each packet
 // (so a lost packet never desynchronises the next one).
 struct MotionModels {
+  BitModel span[kGolombModels];
   BitModel any_motion{0.5};
   BitModel repeat{0.5};
   BitModel global{0.6};
@@ -42,6 +43,7 @@ struct MotionModels {
       for (auto& m : axis) m = BitModel(0.7);
     for (auto& m : global_magnitude) m = BitModel(0.6);
     for (auto& m : linear_magnitude) m = BitModel(0.8);
+    for (auto& m : span) m = BitModel(0.5);
   }
 };
 
@@ -133,6 +135,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoi
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
+  rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
   bool any = motion.repeat || motion.global.x != 0 || motion.global.y != 0 || motion.affine;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
@@ -169,6 +172,9 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, cons
   MotionModels m;
   Motion motion;
   motion.sequence = rc.DecodeRaw(kSequenceBits);
+  uint32_t span;
+  if (!rc.DecodeGolomb(m.span, &span) || span >= kMaxSpan) return Corrupt("motion packet: span out of range");
+  motion.span = span + 1;
   motion.steps.assign(count, IntPoint{});
   if (rc.DecodeBit(m.any_motion)) {
     motion.repeat = rc.DecodeBit(m.repeat);

@@ -21,7 +21,8 @@ std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t
 Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
                                               int32_t limit_y);
 
-constexpr int kAffineBits = 12;  // affine coefficients are in 1/4096
+constexpr int kAffineBits = 12;
+constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
 
 // Motion of every knot: a predicted displacement plus steps[i] quantiser
 // steps. The prediction is the sum of the knot's own displacement in the
@@ -30,6 +31,8 @@ constexpr int kAffineBits = 12;  // affine coefficients are in 1/4096
 // about the picture centre (zoom, rotation, shear: a head turning or leaning).
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
+  uint32_t span = 1;              // frames until the knots arrive where this packet puts them, 1..kMaxSpan;
+                                  // the receiver in-betweens the frames before (empty records)
   std::vector<IntPoint> steps;    // per knot residual, in quantiser steps
   bool repeat = false;
   IntPoint global{};

@@ -28,6 +28,11 @@ ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limi
     : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {}
 
 Status ReceiverState::Apply(const uint8_t* data, size_t size) {
+  if (size == 0) {
+    if (span_pending()) StepSpan();
+    ++frame_number_;
+    return Status::Ok();
+  }
   if (size > kMaxPacketBytes) return Corrupt("packet larger than the limit");
   wire::Packet packet;
   if (!packet.ParseFromArray(data, static_cast<int>(size))) return Corrupt("packet does not parse");
@@ -47,7 +52,29 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
   return Status::Ok();
 }
 
-void ReceiverState::Hold() { ++frame_number_; }
+// A lost record: an in-between frame moves on as if it had come; otherwise hold.
+void ReceiverState::Hold() {
+  if (span_pending()) StepSpan();
+  ++frame_number_;
+}
+
+namespace {
+// a / b rounded to nearest, halves away from zero; b > 0.
+int64_t RoundDiv(int64_t a, int64_t b) { return a >= 0 ? (a + b / 2) / b : -((-a + b / 2) / b); }
+}  // namespace
+
+void ReceiverState::StepSpan() {
+  ++span_done_;
+  const size_t n = span_to_.size();
+  for (size_t i = 0; i < n; ++i) {
+    IntPoint& k = current_[border_count_ + i];
+    const int64_t dx = int64_t(span_to_[i].x) - span_from_[i].x, dy = int64_t(span_to_[i].y) - span_from_[i].y;
+    k.x = static_cast<int32_t>(span_from_[i].x + RoundDiv(dx * span_done_, span_total_));
+    k.y = static_cast<int32_t>(span_from_[i].y + RoundDiv(dy * span_done_, span_total_));
+    current_px_[border_count_ + i] = Knot{k.x / float(kSubpixel), k.y / float(kSubpixel)};
+  }
+  Invalidate();
+}
 
 Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   const auto& kf = *static_cast<const wire::Keyframe*>(keyframe_ptr);
@@ -80,6 +107,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   current_ = view_.knots;
   current_px_ = view_.knots_px;
   last_motion_.assign(tracked->size(), IntPoint{});
+  span_total_ = span_done_ = 0;
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;
@@ -91,6 +119,12 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   const size_t tracked = current_.size() - border_count_;
   auto motion = DecodeMotion(data, size, tracked, &last_motion_);
   if (!motion.ok()) return motion.status();
+  // A packet that interrupts a span (its last records were lost) starts from
+  // where that span was going.
+  if (span_pending()) {
+    span_done_ = span_total_ - 1;
+    StepSpan();
+  }
   if (motion->sequence != (frame_number_ & ((1u << kSequenceBits) - 1))) ++sequence_gaps_;
   // Knots may leave the picture a little (a head turning out of frame) but
   // not without bound: the warp's fixed-point arithmetic relies on it.
@@ -107,11 +141,12 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
     k = IntPoint{int32_t(x), int32_t(y)};
     moved[i] = IntPoint{int32_t(dx), int32_t(dy)};  // both ends lie within the bound above
   }
-  current_.swap(next);
   last_motion_.swap(moved);
-  for (size_t i = 0; i < current_.size(); ++i)
-    current_px_[i] = Knot{current_[i].x / float(kSubpixel), current_[i].y / float(kSubpixel)};
-  Invalidate();
+  span_from_.assign(current_.begin() + border_count_, current_.end());
+  span_to_.assign(next.begin() + border_count_, next.end());
+  span_total_ = motion->span;
+  span_done_ = 0;
+  StepSpan();
   return Status::Ok();
 }
 

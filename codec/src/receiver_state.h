@@ -31,7 +31,8 @@ class ReceiverState {
  public:
   ReceiverState(const StreamInfo& stream, const DecoderConfig& limits);
 
-  // Applies one wire packet and renders the picture.
+  // Applies the record of the next frame. An empty record is an in-between
+  // frame of the current span, or, with no span under way, the same knots again.
   Status Apply(const uint8_t* data, size_t size);
   // No packet for this frame: keep the knots where they are.
   void Hold();
@@ -44,8 +45,9 @@ class ReceiverState {
   bool has_view() const { return has_view_; }
   const View& view() const { return view_; }
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
+  bool span_pending() const { return span_done_ < span_total_; }
   int border_count() const { return border_count_; }
-  // Each tracked knot's displacement in the last frame, 1/8 pixel (the velocity predictor).
+  // Each tracked knot's displacement by the last motion packet, 1/8 pixel (the velocity predictor).
   const std::vector<IntPoint>& last_motion() const { return last_motion_; }
   IntPoint centre() const { return IntPoint{(stream_.width - 1) * 4, (stream_.height - 1) * 4}; }  // 1/8 pixel
   int quant_step() const { return quant_step_; }
@@ -55,6 +57,7 @@ class ReceiverState {
  private:
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size);
+  void StepSpan();  // shows the next frame of the span under way
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
 
   StreamInfo stream_;
@@ -65,6 +68,10 @@ class ReceiverState {
   int quant_step_ = 1;
   std::vector<IntPoint> current_;
   std::vector<IntPoint> last_motion_;
+  // The span under way: knots go from span_from_ to span_to_ over span_total_
+  // frames, of which span_done_ are shown.
+  std::vector<IntPoint> span_from_, span_to_;
+  uint32_t span_total_ = 0, span_done_ = 0;
   std::vector<Knot> current_px_;
   Image picture_;
   bool picture_valid_ = true;

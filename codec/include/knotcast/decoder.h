@@ -23,8 +23,9 @@ class Decoder {
   static Result<std::unique_ptr<Decoder>> Create(const StreamInfo& stream, const DecoderConfig& config = {});
   virtual ~Decoder() = default;
 
-  // Decodes the packet of the next frame. On an error the picture is
-  // concealed as if the packet had been lost and the error is returned.
+  // Decodes the record of the next frame (size 0: an in-between or unchanged
+  // frame). On an error the picture is concealed as if the record had been
+  // lost and the error is returned.
   virtual Status Decode(const uint8_t* packet, size_t size) = 0;
   // The next frame's packet is missing: show the best guess (the last knots).
   virtual void DecodeLost() = 0;

@@ -41,13 +41,16 @@ struct EncoderConfig {
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
                                          // levels, above which a refresh is wanted when the budget allows
   double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow
+  int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
+                                         // rest; costs N-1 frames of latency. 0: about 8 per second below
+                                         // 24 kbit/s, every frame above
 };
 
 enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh };
 const char* KeyframeReasonName(KeyframeReason reason);
 
 struct EncodedFrame {
-  std::vector<uint8_t> packet;  // one wire packet (see proto/knotcast.proto)
+  std::vector<uint8_t> packet;  // the frame's record: a wire packet (proto/knotcast.proto), or empty
   KeyframeReason keyframe = KeyframeReason::kNone;
   double error = 0;             // mean absolute error of what the receiver shows, grey levels
   size_t knots = 0;             // knots in the view, border knots included
@@ -59,9 +62,14 @@ class Encoder {
   static Result<std::unique_ptr<Encoder>> Create(const EncoderConfig& config, KnotSource* source);
   virtual ~Encoder() = default;
 
-  // Encodes one frame (the next in display order) into exactly one packet.
-  virtual Result<EncodedFrame> Encode(const FrameView& frame) = 0;
-  // What a decoder shows after the last packet: the encoder decodes its own output.
+  // Takes the next frame in display order and returns the records now ready,
+  // one per frame, in order: with packet_interval N the encoder holds up to
+  // N-1 frames back until their span is complete. A record may be empty (an
+  // in-between or unchanged frame): it must still be stored or sent.
+  virtual Result<std::vector<EncodedFrame>> Encode(const FrameView& frame) = 0;
+  // The records of the frames still held back; call at the end of the stream.
+  virtual Result<std::vector<EncodedFrame>> Flush() = 0;
+  // What a decoder shows after the last record returned: the encoder decodes its own output.
   virtual const Image& reconstruction() const = 0;
 };
 
