@@ -520,5 +520,26 @@ TEST_F(CliTest, UnknownOptionsAndMissingArguments) {
   ExpectCleanFailure(Knotcast({"demo", "--bogus"}), P("knotcast-demo"), "demo unknown option");
 }
 
+TEST_F(CliTest, DemoReportsBetterThanFrozen) {
+  WriteClip("clip.y4m", 30);
+  const RunResult r = Knotcast({"demo", "clip.y4m", "--out", "d", "--json", "r.json", "--no-face"}, 120);
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  const std::string j = ReadText(P("r.json"));
+  const double ssim = JsonNumber(j, "ssim"), frozen = JsonNumber(j, "frozen_ssim");
+  EXPECT_GT(ssim, frozen + 0.1) << j.substr(0, 300);
+  EXPECT_EQ(JsonNumber(j, "frames"), 30);
+  EXPECT_TRUE(fs::exists(P("d/side_by_side.mp4")));
+  EXPECT_EQ(ParseY4m(P("d/decoded.y4m")).frames, 30);
+}
+
+TEST_F(CliTest, UnknownCommandFails) {
+  const RunResult r = Knotcast({"frobnicate"});
+  EXPECT_FALSE(r.signaled);
+  EXPECT_NE(r.code, 0);
+  EXPECT_EQ(r.err.rfind("knotcast: unknown command frobnicate", 0), 0u) << r.err;
+  const RunResult none = Knotcast({});
+  EXPECT_NE(none.code, 0);
+}
+
 }  // namespace
 }  // namespace knotcast

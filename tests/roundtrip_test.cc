@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
+#include <chrono>
 #include <cmath>
 #include <filesystem>
 #include <numeric>
@@ -65,10 +67,14 @@ struct RunResult {
   double ssim = 0, psnr = 0;                // decoded vs source, mean over frames
   double frozen_ssim = 0, frozen_psnr = 0;  // source frame 0 held, vs source
   std::vector<std::vector<uint8_t>> packets;
+  size_t compared = 0;  // times the decoder was compared with the reconstruction
 };
 
-// Encodes `frames` with `source`, decodes every packet as it comes and checks
-// the decoder against the encoder's reconstruction, byte for byte.
+// Encodes `frames` with `source` and decodes every record as it comes out.
+// With a packet interval N the encoder returns the records of up to N frames
+// at once; its reconstruction() is what a decoder shows after the last of
+// them, so the decoder is compared with it, byte for byte, after every batch
+// (with N = 1: after every frame).
 RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source, EncoderConfig config) {
   RunResult out;
   config.stream = Stream();
@@ -79,32 +85,43 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
   EXPECT_TRUE(dec.ok()) << dec.status().message();
   if (!dec.ok()) return out;
   EXPECT_FALSE(dec.value()->has_view());
-  for (size_t t = 0; t < frames.size(); ++t) {
-    auto e = enc.value()->Encode(ViewOf(frames[t]));
-    EXPECT_TRUE(e.ok()) << "frame " << t << ": " << e.status().message();
-    if (!e.ok()) return out;
-    if (t == 0) {
-      EXPECT_EQ(e->keyframe, KeyframeReason::kFirst);
+  auto take = [&](const Result<std::vector<EncodedFrame>>& batch) {
+    EXPECT_TRUE(batch.ok()) << "after frame " << out.frames << ": " << batch.status().message();
+    if (!batch.ok()) return false;
+    for (const EncodedFrame& e : batch.value()) {
+      const size_t t = out.frames;
+      EXPECT_LT(t, frames.size()) << "more records than frames";
+      if (t >= frames.size()) return false;
+      if (t == 0) {
+        EXPECT_EQ(e.keyframe, KeyframeReason::kFirst);
+      }
+      out.keyframes += e.keyframe != KeyframeReason::kNone;
+      out.bytes += FramedPacketSize(e.packet.size());
+      const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
+      EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
+      EXPECT_TRUE(dec.value()->has_view());
+      const Image& pic = dec.value()->picture();
+      EXPECT_EQ(pic.width, 240);
+      EXPECT_EQ(pic.height, 176);
+      if (::testing::Test::HasFailure()) return false;
+      const cv::Mat shown = MatOf(pic);
+      out.ssim += testing::Ssim(shown, frames[t]);
+      out.psnr += Mse(shown, frames[t]);
+      out.frozen_ssim += testing::Ssim(frames[0], frames[t]);
+      out.frozen_psnr += Mse(frames[0], frames[t]);
+      out.packets.push_back(e.packet);
+      ++out.frames;
     }
-    out.keyframes += e->keyframe != KeyframeReason::kNone;
-    out.bytes += FramedPacketSize(e->packet.size());
-    const Status st = dec.value()->Decode(e->packet.data(), e->packet.size());
-    EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
-    EXPECT_TRUE(dec.value()->has_view());
-    const Image& pic = dec.value()->picture();
-    const Image& rec = enc.value()->reconstruction();
-    EXPECT_EQ(pic.width, 240);
-    EXPECT_EQ(pic.height, 176);
-    EXPECT_TRUE(pic.pixels == rec.pixels) << "frame " << t << ": the decoder differs from the encoder's reconstruction";
-    if (::testing::Test::HasFailure()) return out;
-    const cv::Mat shown = MatOf(pic);
-    out.ssim += testing::Ssim(shown, frames[t]);
-    out.psnr += Mse(shown, frames[t]);
-    out.frozen_ssim += testing::Ssim(frames[0], frames[t]);
-    out.frozen_psnr += Mse(frames[0], frames[t]);
-    out.packets.push_back(e->packet);
-    ++out.frames;
-  }
+    if (!batch->empty()) {
+      ++out.compared;
+      EXPECT_TRUE(dec.value()->picture().pixels == enc.value()->reconstruction().pixels)
+          << "frame " << out.frames - 1 << ": the decoder differs from the encoder's reconstruction";
+    }
+    return !::testing::Test::HasFailure();
+  };
+  for (size_t t = 0; t < frames.size(); ++t)
+    if (!take(enc.value()->Encode(ViewOf(frames[t])))) return out;
+  if (!take(enc.value()->Flush())) return out;
   const double n = double(out.frames);
   out.ssim /= n, out.frozen_ssim /= n;
   // PSNR of the mean squared error over the whole clip (a mean of per-frame
@@ -112,6 +129,14 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
   out.psnr = 10 * std::log10(255.0 * 255.0 / (out.psnr / n));
   out.frozen_psnr = 10 * std::log10(255.0 * 255.0 / (out.frozen_psnr / n));
   return out;
+}
+
+// The records of one call, which must be exactly one (packet interval 1).
+EncodedFrame Single(const Result<std::vector<EncodedFrame>>& batch) {
+  EXPECT_TRUE(batch.ok()) << batch.status().message();
+  if (!batch.ok()) return {};
+  EXPECT_EQ(batch->size(), 1u);
+  return batch->empty() ? EncodedFrame{} : batch->front();
 }
 
 void Report(const char* name, const RunResult& r) {
@@ -150,6 +175,40 @@ TEST(RoundTripTest, GroundTruthSourceDecoderMatchesEncoder) {
   EXPECT_GT(r.psnr, r.frozen_psnr + 3.0);
   EXPECT_GE(r.ssim, kGoldenTruthSsim - kSsimMargin) << "golden figure";
   EXPECT_GE(r.psnr, kGoldenTruthPsnr - kPsnrMargin) << "golden figure";
+}
+
+TEST(RoundTripTest, EveryFrameMatchesWithPacketInterval1) {
+  // Knots in every frame: one record per Encode() call, and the decoder
+  // compared with the encoder after every single frame.
+  TrackerConfig tc;
+  tc.detect_face = false;
+  auto tracker = Tracker::Create(tc);
+  ASSERT_TRUE(tracker.ok());
+  EncoderConfig ec;
+  ec.packet_interval = 1;
+  const RunResult r = EncodeAndDecode(Frames(), tracker->get(), ec);
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.frames, size_t(kFrames));
+  EXPECT_EQ(r.compared, size_t(kFrames));
+  Report("interval-1", r);
+  EXPECT_GT(r.ssim, r.frozen_ssim + 0.1);
+}
+
+TEST(RoundTripTest, LongPacketInterval) {
+  // Knots every 16th frame (the longest span), in-betweened by the receiver;
+  // 60 frames are not a multiple of 16, so Flush() must end the last span.
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.packet_interval = 16;
+  const RunResult r = EncodeAndDecode(Frames(), &truth, ec);
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.frames, size_t(kFrames));
+  Report("interval-16", r);
+  EXPECT_GT(r.ssim, r.frozen_ssim + 0.1);
+  size_t empty = 0;
+  for (const auto& p : r.packets) empty += p.empty();
+  EXPECT_GE(empty, size_t(kFrames) / 2) << "in-between frames should be empty records";
 }
 
 TEST(RoundTripTest, FixedQualityThroughContainerFile) {
@@ -217,26 +276,28 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   ASSERT_TRUE(tracker.ok());
   EncoderConfig ec;
   ec.stream = Stream();
+  ec.packet_interval = 1;
   auto enc = Encoder::Create(ec, tracker->get());
   ASSERT_TRUE(enc.ok());
   auto dec = Decoder::Create(Stream());
   ASSERT_TRUE(dec.ok());
   bool differed = false;
   for (size_t t = 0; t < frames.size(); ++t) {
-    auto e = enc.value()->Encode(ViewOf(frames[t]));
-    ASSERT_TRUE(e.ok()) << e.status().message();
+    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    ASSERT_FALSE(HasFailure());
     if (t == 30) {
-      EXPECT_NE(e->keyframe, KeyframeReason::kNone) << "the cut is not a keyframe";
+      EXPECT_NE(e.keyframe, KeyframeReason::kNone) << "the cut is not a keyframe";
     } else if (t > 0 && t < 30) {
-      EXPECT_EQ(e->keyframe, KeyframeReason::kNone) << "frame " << t;
+      EXPECT_EQ(e.keyframe, KeyframeReason::kNone) << "frame " << t;
     }
     if (t == 12) {
+      ASSERT_FALSE(e.packet.empty()) << "the lost frame should carry motion";
       const Image before = dec.value()->picture();
       dec.value()->DecodeLost();
       EXPECT_EQ(dec.value()->picture().pixels, before.pixels) << "a lost frame holds the picture";
       continue;
     }
-    ASSERT_TRUE(dec.value()->Decode(e->packet.data(), e->packet.size()).ok()) << "frame " << t;
+    ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
     const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
     if (t > 12 && t < 30) differed |= !same;
     if (t >= 30) {
@@ -255,29 +316,145 @@ TEST(RoundTripTest, CorruptPacketsAreConcealed) {
   ASSERT_TRUE(tracker.ok());
   EncoderConfig ec;
   ec.stream = Stream();
+  ec.packet_interval = 1;
   auto enc = Encoder::Create(ec, tracker->get());
   ASSERT_TRUE(enc.ok());
   auto dec = Decoder::Create(Stream());
   ASSERT_TRUE(dec.ok());
   // Before any keyframe a parameter packet is refused.
-  auto e0 = enc.value()->Encode(ViewOf(Frames()[0]));
-  ASSERT_TRUE(e0.ok());
-  auto e1 = enc.value()->Encode(ViewOf(Frames()[1]));
-  ASSERT_TRUE(e1.ok());
-  EXPECT_FALSE(dec.value()->Decode(e1->packet.data(), e1->packet.size()).ok());
+  const EncodedFrame e0 = Single(enc.value()->Encode(ViewOf(Frames()[0])));
+  const EncodedFrame e1 = Single(enc.value()->Encode(ViewOf(Frames()[1])));
+  ASSERT_FALSE(HasFailure());
+  ASSERT_EQ(e0.keyframe, KeyframeReason::kFirst);
+  if (!e1.packet.empty()) {
+    EXPECT_FALSE(dec.value()->Decode(e1.packet.data(), e1.packet.size()).ok());
+  }
   EXPECT_FALSE(dec.value()->has_view());
-  ASSERT_TRUE(dec.value()->Decode(e0->packet.data(), e0->packet.size()).ok());
+  ASSERT_TRUE(dec.value()->Decode(e0.packet.data(), e0.packet.size()).ok());
   std::mt19937 rng(1);
   for (int i = 0; i < 500; ++i) {
-    std::vector<uint8_t> junk(rng() % 40);
+    std::vector<uint8_t> junk(1 + rng() % 40);
     for (uint8_t& v : junk) v = static_cast<uint8_t>(rng());
-    if (i % 3 == 0 && !junk.empty()) junk[0] = 0x12;  // field 2 (params), length-delimited
+    if (i % 3 == 0) junk[0] = 0x12;  // field 2 (params), length-delimited
     if (i % 3 == 0 && junk.size() > 1) junk[1] = static_cast<uint8_t>(junk.size() - 2);
     (void)dec.value()->Decode(junk.data(), junk.size());
     ASSERT_EQ(dec.value()->picture().width, 240);
     ASSERT_EQ(dec.value()->picture().pixels.size(), 240u * 176 * 3);
   }
-  EXPECT_FALSE(dec.value()->Decode(nullptr, 0).ok()) << "an empty packet is not a frame";
+}
+
+TEST(RoundTripTest, MutatedStreamsNeverCrash) {
+  // Real packets with a few bytes changed, decoded from the start by a fresh
+  // decoder: errors are fine, crashes, hangs and wrong-sized pictures are not.
+  TrackerConfig tc;
+  tc.detect_face = false;
+  auto tracker = Tracker::Create(tc);
+  ASSERT_TRUE(tracker.ok());
+  EncoderConfig ec;
+  ec.stream = Stream();
+  auto enc = Encoder::Create(ec, tracker->get());
+  ASSERT_TRUE(enc.ok());
+  std::vector<std::vector<uint8_t>> packets;
+  for (int t = 0; t <= 12; ++t) {
+    auto batch = t < 12 ? enc.value()->Encode(ViewOf(Frames()[t])) : enc.value()->Flush();
+    ASSERT_TRUE(batch.ok());
+    for (const EncodedFrame& e : batch.value()) packets.push_back(e.packet);
+  }
+  ASSERT_EQ(packets.size(), 12u);
+  std::mt19937 rng(2);
+  int errors = 0;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (int trial = 0; trial < 300; ++trial) {
+    std::vector<std::vector<uint8_t>> bad = packets;
+    const int n_changes = 1 + trial % 4;
+    for (int c = 0; c < n_changes; ++c) {
+      // Half the changes hit the keyframe (its knots, header fields or picture).
+      std::vector<uint8_t>& p = bad[(rng() % 2) ? 0 : rng() % bad.size()];
+      if (p.empty()) continue;
+      const size_t at = (trial % 3 == 0 && p.size() > 40) ? rng() % 40 : rng() % p.size();
+      p[at] = (rng() % 2) ? static_cast<uint8_t>(rng()) : static_cast<uint8_t>(p[at] ^ (1u << (rng() % 8)));
+    }
+    auto dec = Decoder::Create(Stream());
+    ASSERT_TRUE(dec.ok());
+    for (const auto& p : bad) {
+      errors += !dec.value()->Decode(p.data(), p.size()).ok();
+      ASSERT_EQ(dec.value()->picture().width, 240);
+      ASSERT_EQ(dec.value()->picture().height, 176);
+      ASSERT_EQ(dec.value()->picture().pixels.size(), 240u * 176 * 3);
+    }
+  }
+  const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::printf("mutated streams: %d packet errors in 300 streams, %.1f s\n", errors, seconds);
+  EXPECT_GT(errors, 0);
+  EXPECT_LT(seconds, 60.0);
+}
+
+TEST(RoundTripTest, DecoderLimits) {
+  // Resources are capped: a stream larger than the decoder accepts is
+  // refused up front, a view with more knots than allowed is corrupt.
+  DecoderConfig small;
+  small.max_width = 160;
+  small.max_height = 120;
+  EXPECT_EQ(Decoder::Create(Stream(), small).status().code(), StatusCode::kInvalidArgument);
+  StreamInfo bad = Stream();
+  bad.width = 0;
+  EXPECT_FALSE(Decoder::Create(bad).ok());
+  bad = Stream();
+  bad.fps_den = 0;
+  EXPECT_FALSE(Decoder::Create(bad).ok());
+
+  TrackerConfig tc;
+  tc.detect_face = false;
+  tc.max_knots = 60;
+  auto tracker = Tracker::Create(tc);
+  ASSERT_TRUE(tracker.ok());
+  EncoderConfig ec;
+  ec.stream = Stream();
+  auto enc = Encoder::Create(ec, tracker->get());
+  ASSERT_TRUE(enc.ok());
+  auto first = enc.value()->Encode(ViewOf(Frames()[0]));
+  ASSERT_TRUE(first.ok());
+  ASSERT_FALSE(first->empty()) << "the first keyframe is emitted at once";
+  const EncodedFrame key = first->front();
+  ASSERT_GT(key.knots, 16u);
+  DecoderConfig few;
+  few.max_knots = 8;
+  auto dec = Decoder::Create(Stream(), few);
+  ASSERT_TRUE(dec.ok());
+  const Status st = dec.value()->Decode(key.packet.data(), key.packet.size());
+  EXPECT_EQ(st.code(), StatusCode::kCorrupt) << st.message();
+  EXPECT_FALSE(dec.value()->has_view());
+  // A fresh decoder shows black, and a loss before any keyframe keeps it so.
+  auto fresh = Decoder::Create(Stream());
+  ASSERT_TRUE(fresh.ok());
+  fresh.value()->DecodeLost();
+  const auto& px = fresh.value()->picture().pixels;
+  EXPECT_TRUE(std::all_of(px.begin(), px.end(), [](uint8_t v) { return v == 0; }));
+}
+
+TEST(RoundTripTest, EncoderRefusesBadConfigAndFrames) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  EXPECT_FALSE(Encoder::Create(ec, nullptr).ok());
+  EncoderConfig c = ec;
+  c.border_per_edge = 1;
+  EXPECT_FALSE(Encoder::Create(c, &truth).ok());
+  c = ec;
+  c.quant_step = 65;
+  EXPECT_FALSE(Encoder::Create(c, &truth).ok());
+  c = ec;
+  c.keyframe_quality = 0;
+  EXPECT_FALSE(Encoder::Create(c, &truth).ok());
+  c = ec;
+  c.stream.width = 8;
+  EXPECT_FALSE(Encoder::Create(c, &truth).ok());
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok());
+  const cv::Mat wrong(100, 100, CV_8UC3, cv::Scalar(0, 0, 0));
+  EXPECT_EQ(enc.value()->Encode(ViewOf(wrong)).status().code(), StatusCode::kInvalidArgument);
+  EXPECT_FALSE(enc.value()->Encode(FrameView{}).ok());
 }
 
 }  // namespace
