@@ -324,6 +324,34 @@ TEST_F(CliTest, OddSizeRoundTrip) {
   }
 }
 
+TEST_F(CliTest, FrameRatesAndLengthsArePreserved) {
+  // Common and unusual rates, and clips of one and two frames.
+  struct Clip {
+    uint32_t num, den;
+    int frames;
+  };
+  for (const Clip& c : {Clip{25, 1, 6}, Clip{24000, 1001, 5}, Clip{15, 2, 4}, Clip{1, 1, 3}, Clip{120, 1, 5},
+                        Clip{30, 1, 1}, Clip{30, 1, 2}}) {
+    const std::string rate = std::to_string(c.num) + ":" + std::to_string(c.den);
+    SCOPED_TRACE(rate + ", " + std::to_string(c.frames) + " frames");
+    WriteClip("r.y4m", c.frames, c.num, c.den);
+    const RunResult enc = Knotcast({"encode", "r.y4m", "-o", "r.kc", "--no-face"});
+    ASSERT_EQ(enc.code, 0) << Describe(enc);
+    const RunResult dec = Knotcast({"decode", "r.kc", "-o", "r_out.y4m"});
+    ASSERT_EQ(dec.code, 0) << Describe(dec);
+    const Y4m out = ParseY4m(P("r_out.y4m"));
+    EXPECT_TRUE(out.well_formed);
+    EXPECT_EQ(out.rate, rate);
+    EXPECT_EQ(out.frames, c.frames);
+    fs::remove(P("r_out.y4m"));
+  }
+}
+
+TEST_F(CliTest, TooSmallInputIsRefused) {
+  WriteClip("tiny.y4m", 3, 30, 1, 8, 8);
+  ExpectCleanFailure(Knotcast({"encode", "tiny.y4m", "-o", "tiny.kc"}), P("tiny.kc"), "8x8 input");
+}
+
 TEST_F(CliTest, HelpExitsZero) {
   for (const char* cmd : {"encode", "decode", "demo"}) {
     const RunResult r = Knotcast({cmd, "--help"});

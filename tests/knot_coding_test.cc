@@ -96,6 +96,7 @@ TEST(KnotCodingTest, ViewKnotsGarbageStaysInRange) {
 Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
   Motion m;
   m.sequence = rng() % (1u << kSequenceBits);
+  m.span = 1 + rng() % kMaxSpan;
   m.steps.resize(n);
   auto step = [&]() -> int32_t {
     switch (style) {
@@ -123,6 +124,7 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
 
 void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.sequence, b.sequence);
+  EXPECT_EQ(a.span, b.span);
   EXPECT_EQ(a.repeat, b.repeat);
   EXPECT_EQ(a.global.x, b.global.x);
   EXPECT_EQ(a.global.y, b.global.y);
@@ -144,6 +146,45 @@ TEST(KnotCodingTest, MotionRoundTrip) {
       ADD_FAILURE() << "trial " << trial << " style " << trial % 4 << " knots " << n;
       return;
     }
+  }
+}
+
+std::vector<IntPoint> RandomHistory(std::mt19937& rng, size_t n) {
+  std::vector<IntPoint> h(n);
+  for (IntPoint& p : h)
+    if (rng() % 2) p = IntPoint{static_cast<int32_t>(rng() % 41) - 20, static_cast<int32_t>(rng() % 41) - 20};
+  return h;
+}
+
+TEST(KnotCodingTest, MotionRoundTripWithHistory) {
+  // The contexts follow each knot's previous displacement; both sides pass
+  // the same history and must agree exactly.
+  std::mt19937 rng(14);
+  for (int trial = 0; trial < 2000; ++trial) {
+    const size_t n = rng() % 100;
+    const Motion m = RandomMotion(rng, n, 1 + trial % 3);
+    const std::vector<IntPoint> history = RandomHistory(rng, n);
+    const auto data = EncodeMotion(m, &history);
+    auto back = DecodeMotion(data.data(), data.size(), n, &history);
+    ASSERT_TRUE(back.ok()) << back.status().message() << " trial " << trial;
+    ExpectSameMotion(m, back.value());
+    if (HasFailure()) {
+      ADD_FAILURE() << "trial " << trial;
+      return;
+    }
+  }
+}
+
+TEST(KnotCodingTest, SpanOutOfRangeIsClampedOnWrite) {
+  // The encoder clamps a span beyond the limit; nothing out of range is written.
+  Motion m;
+  m.steps.assign(4, IntPoint{1, 0});
+  for (uint32_t span : {0u, 1u, 16u, 17u, 1000u}) {
+    m.span = span;
+    const auto data = EncodeMotion(m);
+    auto back = DecodeMotion(data.data(), data.size(), 4);
+    ASSERT_TRUE(back.ok()) << "span " << span;
+    EXPECT_EQ(back->span, std::clamp<uint32_t>(span, 1, kMaxSpan));
   }
 }
 
@@ -169,7 +210,9 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     for (uint8_t& b : data) b = static_cast<uint8_t>(rng());
     if (trial % 5 == 0) std::fill(data.begin(), data.end(), uint8_t(0xFF));
     const size_t count = rng() % 1025;
-    auto r = DecodeMotion(data.data(), data.size(), count);
+    const std::vector<IntPoint> history = RandomHistory(rng, count);
+    auto r = (trial % 2) ? DecodeMotion(data.data(), data.size(), count, &history)
+                         : DecodeMotion(data.data(), data.size(), count);
     if (!r.ok()) {
       EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
       ++errors;
@@ -178,6 +221,8 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     ++decoded;
     const Motion& m = r.value();
     ASSERT_LT(m.sequence, 1u << kSequenceBits);
+    ASSERT_GE(m.span, 1u);
+    ASSERT_LE(m.span, kMaxSpan);
     ASSERT_EQ(m.steps.size(), count);
     for (const IntPoint& s : m.steps) {
       ASSERT_LE(std::abs(s.x), kMaxMotionSteps);

@@ -8,6 +8,8 @@
 #include <chrono>
 #include <cmath>
 #include <filesystem>
+#include <functional>
+#include <limits>
 #include <numeric>
 #include <random>
 
@@ -341,6 +343,138 @@ TEST(RoundTripTest, CorruptPacketsAreConcealed) {
     ASSERT_EQ(dec.value()->picture().width, 240);
     ASSERT_EQ(dec.value()->picture().pixels.size(), 240u * 176 * 3);
   }
+}
+
+// A knot source that reports a scripted set per frame: knots in unusual
+// places and counts the tracker would not produce, to check the encoder and
+// decoder stay in step whatever the source says.
+class ScriptedKnots : public KnotSource {
+ public:
+  explicit ScriptedKnots(std::function<KnotSet(int frame)> script) : script_(std::move(script)) {}
+  Result<KnotSet> Track(const FrameView&) override { return script_(++frame_); }
+  Result<KnotSet> Reseed(const FrameView&) override { return script_(frame_); }
+
+ private:
+  std::function<KnotSet(int)> script_;
+  int frame_ = 0;
+};
+
+KnotSet Set(std::vector<Knot> knots, uint32_t generation = 1) {
+  KnotSet s;
+  s.repaired.assign(knots.size(), 0);
+  s.knots = std::move(knots);
+  s.generation = generation;
+  return s;
+}
+
+// Encodes 24 frames with `source` at packet interval 1 and checks the
+// decoder after every frame; returns the keyframe reasons.
+std::vector<KeyframeReason> RunScripted(KnotSource* source) {
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 1;
+  auto enc = Encoder::Create(ec, source);
+  EXPECT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  std::vector<KeyframeReason> reasons;
+  if (!enc.ok() || !dec.ok()) return reasons;
+  for (int t = 0; t < 24; ++t) {
+    auto batch = enc.value()->Encode(ViewOf(Frames()[t]));
+    EXPECT_TRUE(batch.ok()) << "frame " << t << ": " << batch.status().message();
+    if (!batch.ok()) return reasons;
+    for (const EncodedFrame& e : batch.value()) {
+      reasons.push_back(e.keyframe);
+      const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
+      EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
+    }
+    EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+    if (::testing::Test::HasFailure()) return reasons;
+  }
+  return reasons;
+}
+
+TEST(RoundTripTest, UnusualKnotSetsStayInStep) {
+  {
+    SCOPED_TRACE("no tracked knots: border knots only");
+    ScriptedKnots none([](int) { return Set({}); });
+    const auto reasons = RunScripted(&none);
+    EXPECT_EQ(reasons.size(), 24u);
+  }
+  {
+    SCOPED_TRACE("knots on the frame edge, at the corners, duplicated, outside the frame and not finite");
+    ScriptedKnots odd([](int t) {
+      const float d = 0.37f * t;
+      return Set({{0, 0}, {239, 175}, {120 + d, 0}, {0, 88 - d}, {50 + d, 60}, {50 + d, 60}, {-30 - d, 40},
+                  {260 + d, 190 + d}, {std::nanf(""), 10}, {100, std::numeric_limits<float>::infinity()},
+                  {1e30f, -1e30f}, {90 - d, 120 + d}});
+    });
+    const auto reasons = RunScripted(&odd);
+    EXPECT_EQ(reasons.size(), 24u);
+  }
+  {
+    SCOPED_TRACE("the most knots a view may have");
+    ScriptedKnots many([](int t) {
+      std::vector<Knot> k;
+      for (int i = 0; i < kMaxKnots; ++i)
+        k.push_back(Knot{float(5 + (i * 37) % 230) + 0.1f * t, float(5 + (i * 53) % 166) - 0.05f * t});
+      return Set(k);
+    });
+    const auto reasons = RunScripted(&many);
+    EXPECT_EQ(reasons.size(), 24u);
+  }
+  {
+    SCOPED_TRACE("the count changes with the same generation: a new view is needed");
+    ScriptedKnots changing([](int t) {
+      std::vector<Knot> k = {{40, 40}, {200, 40}, {120, 90}, {40, 140}, {200, 140}};
+      if (t >= 10) k.push_back({120, 30});
+      return Set(k);
+    });
+    const auto reasons = RunScripted(&changing);
+    ASSERT_EQ(reasons.size(), 24u);
+    EXPECT_NE(reasons[10], KeyframeReason::kNone) << "a changed knot count must start a new view";
+  }
+}
+
+TEST(RoundTripTest, TooManyKnotsIsAnError) {
+  ScriptedKnots too_many([](int) { return Set(std::vector<Knot>(kMaxKnots + 1, Knot{10, 10})); });
+  EncoderConfig ec;
+  ec.stream = Stream();
+  auto enc = Encoder::Create(ec, &too_many);
+  ASSERT_TRUE(enc.ok());
+  EXPECT_EQ(enc.value()->Encode(ViewOf(Frames()[0])).status().code(), StatusCode::kInvalidArgument);
+}
+
+TEST(RoundTripTest, PaddedFrameViewsEncodeTheSame) {
+  // Frames whose rows are further apart than 3 * width (a crop of a larger
+  // buffer) must give the very same records.
+  auto records = [](bool padded) {
+    const SyntheticClip clip;
+    GroundTruthKnots truth(&clip);
+    EncoderConfig ec;
+    ec.stream = Stream();
+    auto enc = Encoder::Create(ec, &truth);
+    EXPECT_TRUE(enc.ok());
+    std::vector<std::vector<uint8_t>> out;
+    for (int t = 0; t <= 20; ++t) {
+      Result<std::vector<EncodedFrame>> batch = std::vector<EncodedFrame>();
+      cv::Mat big;
+      if (t < 20) {
+        const cv::Mat& f = Frames()[t];
+        big = cv::Mat(f.rows + 8, f.cols + 21, CV_8UC3, cv::Scalar(255, 0, 255));
+        f.copyTo(big(cv::Rect(13, 5, f.cols, f.rows)));
+        batch = enc.value()->Encode(ViewOf(padded ? big(cv::Rect(13, 5, f.cols, f.rows)) : f));
+      } else {
+        batch = enc.value()->Flush();
+      }
+      EXPECT_TRUE(batch.ok());
+      if (!batch.ok()) break;
+      for (const EncodedFrame& e : batch.value()) out.push_back(e.packet);
+    }
+    return out;
+  };
+  const auto tight = records(false), padded = records(true);
+  ASSERT_EQ(tight.size(), 20u);
+  EXPECT_TRUE(tight == padded) << "the encoder reads outside the frame or ignores the stride";
 }
 
 TEST(RoundTripTest, MutatedStreamsNeverCrash) {

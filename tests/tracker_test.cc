@@ -115,11 +115,32 @@ TEST(TrackerTest, MedianErrorAfter60FramesIsSubpixel) {
     ASSERT_EQ(set.repaired.size(), origins.size());
   }
   const Errors e = ErrorsAt(clip, 60, origins, set);
+  if (getenv("DEBUG_TRACKER"))
+    for (size_t i = 0; i < origins.size(); ++i)
+      std::printf("knot %zu at (%.1f,%.1f) -> (%.1f,%.1f): error %.3f\n", i, origins[i].x, origins[i].y, set.knots[i].x,
+                  set.knots[i].y, e.all[i]);
   const double median = Median(e.all);
+  // Knots whose true position stays a half window (10 px) inside the frame
+  // in every frame: the tracker can see all of their surroundings.
+  std::vector<double> interior;
+  for (size_t i = 0; i < origins.size(); ++i) {
+    bool inside = true;
+    for (int t = 0; t <= 60; ++t) {
+      const cv::Point2d q = clip.Forward(t, origins[i]);
+      inside &= q.x >= 10 && q.y >= 10 && q.x <= clip.width() - 11 && q.y <= clip.height() - 11;
+    }
+    if (inside) interior.push_back(e.all[i]);
+  }
+  std::sort(interior.begin(), interior.end());
+  ASSERT_GE(interior.size(), origins.size() / 2);
+  const double p90 = interior[interior.size() * 9 / 10];
   RecordProperty("median_error_px", std::to_string(median));
-  std::printf("tracker: %zu knots, median error after 60 frames %.3f px, %zu repaired\n", e.all.size(), median,
-              e.repaired.size());
+  std::printf("tracker: %zu knots, median error after 60 frames %.3f px; %zu interior knots: 90th percentile %.3f px, "
+              "max %.3f px\n", e.all.size(), median, interior.size(), p90, interior.back());
   EXPECT_LE(median, 0.3) << "issue requirement: median error <= 0.3 px after 60 frames";
+  // Not only the median: knots away from the frame edge all stay sub-pixel.
+  EXPECT_LE(p90, 0.3);
+  EXPECT_LE(interior.back(), 1.0);
 }
 
 TEST(TrackerTest, LostKnotsAreRepairedNotDropped) {
