@@ -352,6 +352,25 @@ TEST_F(CliTest, TooSmallInputIsRefused) {
   ExpectCleanFailure(Knotcast({"encode", "tiny.y4m", "-o", "tiny.kc"}), P("tiny.kc"), "8x8 input");
 }
 
+TEST_F(CliTest, FailureLeavesExistingOutputAlone) {
+  // A failed run neither deletes nor overwrites a file already at the output path.
+  const fs::path kc = EncodedClip(6);
+  std::vector<uint8_t> cut = ReadBytes(kc);
+  cut.resize(cut.size() - 3);
+  WriteBytes(P("cut.kc"), cut);
+  std::ofstream(P("out.y4m")) << "precious";
+  std::ofstream(P("a.kc")) << "precious";
+  const RunResult dec = Knotcast({"decode", "cut.kc", "-o", "out.y4m"});
+  EXPECT_NE(dec.code, 0) << Describe(dec);
+  EXPECT_EQ(ReadText(P("out.y4m")), "precious");
+  std::ofstream(P("notes.y4m")) << "not a video\n";
+  const RunResult enc = Knotcast({"encode", "notes.y4m", "-o", "a.kc"});
+  EXPECT_NE(enc.code, 0) << Describe(enc);
+  EXPECT_EQ(ReadText(P("a.kc")), "precious");
+  for (const auto& e : fs::directory_iterator(dir_))
+    EXPECT_EQ(e.path().filename().string().find(".part"), std::string::npos) << e.path();
+}
+
 TEST_F(CliTest, HelpExitsZero) {
   for (const char* cmd : {"encode", "decode", "demo"}) {
     const RunResult r = Knotcast({cmd, "--help"});

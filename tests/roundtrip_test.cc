@@ -477,6 +477,68 @@ TEST(RoundTripTest, PaddedFrameViewsEncodeTheSame) {
   EXPECT_TRUE(tight == padded) << "the encoder reads outside the frame or ignores the stride";
 }
 
+// Encodes the clip at packet interval 4 with ground-truth knots and feeds the
+// decoder through `deliver(record index, record, decoder)`; returns, per
+// batch, whether the decoder matched the encoder after it.
+std::vector<bool> RunSpans(const std::function<void(size_t, const EncodedFrame&, Decoder&)>& deliver) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 4;
+  auto enc = Encoder::Create(ec, &truth);
+  EXPECT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  std::vector<bool> same;
+  if (!enc.ok() || !dec.ok()) return same;
+  size_t index = 0;
+  for (int t = 0; t <= 40; ++t) {
+    auto batch = t < 40 ? enc.value()->Encode(ViewOf(Frames()[t])) : enc.value()->Flush();
+    EXPECT_TRUE(batch.ok());
+    if (!batch.ok()) return same;
+    if (batch->empty()) continue;
+    for (const EncodedFrame& e : batch.value()) deliver(index++, e, *dec.value());
+    same.push_back(dec.value()->picture().pixels == enc.value()->reconstruction().pixels);
+  }
+  EXPECT_EQ(index, 40u);
+  return same;
+}
+
+TEST(RoundTripTest, LosingAnInBetweenRecordKeepsStep) {
+  // An empty record only advances the in-betweening: reporting it lost
+  // (DecodeLost) must leave the decoder in step at the end of the span.
+  size_t lost = 0;
+  const auto same = RunSpans([&](size_t i, const EncodedFrame& e, Decoder& d) {
+    if (e.packet.empty() && i % 3 == 0) {
+      d.DecodeLost();
+      ++lost;
+    } else {
+      EXPECT_TRUE(d.Decode(e.packet.data(), e.packet.size()).ok()) << "record " << i;
+    }
+  });
+  ASSERT_GE(same.size(), 9u);
+  EXPECT_GT(lost, 3u);
+  for (size_t b = 0; b < same.size(); ++b) EXPECT_TRUE(same[b]) << "batch " << b;
+}
+
+TEST(RoundTripTest, MissingTailOfSpanResumesFromItsTarget) {
+  // The last records of a span never arrive (not even as losses): the next
+  // packet starts from where that span was going, so after the next complete
+  // span the decoder shows the encoder's picture again.
+  const auto same = RunSpans([&](size_t i, const EncodedFrame& e, Decoder& d) {
+    if (i == 10 || i == 11) {
+      EXPECT_TRUE(e.packet.empty()) << "record " << i << " should be in-between";
+      return;  // dropped without a word
+    }
+    EXPECT_TRUE(d.Decode(e.packet.data(), e.packet.size()).ok()) << "record " << i;
+  });
+  ASSERT_GE(same.size(), 9u);
+  // Batches are frames 0 (keyframe), 1-4, 5-8, 9-12, ...: batch 3 lost its
+  // tail, so it ends half-way through its in-betweening.
+  EXPECT_FALSE(same[3]) << "the dropped records should have shown";
+  for (size_t b = 4; b < same.size(); ++b) EXPECT_TRUE(same[b]) << "batch " << b;
+}
+
 TEST(RoundTripTest, MutatedStreamsNeverCrash) {
   // Real packets with a few bytes changed, decoded from the start by a fresh
   // decoder: errors are fine, crashes, hangs and wrong-sized pictures are not.
