@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgproc.hpp>
 
 #include "pipeline.h"
@@ -277,6 +278,9 @@ int main(int argc, char** argv) {
   if (argc < 2) return std::fputs(kUsage, stderr), 2;
   // One thread: the codec is built for one core, and its speed figures are one core's.
   cv::setNumThreads(1);
+  // Errors are reported in one line of our own; FFmpeg's and OpenCV's logs would add more.
+  setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
+  cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);
   const std::string cmd = argv[1];
   try {
     if (cmd == "encode") return Encode(argc, argv);

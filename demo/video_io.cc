@@ -45,7 +45,7 @@ Result<std::unique_ptr<VideoSource>> VideoSource::Open(const std::string& path) 
   if (!std::ifstream(path).good()) return IoError("cannot open " + path + ": no such file or not readable");
   std::unique_ptr<VideoSource> s(new VideoSource());
   try {
-    if (!s->cap_.open(path, cv::CAP_FFMPEG) && !s->cap_.open(path)) return IoError("cannot read video " + path);
+    if (!s->cap_.open(path, cv::CAP_FFMPEG)) return IoError("cannot read video " + path);
     if (!s->cap_.read(s->first_) || s->first_.empty()) return IoError("no frames in video " + path);
   } catch (const cv::Exception&) {
     return IoError("cannot read video " + path);
@@ -82,6 +82,10 @@ Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, in
     if (!s->y4m_) return IoError("cannot write " + path);
     std::fprintf(s->y4m_, "YUV4MPEG2 W%d H%d F%u:%u Ip A1:1 C420jpeg\n", width, height, fps_num, fps_den);
   } else if (ext == "avi" || ext == "mp4") {
+    // OpenCV's writer rounds odd sizes down; only y4m keeps them.
+    if ((width | height) & 1)
+      return InvalidArgument("output " + path + ": a " + std::to_string(width) + "x" + std::to_string(height) +
+                             " picture needs .y4m output (avi and mp4 need even sizes)");
     const int fourcc = ext == "avi" ? cv::VideoWriter::fourcc('F', 'F', 'V', '1') : cv::VideoWriter::fourcc('m', 'p', '4', 'v');
     try {
       s->writer_.open(s->tmp_, cv::CAP_FFMPEG, fourcc, double(fps_num) / fps_den, cv::Size(width, height));

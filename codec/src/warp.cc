@@ -139,13 +139,14 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
         const int32_t cx = std::clamp(sx, 0, xmax);
         const int32_t cy = std::clamp(sy, 0, ymax);
         const int x0 = cx >> 16, y0 = cy >> 16;
-        const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+        // 12-bit weights: 255 * 4096 * 4096 plus the rounding still fits 32 bits unsigned.
+        const uint32_t fx = (cx >> 4) & 0xFFF, fy = (cy >> 4) & 0xFFF;
         const uint8_t* p = s + y0 * stride + x0 * 3;
         const uint8_t* q = p + stride;
         for (int c = 0; c < 3; ++c) {
-          const int top = p[c] * (256 - fx) + p[c + 3] * fx;
-          const int bot = q[c] * (256 - fx) + q[c + 3] * fx;
-          out[c] = static_cast<uint8_t>((top * (256 - fy) + bot * fy + 32768) >> 16);
+          const uint32_t top = p[c] * (4096 - fx) + p[c + 3] * fx;
+          const uint32_t bot = q[c] * (4096 - fx) + q[c + 3] * fx;
+          out[c] = static_cast<uint8_t>((top * (4096 - fy) + bot * fy + (1u << 23)) >> 24);
         }
       }
     }
