@@ -120,7 +120,7 @@ class EncoderImpl final : public Encoder {
   size_t last_keyframe_bytes_ = 0;
   double keyframe_error_ = 0;
   double last_error_ = 0;
-  int last_quality_ = 0;  // keyframe quality last chosen: the next search starts there
+  PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
   int packet_interval_ = 1;
   std::vector<Held> held_;
 };
@@ -199,7 +199,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     // refreshes wait until the budget is positive again.
     const double floor_bits = 0.5 * Budget(config_.min_keyframe_interval_s);
     const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
-    image = EncodePicture(picture, target, &last_quality_);
+    image = EncodePicture(picture, target, &picture_hint_);
   }
   if (!image.ok()) return image.status();
   kf->set_image(image->bytes.data(), image->bytes.size());

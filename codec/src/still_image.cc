@@ -129,30 +129,39 @@ double Dissimilarity(const Image& a, const Image& b) {
   return 1.0 - cv::mean(ssim)[0];
 }
 
-// Below this quality a smaller picture is worth trying.
+// Below this quality a smaller picture is worth trying; from this one a larger.
 constexpr int kTrySmallerBelowQuality = 30;
+constexpr int kTryLargerFromQuality = 70;
 constexpr int kMinScaledSide = 32;
 
 }  // namespace
 
 int ScaledSize(int size, int scale) { return (size + scale - 1) / scale; }
 
-Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, int* quality_hint) {
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint) {
+  // Start at the scale that won last time and move one scale at a time:
+  // smaller while the budget forces a low quality, larger while it allows a
+  // high one; stop when a step does not help. Two or three searches at most.
+  const auto allowed = [&](int scale) {
+    return scale >= 1 && scale <= kMaxImageScale &&
+           (scale == 1 || std::min(ScaledSize(picture.width, scale), ScaledSize(picture.height, scale)) >= kMinScaledSide);
+  };
+  int scale = hint && allowed(hint->scale) ? hint->scale : 1;
+  int direction = 0;  // +1: trying smaller pictures, -1: larger
   CodedPicture best;
   double best_error = -1;
-  int hint = quality_hint ? *quality_hint : 0;
-  for (int scale = 1; scale <= kMaxImageScale; ++scale) {
-    const int sw = ScaledSize(picture.width, scale), sh = ScaledSize(picture.height, scale);
-    if (scale > 1 && std::min(sw, sh) < kMinScaledSide) break;
+  int quality = hint ? hint->quality : 0;
+  for (int tries = 0; tries < kMaxImageScale; ++tries) {
     Image small;
     if (scale == 1) {
       small = picture;
     } else {
       cv::Mat m;
-      cv::resize(MatOf(picture), m, cv::Size(sw, sh), 0, 0, cv::INTER_AREA);
+      cv::resize(MatOf(picture), m, cv::Size(ScaledSize(picture.width, scale), ScaledSize(picture.height, scale)), 0, 0,
+                 cv::INTER_AREA);
       small = ImageOf(m);
     }
-    int q = scale == 1 ? hint : std::min(100, best.quality * 2 + 10);
+    int q = quality;
     auto bytes = EncodeStillToSize(small, max_bytes, &q);
     if (!bytes.ok()) return bytes.status();
     auto decoded = DecodePicture(bytes.value(), static_cast<uint32_t>(StillCodec::kWebP), scale, picture.width,
@@ -166,12 +175,16 @@ Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, int* 
       best.bytes = std::move(bytes.value());
       best.scale = scale;
       best.quality = q;
-      if (scale == 1 && quality_hint) *quality_hint = q;
     } else if (fits) {
-      break;  // smaller still will not do better
+      break;  // the step did not help: the one before was best
     }
-    if (q >= kTrySmallerBelowQuality) break;
+    if (direction == 0) direction = q < kTrySmallerBelowQuality ? 1 : (q >= kTryLargerFromQuality ? -1 : 0);
+    if (direction == 0 || !allowed(scale + direction)) break;
+    scale += direction;
+    // A picture a scale smaller (larger) takes about a quarter (four times) the bytes at one quality.
+    quality = std::clamp(direction > 0 ? q * 2 + 10 : q / 2, 1, 100);
   }
+  if (hint) *hint = PictureHint{best.quality, best.scale};
   return best;
 }
 

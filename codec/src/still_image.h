@@ -32,12 +32,18 @@ struct CodedPicture {
   int quality = 0;  // still-image quality used
 };
 
+// Where the last search ended: the next one starts there.
+struct PictureHint {
+  int quality = 0;  // 0: no guess
+  int scale = 1;
+};
+
 // The size of the picture coded at 1/scale.
 int ScaledSize(int size, int scale);
-// Fits the picture into `max_bytes`, trying smaller scales while the budget
-// forces a low quality, and keeps the one closest to `picture` once enlarged.
-// *quality_hint starts the quality search and is updated.
-Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, int* quality_hint);
+// Fits the picture into `max_bytes`, trying other scales while the budget
+// forces a low quality (or allows a high one), and keeps the one closest to
+// `picture` once enlarged (SSIM). `hint` starts the search and is updated.
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint);
 // Decodes a picture coded at 1/scale and enlarges it to width x height.
 Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);
 
