@@ -305,8 +305,9 @@ TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
 }
 
 TEST_F(CliTest, OddSizeRoundTrip) {
-  // An odd-sized input (a webcam crop) encodes; its decode must keep the
-  // size in every output format.
+  // An odd-sized input (a webcam crop) encodes. Its decode to y4m keeps the
+  // size; avi and mp4 (whose writers need even sizes) must either keep it
+  // too or refuse cleanly, never write a cropped picture.
   const fs::path src = WriteClip("odd.y4m", 12, 30, 1, 241, 177);
   const Probe in = FfProbe(src);
   ASSERT_EQ(in.width, 241) << "the test's own input";
@@ -316,6 +317,10 @@ TEST_F(CliTest, OddSizeRoundTrip) {
   ASSERT_EQ(enc.code, 0) << Describe(enc);
   for (const char* name : {"out.y4m", "out.avi", "out.mp4"}) {
     const RunResult dec = Knotcast({"decode", "odd.kc", "-o", name});
+    if (std::string(name) != "out.y4m" && dec.code != 0) {
+      ExpectCleanFailure(dec, P(name), name);
+      continue;
+    }
     ASSERT_EQ(dec.code, 0) << name << ": " << Describe(dec);
     const Probe out = FfProbe(P(name));
     EXPECT_EQ(out.width, 241) << name;

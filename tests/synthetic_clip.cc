@@ -66,46 +66,48 @@ SyntheticClip::SyntheticClip(const ClipConfig& config) : config_(config) {
   texture_[2] = plane(luma * c + chroma_b * (0.35 * c) + 136.0);  // R
 }
 
-void SyntheticClip::Pose(int t, double* tx, double* ty, double* angle) const {
-  *tx = config_.shift_x * std::sin(2 * kPi * t / 80.0);
-  *ty = config_.shift_y * (std::sin(2 * kPi * t / 50.0 + 0.5) - std::sin(0.5));
-  *angle = config_.rotation_deg * kPi / 180 * std::sin(2 * kPi * t / 70.0);
-}
-
-cv::Point2d SyntheticClip::Bump(int t, cv::Point2d p) const {
+SyntheticClip::Pose SyntheticClip::PoseAt(int t) const {
+  Pose p;
   const double w = config_.width, h = config_.height;
+  p.tx = config_.shift_x * std::sin(2 * kPi * t / 80.0);
+  p.ty = config_.shift_y * (std::sin(2 * kPi * t / 50.0 + 0.5) - std::sin(0.5));
+  const double a = config_.rotation_deg * kPi / 180 * std::sin(2 * kPi * t / 70.0);
+  p.cos_a = std::cos(a);
+  p.sin_a = std::sin(a);
+  p.centre = cv::Point2d((w - 1) / 2.0, (h - 1) / 2.0);
   // The bump's centre wanders about the middle of the frame; its
   // displacement grows from zero and turns.
-  const cv::Point2d centre(w * (0.5 + 0.15 * std::sin(2 * kPi * t / 60.0)), h * (0.45 + 0.12 * std::cos(2 * kPi * t / 45.0)));
-  const cv::Point2d amp(config_.bump_amplitude * std::sin(2 * kPi * t / 40.0),
-                        0.7 * config_.bump_amplitude * std::sin(2 * kPi * t / 55.0));
-  const double r2 = (p.x - centre.x) * (p.x - centre.x) + (p.y - centre.y) * (p.y - centre.y);
-  const double g = std::exp(-r2 / (2 * config_.bump_radius * config_.bump_radius));
-  return amp * g;
+  p.bump_centre = cv::Point2d(w * (0.5 + 0.15 * std::sin(2 * kPi * t / 60.0)), h * (0.45 + 0.12 * std::cos(2 * kPi * t / 45.0)));
+  p.bump_amp = cv::Point2d(config_.bump_amplitude * std::sin(2 * kPi * t / 40.0),
+                           0.7 * config_.bump_amplitude * std::sin(2 * kPi * t / 55.0));
+  return p;
 }
 
-cv::Point2d SyntheticClip::Forward(int t, cv::Point2d p) const {
-  double tx, ty, a;
-  Pose(t, &tx, &ty, &a);
-  const cv::Point2d c((config_.width - 1) / 2.0, (config_.height - 1) / 2.0);
-  const cv::Point2d d = p + Bump(t, p) - c;
-  return cv::Point2d(std::cos(a) * d.x - std::sin(a) * d.y, std::sin(a) * d.x + std::cos(a) * d.y) + c +
-         cv::Point2d(tx, ty);
+cv::Point2d SyntheticClip::Bump(const Pose& pose, cv::Point2d p) const {
+  const cv::Point2d d = p - pose.bump_centre;
+  const double g = std::exp(-(d.x * d.x + d.y * d.y) / (2 * config_.bump_radius * config_.bump_radius));
+  return pose.bump_amp * g;
 }
 
-cv::Point2d SyntheticClip::Inverse(int t, cv::Point2d q) const {
-  double tx, ty, a;
-  Pose(t, &tx, &ty, &a);
-  const cv::Point2d c((config_.width - 1) / 2.0, (config_.height - 1) / 2.0);
-  const cv::Point2d d = q - c - cv::Point2d(tx, ty);
-  const cv::Point2d r = cv::Point2d(std::cos(a) * d.x + std::sin(a) * d.y, -std::sin(a) * d.x + std::cos(a) * d.y) + c;
+cv::Point2d SyntheticClip::Forward(const Pose& pose, cv::Point2d p) const {
+  const cv::Point2d d = p + Bump(pose, p) - pose.centre;
+  return cv::Point2d(pose.cos_a * d.x - pose.sin_a * d.y + pose.centre.x + pose.tx,
+                     pose.sin_a * d.x + pose.cos_a * d.y + pose.centre.y + pose.ty);
+}
+
+cv::Point2d SyntheticClip::Inverse(const Pose& pose, cv::Point2d q) const {
+  const cv::Point2d d = q - pose.centre - cv::Point2d(pose.tx, pose.ty);
+  const cv::Point2d r(pose.cos_a * d.x + pose.sin_a * d.y + pose.centre.x, -pose.sin_a * d.x + pose.cos_a * d.y + pose.centre.y);
   // Solve p + Bump(p) = r. The bump's Jacobian is small (amplitude / radius
   // times e^-1/2, about 0.06), so the fixed-point iteration is a strong
   // contraction: 12 steps reach machine precision.
   cv::Point2d p = r;
-  for (int i = 0; i < 12; ++i) p = r - Bump(t, p);
+  for (int i = 0; i < 12; ++i) p = r - Bump(pose, p);
   return p;
 }
+
+cv::Point2d SyntheticClip::Forward(int t, cv::Point2d p) const { return Forward(PoseAt(t), p); }
+cv::Point2d SyntheticClip::Inverse(int t, cv::Point2d q) const { return Inverse(PoseAt(t), q); }
 
 cv::Mat SyntheticClip::Frame(int t, bool noise) const {
   const int w = config_.width, h = config_.height;
@@ -116,10 +118,11 @@ cv::Mat SyntheticClip::Frame(int t, bool noise) const {
     n.create(h, w, CV_32FC3);
     rng.fill(n, cv::RNG::NORMAL, 0.0, config_.noise_sigma);
   }
+  const Pose pose = PoseAt(t);
   for (int y = 0; y < h; ++y) {
     uint8_t* row = out.ptr<uint8_t>(y);
     for (int x = 0; x < w; ++x) {
-      const cv::Point2d p = Inverse(t, cv::Point2d(x, y));
+      const cv::Point2d p = Inverse(pose, cv::Point2d(x, y));
       for (int ch = 0; ch < 3; ++ch) {
         double v = Sample(texture_[ch], p.x + margin_, p.y + margin_);
         if (!n.empty()) v += n.ptr<float>(y)[3 * x + ch];

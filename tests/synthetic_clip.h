@@ -65,9 +65,17 @@ class SyntheticClip {
   Status WriteVideo(const std::string& path, int frames = -1) const;
 
  private:
-  // The bump's displacement at p (frame-0 coordinates) at time t.
-  cv::Point2d Bump(int t, cv::Point2d p) const;
-  void Pose(int t, double* tx, double* ty, double* angle) const;
+  // The deformation's parameters at one time.
+  struct Pose {
+    double tx, ty, cos_a, sin_a;  // translation, rotation about `centre`
+    cv::Point2d centre;           // frame centre
+    cv::Point2d bump_centre;      // frame-0 coordinates
+    cv::Point2d bump_amp;         // displacement at the bump's centre
+  };
+  Pose PoseAt(int t) const;
+  cv::Point2d Bump(const Pose& pose, cv::Point2d p) const;
+  cv::Point2d Forward(const Pose& pose, cv::Point2d p) const;
+  cv::Point2d Inverse(const Pose& pose, cv::Point2d q) const;
 
   ClipConfig config_;
   int margin_;                   // texture pixels beyond the frame on each side
