@@ -197,26 +197,68 @@ TEST(WarpTest, SubpixelTranslationOfCheckerboard) {
   EXPECT_LE(std::abs(fast.row(0)[0] - ref.row(0)[0]), 1) << "fast " << int(fast.row(0)[0]) << ", reference " << int(ref.row(0)[0]);
 }
 
+Image Checkerboard(int w, int h) {
+  Image img(w, h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      for (int c = 0; c < 3; ++c) img.row(y)[3 * x + c] = ((x + y) & 1) ? 255 : 0;
+  return img;
+}
+
+TEST(WarpTest, WideFrameScaledCheckerboard) {
+  // A 1280x720 frame (a usual call size), the two-triangle mesh of its
+  // corners zoomed by 1% about the centre: rows are long, so any error in the
+  // per-pixel source step adds up along them. The scale is chosen so that
+  // the step, 65536 / 1.00997865 = 64888.5 in 1/65536 pixel, rounds worst.
+  const int w = 1280, h = 720;
+  const Image src = Checkerboard(w, h);
+  const std::vector<IntPoint> pts = {{0, 0}, {(w - 1) * kSub, 0}, {(w - 1) * kSub, (h - 1) * kSub}, {0, (h - 1) * kSub}};
+  const std::vector<Triangle> tris = Triangulate(pts);
+  std::vector<Knot> sk, dk;
+  const float scale = 1.00997865f;
+  for (const IntPoint& p : pts) {
+    sk.push_back(Knot{p.x / float(kSub), p.y / float(kSub)});
+    dk.push_back(Knot{(sk.back().x - 640) * scale + 640, (sk.back().y - 360) * scale + 360});
+  }
+  Image fast(w, h), ref(w, h);
+  WarpMesh(src, sk, dk, tris, &fast);
+  WarpMeshReference(src, sk, dk, tris, &ref);
+  int worst = 0, wx = 0, wy = 0;
+  size_t over = 0;
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const int d = std::abs(fast.row(y)[3 * x] - ref.row(y)[3 * x]);
+      over += d > 1;
+      if (d > worst) worst = d, wx = x, wy = y;
+    }
+  EXPECT_LE(worst, 1) << over << " pixels differ by more than 1; worst at (" << wx << "," << wy << "): fast "
+                      << int(fast.row(wy)[3 * wx]) << ", reference " << int(ref.row(wy)[3 * wx]);
+}
+
+TEST(WarpTest, MatchesReferenceOnWideFrames) {
+  CheckAgainstReference({1280, 720, false, 3.0, true}, 4, 12, 0.9);
+}
+
 TEST(WarpTest, MatchesReferenceSmoothPictureNoFolds) {
-  CheckAgainstReference({64, 48, true, 1.5, true}, 120, 1, 0.93);
+  CheckAgainstReference({64, 48, true, 1.5, true}, 120, 1, 0.99);
 }
 
 TEST(WarpTest, MatchesReferenceSmoothPictureOddSize) {
-  CheckAgainstReference({97, 61, true, 2.5, true}, 120, 2, 0.93);
+  CheckAgainstReference({97, 61, true, 2.5, true}, 120, 2, 0.99);
 }
 
 TEST(WarpTest, MatchesReferenceNoisePicture) {
   // Pure noise has the steepest gradients, where the fast path's fixed-point
   // sampling differs from the reference most: still never by more than one.
-  CheckAgainstReference({64, 48, false, 2.0, true}, 80, 3, 0.77);
-  CheckAgainstReference({97, 61, false, 2.0, true}, 80, 4, 0.77);
+  CheckAgainstReference({64, 48, false, 2.0, true}, 80, 3, 0.97);
+  CheckAgainstReference({97, 61, false, 2.0, true}, 80, 4, 0.97);
 }
 
 TEST(WarpTest, MatchesReferenceWithFoldsAndKnotsOutside) {
   // Large displacements fold the mesh (later triangles drawn over earlier
   // ones) and move the hull: coverage and overdraw order must still agree.
-  CheckAgainstReference({64, 48, true, 12.0, false}, 120, 5, 0.93);
-  CheckAgainstReference({97, 61, true, 20.0, false}, 80, 6, 0.93);
+  CheckAgainstReference({64, 48, true, 12.0, false}, 120, 5, 0.99);
+  CheckAgainstReference({97, 61, true, 20.0, false}, 80, 6, 0.99);
 }
 
 TEST(WarpTest, IdentityReproducesSource) {
