@@ -16,6 +16,8 @@ namespace {
 constexpr int kNeighbours = 4;  // neighbours whose motion re-predicts a lost knot
 // Knots off the face are at least diagonal / kSpacingDivisor apart.
 constexpr double kSpacingDivisor = 16.0;
+// An anchored position further than this from the frame-to-frame one is not trusted, pixels.
+constexpr double kMaxAnchorShift = 1.5;
 
 class TrackerImpl final : public Tracker {
  public:
@@ -48,6 +50,8 @@ class TrackerImpl final : public Tracker {
   std::string warning_;
   FaceBox face_;
   std::vector<cv::Mat> pyramid_;
+  std::vector<cv::Mat> seed_pyramid_;   // the picture the knots were seeded on (the view)
+  std::vector<cv::Point2f> seed_points_;
   std::vector<cv::Point2f> points_;
   std::vector<uint8_t> repaired_;
   uint32_t generation_ = 0;
@@ -128,6 +132,8 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   const int win = std::clamp(config_.window | 1, 5, 63);
   pyramid_.clear();
   cv::buildOpticalFlowPyramid(grey, pyramid_, cv::Size(win, win), levels);
+  seed_pyramid_ = pyramid_;
+  seed_points_ = points_;
   ++generation_;
   seeded_ = true;
 }
@@ -171,6 +177,20 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
     lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(next[i].x) ||
               !std::isfinite(next[i].y);
     n_lost += lost[i];
+  }
+  // Anchor: refine each good knot against the seed picture, starting from
+  // where frame-to-frame tracking put it. Errors then do not pile up from
+  // frame to frame, and the knot lands where the view's own texture matches,
+  // which is what the warp needs. Kept only where it agrees with the
+  // frame-to-frame result (a changed appearance makes it unreliable).
+  if (config_.anchor_to_seed && !seed_pyramid_.empty()) {
+    std::vector<cv::Point2f> anchored = next;
+    std::vector<uint8_t> ok_anchor;
+    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, cv::Size(win, win), levels,
+                             crit, cv::OPTFLOW_USE_INITIAL_FLOW);
+    for (size_t i = 0; i < n; ++i)
+      if (!lost[i] && ok_anchor[i] && std::hypot(anchored[i].x - next[i].x, anchored[i].y - next[i].y) <= kMaxAnchorShift)
+        next[i] = anchored[i];
   }
   pyramid_ = std::move(pyramid);
   if (n_lost > config_.reseed_fraction * n) {

@@ -20,6 +20,7 @@ struct TrackerConfig {
   double max_fb_error = 1.0;      // forward-backward disagreement (pixels) above which a knot is lost
   double reseed_fraction = 0.5;   // replace the whole set when more than this share is lost at once
   double quality_level = 0.01;    // goodFeaturesToTrack's corner quality, relative to the best corner
+  bool anchor_to_seed = true;     // refine each knot against the frame it was seeded on (no drift)
 };
 
 struct FaceBox {
