@@ -118,9 +118,12 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
   TriangleSetup t;
   for (const Triangle& tri : tris) {
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
-    const int32_t dsx = static_cast<int32_t>(std::lround(t.m[0] * 65536.0));
-    const int32_t dsy = static_cast<int32_t>(std::lround(t.m[3] * 65536.0));
-    const int32_t gsx = dsx * grid, gsy = dsy * grid;
+    // Source positions step in 32.32 fixed point: no visible drift along even
+    // the widest row; the sampler uses the top 16 fractional bits.
+    constexpr double kOne = 4294967296.0;
+    const int64_t dsx = static_cast<int64_t>(std::llround(t.m[0] * kOne));
+    const int64_t dsy = static_cast<int64_t>(std::llround(t.m[3] * kOne));
+    const int64_t gsx = dsx * grid, gsy = dsy * grid;
     for (int y = t.ymin + (grid - t.ymin % grid) % grid; y <= t.ymax; y += grid) {
       int lo, hi;
       RowSpan(t, y, w, &lo, &hi);
@@ -129,15 +132,15 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
       double fsy = t.m[3] * lo + t.m[4] * y + t.m[5];
       fsx = std::clamp(fsx, -2.0 * w, 3.0 * w);  // keeps the fixed-point values in range
       fsy = std::clamp(fsy, -2.0 * h, 3.0 * h);
-      int32_t sx = static_cast<int32_t>(std::lround(fsx * 65536.0));
-      int32_t sy = static_cast<int32_t>(std::lround(fsy * 65536.0));
+      int64_t sx = static_cast<int64_t>(std::llround(fsx * kOne));
+      int64_t sy = static_cast<int64_t>(std::llround(fsy * kOne));
       const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
       sx += (first - lo) * dsx;
       sy += (first - lo) * dsy;
       uint8_t* out = dst->row(y) + first * 3;
       for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy, out += 3 * grid) {
-        const int32_t cx = std::clamp(sx, 0, xmax);
-        const int32_t cy = std::clamp(sy, 0, ymax);
+        const int32_t cx = static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, xmax));
+        const int32_t cy = static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, ymax));
         const int x0 = cx >> 16, y0 = cy >> 16;
         // 12-bit weights: 255 * 4096 * 4096 plus the rounding still fits 32 bits unsigned.
         const uint32_t fx = (cx >> 4) & 0xFFF, fy = (cy >> 4) & 0xFFF;

@@ -186,11 +186,16 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
   if (config_.anchor_to_seed && !seed_pyramid_.empty()) {
     std::vector<cv::Point2f> anchored = next;
     std::vector<uint8_t> ok_anchor;
-    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, cv::Size(win, win), levels,
-                             crit, cv::OPTFLOW_USE_INITIAL_FLOW);
-    for (size_t i = 0; i < n; ++i)
-      if (!lost[i] && ok_anchor[i] && std::hypot(anchored[i].x - next[i].x, anchored[i].y - next[i].y) <= kMaxAnchorShift)
-        next[i] = anchored[i];
+    // The guess is within a pixel or two: the finest levels and a few iterations do.
+    const cv::TermCriteria refine(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
+    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, cv::Size(win, win),
+                             std::min(levels, 1), refine, cv::OPTFLOW_USE_INITIAL_FLOW);
+    for (size_t i = 0; i < n; ++i) {
+      const cv::Point2f& a = anchored[i];
+      const bool inside = a.x >= 0 && a.y >= 0 && a.x <= grey.cols - 1 && a.y <= grey.rows - 1;
+      if (!lost[i] && ok_anchor[i] && inside && std::hypot(a.x - next[i].x, a.y - next[i].y) <= kMaxAnchorShift)
+        next[i] = a;
+    }
   }
   pyramid_ = std::move(pyramid);
   if (n_lost > config_.reseed_fraction * n) {
