@@ -309,6 +309,50 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   EXPECT_TRUE(differed) << "losing a moving frame's packet should show until the next keyframe";
 }
 
+double MeanAbsDiff(const Image& a, const Image& b) {
+  double sum = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) sum += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
+  return sum / a.pixels.size();
+}
+
+TEST(RoundTripTest, LossCostsAboutOneFrameOfMotion) {
+  // After one lost parameter packet the decoder is a frame's motion behind
+  // the encoder: the knots are sent relative to where they were, so it
+  // stays about that far off until the next keyframe, but the packets that
+  // follow must still decode to the same motion (no desynchronised coder).
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 1;
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(dec.ok());
+  Image previous;
+  double one_frame = 0, worst_after = 0;
+  int errors = 0;
+  for (int t = 0; t < kFrames; ++t) {
+    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(Frames()[t])));
+    ASSERT_FALSE(HasFailure());
+    ASSERT_TRUE(t == 0 || e.keyframe == KeyframeReason::kNone) << "the test needs one view throughout";
+    const Image& rec = enc.value()->reconstruction();
+    if (t == 20) {
+      one_frame = MeanAbsDiff(rec, previous);
+      dec.value()->DecodeLost();
+    } else {
+      errors += !dec.value()->Decode(e.packet.data(), e.packet.size()).ok();
+    }
+    if (t > 20) worst_after = std::max(worst_after, MeanAbsDiff(dec.value()->picture(), rec));
+    if (t > 20 && getenv("DEBUG_LOSS")) std::printf("frame %d: %.2f off, %zu bytes\n", t, MeanAbsDiff(dec.value()->picture(), rec), e.packet.size());
+    previous = rec;
+  }
+  std::printf("loss at frame 20: one frame of motion changes the picture by %.2f; afterwards the decoder is up to "
+              "%.2f off, %d packets refused\n", one_frame, worst_after, errors);
+  EXPECT_EQ(errors, 0);
+  EXPECT_LT(worst_after, 2 * one_frame + 1.0);
+}
+
 TEST(RoundTripTest, CorruptPacketsAreConcealed) {
   // Garbage in place of a packet is an error, concealed like a loss; the
   // decoder keeps working and never shows a picture of the wrong size.

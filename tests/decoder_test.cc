@@ -1,0 +1,299 @@
+// The decoder (ReceiverState behind Decoder) on packets built by hand with
+// the wire format: every keyframe field out of range is refused and leaves
+// the picture alone, motion is bounded, and hostile packets cost bounded
+// memory and time.
+#include "knotcast/decoder.h"
+
+#include <gtest/gtest.h>
+#include <sys/resource.h>
+
+#include <algorithm>
+#include <chrono>
+#include <functional>
+#include <random>
+
+#include "big_webp.inc"
+#include "knot_coding.h"
+#include "knotcast.pb.h"
+#include "still_image.h"
+
+namespace knotcast {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+StreamInfo Stream(int w = 240, int h = 176) {
+  StreamInfo s;
+  s.width = w;
+  s.height = h;
+  return s;
+}
+
+Image Picture(int w, int h, uint32_t seed) {
+  Image img(w, h);
+  std::mt19937 rng(seed);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x)
+      for (int c = 0; c < 3; ++c)
+        img.row(y)[3 * x + c] = static_cast<uint8_t>((x * (c + 1) + y * 3 + ((x / 8 + y / 8) % 2) * 90) & 255);
+  return img;
+}
+
+std::vector<IntPoint> SortedKnots(std::mt19937& rng, int n, int32_t lx, int32_t ly) {
+  std::vector<IntPoint> k(n);
+  for (IntPoint& p : k) p = IntPoint{int32_t(rng() % (lx + 1)), int32_t(rng() % (ly + 1))};
+  std::sort(k.begin(), k.end(), [](IntPoint a, IntPoint b) { return a.y != b.y ? a.y < b.y : a.x < b.x; });
+  return k;
+}
+
+// A keyframe as the encoder would write it; tests then break one field.
+struct KeyframeSpec {
+  int width = 240, height = 176;
+  std::vector<IntPoint> knots;
+  int32_t knot_limit_y = -1;  // limit the knots are coded with; -1: the stream's
+  uint32_t view_id = 0, border = 4, quant_step = 3, codec = 0, scale = 0;
+  int64_t knot_count = -1;    // -1: knots.size()
+  std::vector<uint8_t> image;
+};
+
+std::vector<uint8_t> Serialize(const wire::Packet& p) {
+  const std::string s = p.SerializeAsString();
+  return std::vector<uint8_t>(s.begin(), s.end());
+}
+
+std::vector<uint8_t> Keyframe(const KeyframeSpec& k) {
+  const int32_t lx = (k.width - 1) * kSubpixel, ly = (k.height - 1) * kSubpixel;
+  wire::Packet p;
+  wire::Keyframe* kf = p.mutable_keyframe();
+  kf->set_view_id(k.view_id);
+  kf->set_border_per_edge(k.border);
+  kf->set_knot_count(static_cast<uint32_t>(k.knot_count >= 0 ? k.knot_count : int64_t(k.knots.size())));
+  const auto knots = EncodeViewKnots(k.knots, lx, k.knot_limit_y >= 0 ? k.knot_limit_y : ly);
+  kf->set_knots(knots.data(), knots.size());
+  kf->set_quant_step(k.quant_step);
+  kf->set_image_codec(k.codec);
+  kf->set_image(k.image.data(), k.image.size());
+  kf->set_image_scale(k.scale);
+  return Serialize(p);
+}
+
+// `history`: each knot's displacement in the previous frame (1/8 pixel), as
+// the decoder knows it; it selects the coder's contexts.
+std::vector<uint8_t> MotionPacket(const Motion& m, const std::vector<IntPoint>* history = nullptr) {
+  wire::Packet p;
+  const std::vector<IntPoint> zeros(m.steps.size());
+  const auto bytes = EncodeMotion(m, history ? history : &zeros);
+  p.set_params(bytes.data(), bytes.size());
+  return Serialize(p);
+}
+
+KeyframeSpec GoodSpec(uint32_t seed = 1) {
+  KeyframeSpec k;
+  std::mt19937 rng(seed);
+  k.knots = SortedKnots(rng, 30, 239 * kSubpixel, 175 * kSubpixel);
+  auto still = EncodeStill(Picture(240, 176, seed), 60);
+  EXPECT_TRUE(still.ok());
+  if (still.ok()) k.image = still.value();
+  return k;
+}
+
+std::unique_ptr<Decoder> NewDecoder(const StreamInfo& s = Stream()) {
+  auto d = Decoder::Create(s);
+  EXPECT_TRUE(d.ok()) << d.status().message();
+  return d.ok() ? std::move(d).value() : nullptr;
+}
+
+bool AllZero(const Image& img) {
+  return std::all_of(img.pixels.begin(), img.pixels.end(), [](uint8_t v) { return v == 0; });
+}
+
+TEST(DecoderTest, HandBuiltKeyframeShowsItsPicture) {
+  const KeyframeSpec k = GoodSpec();
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  EXPECT_TRUE(AllZero(dec->picture())) << "black until the first keyframe";
+  const auto packet = Keyframe(k);
+  const Status st = dec->Decode(packet.data(), packet.size());
+  ASSERT_TRUE(st.ok()) << st.message();
+  EXPECT_TRUE(dec->has_view());
+  auto still = DecodeStill(k.image, 0, 240, 176);
+  ASSERT_TRUE(still.ok());
+  EXPECT_EQ(dec->picture().pixels, still->pixels) << "right after a keyframe the view itself is shown";
+  // A motion packet that moves nothing keeps the picture.
+  Motion none;
+  none.sequence = 1;
+  none.steps.assign(k.knots.size(), IntPoint{});
+  const auto still_motion = MotionPacket(none);
+  ASSERT_TRUE(dec->Decode(still_motion.data(), still_motion.size()).ok());
+  EXPECT_EQ(dec->picture().pixels, still->pixels);
+}
+
+TEST(DecoderTest, KeyframeFieldsOutOfRangeAreRefused) {
+  struct Case {
+    const char* what;
+    std::function<void(KeyframeSpec*)> breakit;
+    StatusCode code;
+  };
+  std::mt19937 rng(3);
+  const Case cases[] = {
+      {"view id 64", [](KeyframeSpec* k) { k->view_id = kMaxViews; }, StatusCode::kCorrupt},
+      {"view id 2^32-1", [](KeyframeSpec* k) { k->view_id = 0xFFFFFFFFu; }, StatusCode::kCorrupt},
+      {"1 border knot per edge", [](KeyframeSpec* k) { k->border = 1; }, StatusCode::kCorrupt},
+      {"65 border knots per edge", [](KeyframeSpec* k) { k->border = kMaxBorderPerEdge + 1; }, StatusCode::kCorrupt},
+      {"1025 knots", [](KeyframeSpec* k) { k->knot_count = kMaxKnots + 1; }, StatusCode::kCorrupt},
+      {"2^32-1 knots", [](KeyframeSpec* k) { k->knot_count = 0xFFFFFFFFu; }, StatusCode::kCorrupt},
+      {"quantiser step 0", [](KeyframeSpec* k) { k->quant_step = 0; }, StatusCode::kCorrupt},
+      {"quantiser step 65", [](KeyframeSpec* k) { k->quant_step = kMaxQuantStep + 1; }, StatusCode::kCorrupt},
+      {"unknown picture codec", [](KeyframeSpec* k) { k->codec = 7; }, StatusCode::kUnsupported},
+      {"no picture", [](KeyframeSpec* k) { k->image.clear(); }, StatusCode::kCorrupt},
+      {"picture garbage", [](KeyframeSpec* k) { k->image.assign(300, 0x5A); }, StatusCode::kCorrupt},
+      {"picture cut short", [](KeyframeSpec* k) { k->image.resize(k->image.size() / 3); }, StatusCode::kCorrupt},
+      {"picture of another size",
+       [](KeyframeSpec* k) { k->image = EncodeStill(Picture(480, 352, 2), 50).value(); }, StatusCode::kCorrupt},
+      {"picture scale 5", [](KeyframeSpec* k) { k->scale = kMaxImageScale + 1; }, StatusCode::kCorrupt},
+      {"knot below the picture",
+       [](KeyframeSpec* k) {
+         k->knots.back().y = 176 * kSubpixel;
+         k->knot_limit_y = 200 * kSubpixel;
+       },
+       StatusCode::kCorrupt},
+  };
+  for (const Case& c : cases) {
+    SCOPED_TRACE(c.what);
+    KeyframeSpec k = GoodSpec();
+    c.breakit(&k);
+    const auto packet = Keyframe(k);
+    // On a fresh decoder: refused, no view, still black.
+    auto dec = NewDecoder();
+    ASSERT_TRUE(dec);
+    const Status st = dec->Decode(packet.data(), packet.size());
+    EXPECT_FALSE(st.ok());
+    EXPECT_EQ(st.code(), c.code) << st.message();
+    EXPECT_FALSE(dec->has_view());
+    EXPECT_TRUE(AllZero(dec->picture()));
+    // After a good keyframe: refused, and the good view stays on screen.
+    auto dec2 = NewDecoder();
+    const auto good = Keyframe(GoodSpec(5));
+    ASSERT_TRUE(dec2->Decode(good.data(), good.size()).ok());
+    const Image before = dec2->picture();
+    EXPECT_FALSE(dec2->Decode(packet.data(), packet.size()).ok());
+    EXPECT_TRUE(dec2->has_view());
+    EXPECT_EQ(dec2->picture().pixels, before.pixels);
+  }
+}
+
+TEST(DecoderTest, MotionIsBounded) {
+  const KeyframeSpec k = GoodSpec();
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  // Motion before any keyframe is refused; an empty record is an unchanged frame.
+  Motion m;
+  m.sequence = 0;
+  m.steps.assign(k.knots.size(), IntPoint{1, 0});
+  const auto early = MotionPacket(m);
+  EXPECT_EQ(dec->Decode(early.data(), early.size()).code(), StatusCode::kCorrupt);
+  EXPECT_TRUE(dec->Decode(nullptr, 0).ok());
+  EXPECT_TRUE(AllZero(dec->picture()));
+
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image view = dec->picture();
+  // A knot sent far outside the picture (beyond a frame's width) is refused.
+  Motion far;
+  far.sequence = 2;
+  far.steps.assign(k.knots.size(), IntPoint{});
+  far.steps[3] = IntPoint{kMaxMotionSteps, 0};
+  const auto bad = MotionPacket(far);
+  EXPECT_EQ(dec->Decode(bad.data(), bad.size()).code(), StatusCode::kCorrupt);
+  EXPECT_EQ(dec->picture().pixels, view.pixels) << "a refused packet is concealed: the picture holds";
+  // A real move then works and changes the picture.
+  Motion ok;
+  ok.sequence = 3;
+  ok.steps.assign(k.knots.size(), IntPoint{});
+  for (size_t i = 0; i < ok.steps.size(); i += 2) ok.steps[i] = IntPoint{4, -3};
+  const auto good = MotionPacket(ok);
+  ASSERT_TRUE(dec->Decode(good.data(), good.size()).ok());
+  EXPECT_NE(dec->picture().pixels, view.pixels);
+  // A knot count the view does not have is not a crash either way.
+  Motion wrong = ok;
+  wrong.steps.resize(k.knots.size() + 50, IntPoint{7, 7});
+  const auto longer = MotionPacket(wrong);
+  (void)dec->Decode(longer.data(), longer.size());
+  EXPECT_EQ(dec->picture().pixels.size(), 240u * 176 * 3);
+}
+
+TEST(DecoderTest, OversizedPictureIsRefusedBeforeDecoding) {
+  // 2.6 kB of WebP that expand to 8192x8192 (200 MB of pixels), sent in a
+  // keyframe of a 240x176 stream. The size is wrong, so it must be refused;
+  // it should be refused from its header, without decoding a picture 1600
+  // times larger than the stream's.
+  KeyframeSpec k = GoodSpec();
+  k.image.assign(kBigWebp8192, kBigWebp8192 + sizeof(kBigWebp8192));
+  const auto packet = Keyframe(k);
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  rusage before{}, after{};
+  getrusage(RUSAGE_SELF, &before);
+  const auto t0 = Clock::now();
+  const Status st = dec->Decode(packet.data(), packet.size());
+  const double seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  getrusage(RUSAGE_SELF, &after);
+  EXPECT_EQ(st.code(), StatusCode::kCorrupt) << st.message();
+  const double grown_mb = (after.ru_maxrss - before.ru_maxrss) / 1024.0;
+  std::printf("oversized picture: refused in %.2f s, peak memory grew by %.0f MB\n", seconds, grown_mb);
+  EXPECT_LT(grown_mb, 64) << "the decoder decoded the whole 8192x8192 picture before checking its size";
+}
+
+TEST(DecoderTest, FoldedMeshCostIsBounded) {
+  // 1024 knots (the limit) on a 1280x720 stream, then one small parameter
+  // packet that sends them alternately towards opposite far corners (all
+  // within the allowed bound): every triangle of the folded mesh then spans
+  // the frame. One frame must still decode in a bounded time, not a
+  // thousand frame areas of drawing.
+  const int w = 1280, h = 720;
+  const int32_t lx = (w - 1) * kSubpixel, ly = (h - 1) * kSubpixel;
+  std::mt19937 rng(9);
+  KeyframeSpec k;
+  k.width = w;
+  k.height = h;
+  k.quant_step = 8;
+  k.knots = SortedKnots(rng, kMaxKnots, lx, ly);
+  k.image = EncodeStill(Picture(w, h, 4), 30).value();
+  auto dec = NewDecoder(Stream(w, h));
+  ASSERT_TRUE(dec);
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  (void)dec->picture();
+  // An ordinary frame for scale: every knot a little to the right.
+  Motion small;
+  small.sequence = 1;
+  small.steps.assign(kMaxKnots, IntPoint{1, 0});
+  const auto ordinary = MotionPacket(small);
+  auto t0 = Clock::now();
+  ASSERT_TRUE(dec->Decode(ordinary.data(), ordinary.size()).ok());
+  (void)dec->picture();
+  const double normal = std::chrono::duration<double>(Clock::now() - t0).count();
+  Motion fold;
+  fold.sequence = 2;
+  fold.steps.resize(kMaxKnots);
+  for (int i = 0; i < kMaxKnots; ++i) {
+    const int64_t tx = (i % 2) ? -lx + 8 : 2 * lx - 8, ty = ((i / 2) % 2) ? -ly + 8 : 2 * ly - 8;
+    fold.steps[i] = IntPoint{int32_t((tx - k.knots[i].x - kSubpixel) / 8), int32_t((ty - k.knots[i].y) / 8)};
+  }
+  const std::vector<IntPoint> moved(kMaxKnots, IntPoint{8, 0});  // the ordinary frame's displacement
+  const auto folding = MotionPacket(fold, &moved);
+  t0 = Clock::now();
+  const Status st = dec->Decode(folding.data(), folding.size());
+  (void)dec->picture();
+  const double folded = std::chrono::duration<double>(Clock::now() - t0).count();
+  std::printf("1280x720, 1024 knots: ordinary frame %.3f s, folded frame %.3f s (packet %zu bytes)\n", normal, folded,
+              folding.size());
+  if (!st.ok()) {
+    std::printf("folding packet refused: %s\n", st.message().c_str());
+    return;  // refusing such a packet is a fine answer too
+  }
+  EXPECT_LT(folded, 1.0) << "one " << folding.size() << "-byte packet costs " << folded << " s to show";
+}
+
+}  // namespace
+}  // namespace knotcast
