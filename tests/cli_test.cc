@@ -403,8 +403,10 @@ TEST_F(CliTest, EmptyFile) {
 TEST_F(CliTest, TextFileNamedAvi) {
   std::ofstream(P("notes.avi")) << "these are not the frames you are looking for\n";
   ExpectCleanFailure(Knotcast({"encode", "notes.avi", "-o", "a.kc"}), P("a.kc"), "encode text .avi");
-  // And a text file given to decode.
+  // And a text file given to decode, and a knotcast file given to encode.
   ExpectCleanFailure(Knotcast({"decode", "notes.avi", "-o", "out.y4m"}), P("out.y4m"), "decode text");
+  WriteBytes(P("stream.kc"), {'K', 'N', 'C', 'T', 0});
+  ExpectCleanFailure(Knotcast({"encode", "stream.kc", "-o", "b.kc"}), P("b.kc"), "encode a .kc");
 }
 
 TEST_F(CliTest, DirectoryAsInput) {

@@ -236,7 +236,7 @@ TEST(WarpTest, WideFrameScaledCheckerboard) {
 }
 
 TEST(WarpTest, MatchesReferenceOnWideFrames) {
-  CheckAgainstReference({1280, 720, false, 3.0, true}, 4, 12, 0.9);
+  CheckAgainstReference({1280, 720, false, 3.0, true}, 4, 12, 0.97);
 }
 
 TEST(WarpTest, MatchesReferenceSmoothPictureNoFolds) {
