@@ -2,6 +2,8 @@
 // and `knotcast COMMAND --help` for each command.
 #include <sys/stat.h>
 
+#include <cerrno>
+
 #include <cstdio>
 #include <cstdlib>
 #include <map>
@@ -109,6 +111,12 @@ int Fail(const std::string& msg) {
 
 int Fail(const knotcast::Status& s) { return Fail(s.message()); }
 
+// True when both paths name one existing file (writing would destroy the input).
+bool SameFile(const std::string& a, const std::string& b) {
+  struct stat sa, sb;
+  return stat(a.c_str(), &sa) == 0 && stat(b.c_str(), &sb) == 0 && sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
+}
+
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   double v;
   if (a.options.count("--kbps")) {
@@ -144,6 +152,7 @@ int Encode(int argc, char** argv) {
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
   kd::EncodeOptions o;
   if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  if (SameFile(a.positional[0], a.options["-o"])) return Fail("output " + a.options["-o"] + " is the input");
   auto st = kd::EncodeFile(a.positional[0], a.options["-o"], o);
   if (!st.ok()) return Fail(st.status());
   if (!st->warning.empty()) std::fprintf(stderr, "knotcast: note: %s\n", st->warning.c_str());
@@ -162,6 +171,7 @@ int Decode(int argc, char** argv) {
   if (!Parse(argc, argv, 2, {"-o", "--stats"}, {}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDecodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("decode needs IN.kc and -o OUT (see --help)");
+  if (SameFile(a.positional[0], a.options["-o"])) return Fail("output " + a.options["-o"] + " is the input");
   auto st = kd::DecodeFile(a.positional[0], a.options["-o"]);
   if (!st.ok()) return Fail(st.status());
   if (a.options.count("--stats")) {
@@ -207,6 +217,7 @@ int Demo(int argc, char** argv) {
   kd::Region roi;
   if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &roi)) return Fail("--roi must be x,y,w,h");
   const std::string dir = a.options.count("--out") ? a.options["--out"] : "knotcast-demo";
+  if (auto probe = kd::VideoSource::Open(input); !probe.ok()) return Fail(probe.status());  // before making anything
   if (mkdir(dir.c_str(), 0755) != 0 && errno != EEXIST) return Fail("cannot create " + dir);
   const std::string kc = dir + "/demo.kc", dec = dir + "/decoded.y4m", side = dir + "/side_by_side.mp4",
                     frozen = dir + "/frozen.y4m";
@@ -275,7 +286,7 @@ int Demo(int argc, char** argv) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  if (argc < 2) return std::fputs(kUsage, stderr), 2;
+  if (argc < 2) return std::fputs("knotcast: missing command (try knotcast --help)\n", stderr), 2;
   // One thread: the codec is built for one core, and its speed figures are one core's.
   cv::setNumThreads(1);
   // Errors are reported in one line of our own; FFmpeg's and OpenCV's logs would add more.
@@ -290,6 +301,6 @@ int main(int argc, char** argv) {
   } catch (const std::exception& e) {
     return Fail(std::string("internal error: ") + e.what());
   }
-  std::fprintf(stderr, "knotcast: unknown command %s\n%s", cmd.c_str(), kUsage);
+  std::fprintf(stderr, "knotcast: unknown command %s (try knotcast --help)\n", cmd.c_str());
   return 2;
 }

@@ -77,12 +77,9 @@ std::vector<uint8_t> Keyframe(const KeyframeSpec& k) {
   return Serialize(p);
 }
 
-// `history`: each knot's displacement in the previous frame (1/8 pixel), as
-// the decoder knows it; it selects the coder's contexts.
-std::vector<uint8_t> MotionPacket(const Motion& m, const std::vector<IntPoint>* history = nullptr) {
+std::vector<uint8_t> MotionPacket(const Motion& m) {
   wire::Packet p;
-  const std::vector<IntPoint> zeros(m.steps.size());
-  const auto bytes = EncodeMotion(m, history ? history : &zeros);
+  const auto bytes = EncodeMotion(m);
   p.set_params(bytes.data(), bytes.size());
   return Serialize(p);
 }
@@ -280,8 +277,7 @@ TEST(DecoderTest, FoldedMeshCostIsBounded) {
     const int64_t tx = (i % 2) ? -lx + 8 : 2 * lx - 8, ty = ((i / 2) % 2) ? -ly + 8 : 2 * ly - 8;
     fold.steps[i] = IntPoint{int32_t((tx - k.knots[i].x - kSubpixel) / 8), int32_t((ty - k.knots[i].y) / 8)};
   }
-  const std::vector<IntPoint> moved(kMaxKnots, IntPoint{8, 0});  // the ordinary frame's displacement
-  const auto folding = MotionPacket(fold, &moved);
+  const auto folding = MotionPacket(fold);
   t0 = Clock::now();
   const Status st = dec->Decode(folding.data(), folding.size());
   (void)dec->picture();

@@ -111,7 +111,6 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
     m.steps[0] = IntPoint{kMaxMotionSteps, -kMaxMotionSteps};
     m.steps[1] = IntPoint{0, kMaxMotionSteps};
   }
-  m.repeat = rng() & 1;
   if (rng() % 3 == 0)
     m.global = IntPoint{static_cast<int32_t>(rng() % 21) - 10, static_cast<int32_t>(rng() % 21) - 10};
   if (style == 3 && rng() % 2) m.global = IntPoint{-kMaxMotionSteps, kMaxMotionSteps};
@@ -125,7 +124,6 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
 void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.sequence, b.sequence);
   EXPECT_EQ(a.span, b.span);
-  EXPECT_EQ(a.repeat, b.repeat);
   EXPECT_EQ(a.global.x, b.global.x);
   EXPECT_EQ(a.global.y, b.global.y);
   EXPECT_EQ(a.affine, b.affine);
@@ -144,32 +142,6 @@ TEST(KnotCodingTest, MotionRoundTrip) {
     ExpectSameMotion(m, back.value());
     if (HasFailure()) {
       ADD_FAILURE() << "trial " << trial << " style " << trial % 4 << " knots " << n;
-      return;
-    }
-  }
-}
-
-std::vector<IntPoint> RandomHistory(std::mt19937& rng, size_t n) {
-  std::vector<IntPoint> h(n);
-  for (IntPoint& p : h)
-    if (rng() % 2) p = IntPoint{static_cast<int32_t>(rng() % 41) - 20, static_cast<int32_t>(rng() % 41) - 20};
-  return h;
-}
-
-TEST(KnotCodingTest, MotionRoundTripWithHistory) {
-  // The contexts follow each knot's previous displacement; both sides pass
-  // the same history and must agree exactly.
-  std::mt19937 rng(14);
-  for (int trial = 0; trial < 2000; ++trial) {
-    const size_t n = rng() % 100;
-    const Motion m = RandomMotion(rng, n, 1 + trial % 3);
-    const std::vector<IntPoint> history = RandomHistory(rng, n);
-    const auto data = EncodeMotion(m, &history);
-    auto back = DecodeMotion(data.data(), data.size(), n, &history);
-    ASSERT_TRUE(back.ok()) << back.status().message() << " trial " << trial;
-    ExpectSameMotion(m, back.value());
-    if (HasFailure()) {
-      ADD_FAILURE() << "trial " << trial;
       return;
     }
   }
@@ -210,9 +182,7 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     for (uint8_t& b : data) b = static_cast<uint8_t>(rng());
     if (trial % 5 == 0) std::fill(data.begin(), data.end(), uint8_t(0xFF));
     const size_t count = rng() % 1025;
-    const std::vector<IntPoint> history = RandomHistory(rng, count);
-    auto r = (trial % 2) ? DecodeMotion(data.data(), data.size(), count, &history)
-                         : DecodeMotion(data.data(), data.size(), count);
+    auto r = DecodeMotion(data.data(), data.size(), count);
     if (!r.ok()) {
       EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
       ++errors;
@@ -259,13 +229,11 @@ TEST(KnotCodingTest, TruncatedMotionDecodesOrFails) {
 TEST(KnotCodingTest, PredictDisplacement) {
   const IntPoint centre{960, 704};
   Motion m;
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 0);
-  m.repeat = true;
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 5);
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).y, -3);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).x, 0);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).y, 0);
   m.global = IntPoint{2, -1};
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).x, 5 + 6);
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, {5, -3}, centre, 3).y, -3 - 3);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).x, 6);
+  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).y, -3);
   // A small rotation about the centre: the integer prediction follows the
   // real one to within rounding.
   Motion r;
@@ -275,7 +243,7 @@ TEST(KnotCodingTest, PredictDisplacement) {
   r.linear[0] = c, r.linear[1] = -s, r.linear[2] = s, r.linear[3] = c;
   for (const IntPoint p : {IntPoint{0, 0}, IntPoint{1912, 1400}, IntPoint{500, 1200}, IntPoint{960, 704}}) {
     const double rx = p.x - centre.x, ry = p.y - centre.y;
-    const IntPoint d = PredictDisplacement(r, p, {}, centre, 3);
+    const IntPoint d = PredictDisplacement(r, p, centre, 3);
     EXPECT_NEAR(d.x, (r.linear[0] * rx + r.linear[1] * ry) / 4096.0, 1.0);
     EXPECT_NEAR(d.y, (r.linear[2] * rx + r.linear[3] * ry) / 4096.0, 1.0);
   }

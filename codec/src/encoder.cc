@@ -123,6 +123,7 @@ class EncoderImpl final : public Encoder {
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
   int packet_interval_ = 1;
   std::vector<Held> held_;
+  bool force_keyframe_ = false;  // the last knots were refused: start a new view
 };
 
 // At each new view, the knot step follows what the knots cost since the last
@@ -251,7 +252,6 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
   const std::vector<IntPoint>& cur_all = receiver_.knots();
-  const std::vector<IntPoint>& last = receiver_.last_motion();
   const size_t border = static_cast<size_t>(receiver_.border_count());
   const size_t n = order_.size();
   const IntPoint centre = receiver_.centre();
@@ -263,47 +263,39 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     const Knot& k = set.knots[order_[i]];
     want[i] = IntPoint{QuantiseCoordinate(k.x, lx) - cur[i].x, QuantiseCoordinate(k.y, ly) - cur[i].y};
   }
-  // Try each combination of predictors and keep the shortest packet: every
+  // Try each predictor and keep the shortest packet: every
   // candidate puts each knot within 3/4 step of its target.
   std::vector<uint8_t> best;
   bool have_best = false;
-  std::vector<IntPoint> rest(n);
   std::vector<int32_t> xs(n), ys(n);
-  const bool moved_before = std::any_of(last.begin(), last.end(), [](const IntPoint& p) { return p.x != 0 || p.y != 0; });
-  for (int repeat = 0; repeat < 2; ++repeat) {
-    if (repeat && !moved_before) continue;
-    for (size_t i = 0; i < n; ++i)
-      rest[i] = IntPoint{want[i].x - (repeat ? last[i].x : 0), want[i].y - (repeat ? last[i].y : 0)};
-    for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
-      Motion m;
-      m.sequence = receiver_.frame_number();
-      m.span = span;
-      m.repeat = repeat;
-      m.steps.resize(n);
-      if (global == 1 && n > 0) {
-        for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(rest[i].x, step), ys[i] = QuantiseMotion(rest[i].y, step);
-        std::nth_element(xs.begin(), xs.begin() + n / 2, xs.end());
-        std::nth_element(ys.begin(), ys.begin() + n / 2, ys.end());
-        m.global = IntPoint{xs[n / 2], ys[n / 2]};
-        if (m.global.x == 0 && m.global.y == 0) continue;
-      } else if (global == 2) {
-        double fit[6];
-        if (!FitAffine(cur, rest, centre, fit)) continue;
-        m.affine = true;
-        m.global = IntPoint{static_cast<int32_t>(std::lround(fit[0] / step)), static_cast<int32_t>(std::lround(fit[3] / step))};
-        const double scale = double(1 << kAffineBits);
-        const double l[4] = {fit[1], fit[2], fit[4], fit[5]};
-        for (int k = 0; k < 4; ++k)
-          m.linear[k] = static_cast<int32_t>(std::clamp(std::lround(l[k] * scale), long(-kMaxAffine + 1), long(kMaxAffine - 1)));
-      }
-      for (size_t i = 0; i < n; ++i) {
-        const IntPoint base = PredictDisplacement(m, cur[i], last[i], centre, step);
-        m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
-      }
-      std::vector<uint8_t> coded = EncodeMotion(m, &last);
-      if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
-      have_best = true;
+  for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
+    Motion m;
+    m.sequence = receiver_.frame_number();
+    m.span = span;
+    m.steps.resize(n);
+    if (global == 1 && n > 0) {
+      for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(want[i].x, step), ys[i] = QuantiseMotion(want[i].y, step);
+      std::nth_element(xs.begin(), xs.begin() + n / 2, xs.end());
+      std::nth_element(ys.begin(), ys.begin() + n / 2, ys.end());
+      m.global = IntPoint{xs[n / 2], ys[n / 2]};
+      if (m.global.x == 0 && m.global.y == 0) continue;
+    } else if (global == 2) {
+      double fit[6];
+      if (!FitAffine(cur, want, centre, fit)) continue;
+      m.affine = true;
+      m.global = IntPoint{static_cast<int32_t>(std::lround(fit[0] / step)), static_cast<int32_t>(std::lround(fit[3] / step))};
+      const double scale = double(1 << kAffineBits);
+      const double l[4] = {fit[1], fit[2], fit[4], fit[5]};
+      for (int k = 0; k < 4; ++k)
+        m.linear[k] = static_cast<int32_t>(std::clamp(std::lround(l[k] * scale), long(-kMaxAffine + 1), long(kMaxAffine - 1)));
     }
+    for (size_t i = 0; i < n; ++i) {
+      const IntPoint base = PredictDisplacement(m, cur[i], centre, step);
+      m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
+    }
+    std::vector<uint8_t> coded = EncodeMotion(m);
+    if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
+    have_best = true;
   }
   wire::Packet packet;
   packet.set_params(best.data(), best.size());
@@ -313,8 +305,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
 
 Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
                           std::vector<EncodedFrame>* out) {
-  Status applied = receiver_.Apply(packet.data(), packet.size());
-  if (!applied.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own packet: " + applied.message());
+  KNOTCAST_RETURN_IF_ERROR(receiver_.Apply(packet.data(), packet.size()));
   const double bits = 8.0 * FramedPacketSize(packet.size());
   bits_spent_ += bits;
   if (reason == KeyframeReason::kNone) motion_bits_ += bits, ++motion_frames_;
@@ -337,11 +328,18 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   const uint32_t span = static_cast<uint32_t>(held_.size());
   Motion motion;
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, &motion);
-  const bool still = !motion.repeat && !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
+  const bool still = !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
                      std::all_of(motion.steps.begin(), motion.steps.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; });
   for (uint32_t j = 0; j < span; ++j) {
-    const std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
-    KNOTCAST_RETURN_IF_ERROR(Emit(record, KeyframeReason::kNone, held_[j].image.view(), out));
+    std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
+    Status st = Emit(record, KeyframeReason::kNone, held_[j].image.view(), out);
+    if (!st.ok() && j == 0 && !record.empty()) {
+      // Knots the receiver would refuse (a mesh folded far beyond a real
+      // motion): hold the picture instead and start a new view next frame.
+      force_keyframe_ = true;
+      st = Emit({}, KeyframeReason::kNone, held_[j].image.view(), out);
+    }
+    if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
   }
   held_.clear();
   return Status::Ok();
@@ -361,12 +359,12 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   KeyframeReason reason = KeyframeReason::kNone;
   const size_t repaired = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
   const double since_key = (frame_index_ - last_keyframe_) / fps_;
+  const bool new_set = set->generation != generation_ || set->knots.size() != order_.size();  // the tracker reseeded
   if (first) {
     reason = KeyframeReason::kFirst;
   } else if (cut) {
     reason = KeyframeReason::kSceneCut;
-  } else if (set->generation != generation_ || set->knots.size() != order_.size() ||
-             2 * repaired > set->knots.size()) {
+  } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
   } else if (since_key >= config_.min_keyframe_interval_s && last_error_ - keyframe_error_ > config_.refresh_error) {
     // Refresh only when the budget can pay for a picture like the last one.
@@ -377,7 +375,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   std::vector<EncodedFrame> out;
   if (reason != KeyframeReason::kNone) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
-    if (!first && reason != KeyframeReason::kTrackingLost) {
+    if (!first && !new_set) {  // a new view starts from fresh knots
       set = source_->Reseed(frame);
       if (!set.ok()) return set.status();
       if (set->knots.size() > size_t(kMaxKnots)) return InvalidArgument("knot source returned too many knots");
@@ -385,9 +383,11 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     auto packet = MakeKeyframe(frame, set.value(), first);
     if (!packet.ok()) return packet.status();
     generation_ = set->generation;
+    force_keyframe_ = false;
     last_keyframe_ = frame_index_;
     last_keyframe_bytes_ = packet->size();
-    KNOTCAST_RETURN_IF_ERROR(Emit(packet.value(), reason, frame, &out));
+    Status st = Emit(packet.value(), reason, frame, &out);
+    if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
   } else {
     Held h;
     h.image = Image(st.width, st.height);

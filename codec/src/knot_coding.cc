@@ -21,7 +21,6 @@ int BitsFor(int32_t limit) {
 struct MotionModels {
   BitModel span[kGolombModels];
   BitModel any_motion{0.5};
-  BitModel repeat{0.5};
   BitModel global{0.6};
   BitModel global_zero{0.5};
   BitModel global_sign{0.5};
@@ -30,13 +29,12 @@ struct MotionModels {
   BitModel linear_zero{0.4};
   BitModel linear_sign{0.5};
   BitModel linear_magnitude[kGolombModels];
-  // Context: did the previous knot (a spatial neighbour: knots are sorted by
-  // row) move, and did this knot move in the previous frame.
-  BitModel moved[2][2] = {{BitModel(0.9), BitModel(0.6)}, {BitModel(0.6), BitModel(0.4)}};
+  // Context: did the previous knot (a spatial neighbour: knots are sorted by row) move.
+  BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};
   BitModel zero_x{0.5};
   BitModel zero_y{0.6};
-  // Context: the sign of this knot's displacement on that axis in the previous frame.
-  BitModel sign[2][3] = {{BitModel(0.5), BitModel(0.75), BitModel(0.25)}, {BitModel(0.5), BitModel(0.75), BitModel(0.25)}};
+  // Context: the sign of the previous knot's step on that axis (neighbours move together).
+  BitModel sign[2][3] = {{BitModel(0.5), BitModel(0.7), BitModel(0.3)}, {BitModel(0.5), BitModel(0.7), BitModel(0.3)}};
   BitModel magnitude[2][kGolombModels];
   MotionModels() {
     for (auto& axis : magnitude)
@@ -83,9 +81,8 @@ bool DecodeSignedOrZero(RangeDecoder& rc, BitModel& zero, BitModel& sign, BitMod
 
 }  // namespace
 
-IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint last, IntPoint centre, int step) {
+IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint centre, int step) {
   int64_t dx = int64_t(m.global.x) * step, dy = int64_t(m.global.y) * step;
-  if (m.repeat) dx += last.x, dy += last.y;
   if (m.affine) {
     const int64_t rx = int64_t(position.x) - centre.x, ry = int64_t(position.y) - centre.y;
     constexpr int64_t half = int64_t{1} << (kAffineBits - 1);
@@ -131,16 +128,15 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
   return knots;
 }
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoint>* history) {
+std::vector<uint8_t> EncodeMotion(const Motion& motion) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
-  bool any = motion.repeat || motion.global.x != 0 || motion.global.y != 0 || motion.affine;
+  bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
   if (any) {
-    rc.EncodeBit(m.repeat, motion.repeat);
     const bool global = motion.global.x != 0 || motion.global.y != 0;
     rc.EncodeBit(m.global, global);
     if (global) {
@@ -151,23 +147,22 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoi
     if (motion.affine)
       for (int32_t l : motion.linear) EncodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, l);
     int prev_moved = 0;
-    for (size_t i = 0; i < motion.steps.size(); ++i) {
-      const IntPoint& s = motion.steps[i];
-      const IntPoint last = history && i < history->size() ? (*history)[i] : IntPoint{};
+    IntPoint prev{};  // the last non-zero step on each axis
+    for (const IntPoint& s : motion.steps) {
       const int moved = s.x != 0 || s.y != 0;
-      rc.EncodeBit(m.moved[prev_moved][last.x != 0 || last.y != 0], moved);
+      rc.EncodeBit(m.moved[prev_moved], moved);
       prev_moved = moved;
       if (!moved) continue;
       rc.EncodeBit(m.zero_x, s.x == 0);
-      if (s.x != 0) EncodeSigned(rc, m, 0, SignContext(last.x), s.x);
+      if (s.x != 0) EncodeSigned(rc, m, 0, SignContext(prev.x), s.x), prev.x = s.x;
       if (s.x != 0) rc.EncodeBit(m.zero_y, s.y == 0);  // when x is 0, y cannot be
-      if (s.y != 0) EncodeSigned(rc, m, 1, SignContext(last.y), s.y);
+      if (s.y != 0) EncodeSigned(rc, m, 1, SignContext(prev.y), s.y), prev.y = s.y;
     }
   }
   return rc.Finish();
 }
 
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, const std::vector<IntPoint>* history) {
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
   RangeDecoder rc(data, size);
   MotionModels m;
   Motion motion;
@@ -177,7 +172,6 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, cons
   motion.span = span + 1;
   motion.steps.assign(count, IntPoint{});
   if (rc.DecodeBit(m.any_motion)) {
-    motion.repeat = rc.DecodeBit(m.repeat);
     if (rc.DecodeBit(m.global)) {
       if (!DecodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, kMaxMotionSteps, &motion.global.x) ||
           !DecodeSignedOrZero(rc, m.global_zero, m.global_sign, m.global_magnitude, kMaxMotionSteps, &motion.global.y))
@@ -189,16 +183,17 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, cons
         if (!DecodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, kMaxAffine, &l))
           return Corrupt("motion packet: bad code");
     int prev_moved = 0;
-    for (size_t i = 0; i < count; ++i) {
-      IntPoint& s = motion.steps[i];
-      const IntPoint last = history && i < history->size() ? (*history)[i] : IntPoint{};
-      const int moved = rc.DecodeBit(m.moved[prev_moved][last.x != 0 || last.y != 0]);
+    IntPoint prev{};
+    for (IntPoint& s : motion.steps) {
+      const int moved = rc.DecodeBit(m.moved[prev_moved]);
       prev_moved = moved;
       if (!moved) continue;
       const bool x_zero = rc.DecodeBit(m.zero_x);
-      if (!x_zero && !DecodeSigned(rc, m, 0, SignContext(last.x), &s.x)) return Corrupt("motion packet: bad code");
+      if (!x_zero && !DecodeSigned(rc, m, 0, SignContext(prev.x), &s.x)) return Corrupt("motion packet: bad code");
+      if (!x_zero) prev.x = s.x;
       const bool y_zero = x_zero ? false : rc.DecodeBit(m.zero_y);
-      if (!y_zero && !DecodeSigned(rc, m, 1, SignContext(last.y), &s.y)) return Corrupt("motion packet: bad code");
+      if (!y_zero && !DecodeSigned(rc, m, 1, SignContext(prev.y), &s.y)) return Corrupt("motion packet: bad code");
+      if (!y_zero) prev.y = s.y;
     }
   }
   return motion;

@@ -25,33 +25,28 @@ constexpr int kAffineBits = 12;
 constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
 
 // Motion of every knot: a predicted displacement plus steps[i] quantiser
-// steps. The prediction is the sum of the knot's own displacement in the
-// previous frame (with `repeat`: velocity), `global` steps shared by all
-// knots (a pan), and, with `affine`, a linear map of the knot's position
-// about the picture centre (zoom, rotation, shear: a head turning or leaning).
+// steps. The prediction is `global` steps shared by all knots (a pan) and,
+// with `affine`, a linear map of the knot's position about the picture centre
+// (zoom, rotation, shear: a head turning or leaning). It depends on nothing
+// but the packet and the knots' positions, so a lost packet costs one frame's
+// motion and never desynchronises the packets after it.
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
   uint32_t span = 1;              // frames until the knots arrive where this packet puts them, 1..kMaxSpan;
                                   // the receiver in-betweens the frames before (empty records)
   std::vector<IntPoint> steps;    // per knot residual, in quantiser steps
-  bool repeat = false;
   IntPoint global{};
   bool affine = false;
   int32_t linear[4] = {0, 0, 0, 0};  // dx = (l0 rx + l1 ry) / 4096, dy = (l2 rx + l3 ry) / 4096
 };
 constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move further than 4x its radius
 
-// The predicted displacement (1/8 pixel) of a knot at `position` that moved
-// by `last` in the previous frame; `centre` is the picture centre. Integer
-// arithmetic, so encoder and decoder agree exactly.
-IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint last, IntPoint centre, int step);
+// The predicted displacement (1/8 pixel) of a knot at `position`; `centre`
+// is the picture centre. Integer arithmetic, so encoder and decoder agree exactly.
+IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint centre, int step);
 
-// `history`, when given, holds each knot's displacement in the previous frame
-// (what both sides know): it selects the contexts, so knots that kept moving
-// cost less. Encoder and decoder must pass the same history.
-std::vector<uint8_t> EncodeMotion(const Motion& motion, const std::vector<IntPoint>* history = nullptr);
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count,
-                            const std::vector<IntPoint>* history = nullptr);
+std::vector<uint8_t> EncodeMotion(const Motion& motion);
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count);
 
 }  // namespace knotcast
 

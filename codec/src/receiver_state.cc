@@ -106,7 +106,6 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   quant_step_ = static_cast<int>(kf.quant_step());
   current_ = view_.knots;
   current_px_ = view_.knots_px;
-  last_motion_.assign(tracked->size(), IntPoint{});
   span_total_ = span_done_ = 0;
   picture_ = view_.image;
   picture_valid_ = true;
@@ -117,7 +116,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
 Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
   const size_t tracked = current_.size() - border_count_;
-  auto motion = DecodeMotion(data, size, tracked, &last_motion_);
+  auto motion = DecodeMotion(data, size, tracked);
   if (!motion.ok()) return motion.status();
   // A packet that interrupts a span (its last records were lost) starts from
   // where that span was going.
@@ -130,23 +129,43 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   // not without bound: the warp's fixed-point arithmetic relies on it.
   const int64_t lx = int64_t(stream_.width) * kSubpixel, ly = int64_t(stream_.height) * kSubpixel;
   std::vector<IntPoint> next = current_;
-  std::vector<IntPoint> moved(tracked);
   for (size_t i = 0; i < tracked; ++i) {
     IntPoint& k = next[border_count_ + i];
-    const IntPoint pred = PredictDisplacement(*motion, k, last_motion_[i], centre(), quant_step_);
+    const IntPoint pred = PredictDisplacement(*motion, k, centre(), quant_step_);
     const int64_t dx = pred.x + int64_t(motion->steps[i].x) * quant_step_;
     const int64_t dy = pred.y + int64_t(motion->steps[i].y) * quant_step_;
     const int64_t x = k.x + dx, y = k.y + dy;
     if (x < -lx || x > 2 * lx || y < -ly || y > 2 * ly) return Corrupt("parameter packet moves a knot far outside the picture");
     k = IntPoint{int32_t(x), int32_t(y)};
-    moved[i] = IntPoint{int32_t(dx), int32_t(dy)};  // both ends lie within the bound above
   }
-  last_motion_.swap(moved);
+  KNOTCAST_RETURN_IF_ERROR(CheckFolding(current_, next));
   span_from_.assign(current_.begin() + border_count_, current_.end());
   span_to_.assign(next.begin() + border_count_, next.end());
   span_total_ = motion->span;
   span_done_ = 0;
   StepSpan();
+  return Status::Ok();
+}
+
+// Every frame of a span draws each triangle within the box that holds its
+// corners at both ends of the span. A mesh folded over and over would make
+// one small packet cost seconds to draw, so the boxes' total is capped.
+Status ReceiverState::CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const {
+  const int64_t w = int64_t(stream_.width) * kSubpixel, h = int64_t(stream_.height) * kSubpixel;
+  const double limit = kMaxMeshCover * double(w) * double(h);
+  double total = 0;
+  for (const Triangle& t : view_.mesh) {
+    int64_t x0 = w, y0 = h, x1 = 0, y1 = 0;
+    for (const std::vector<IntPoint>* side : {&from, &to})
+      for (uint16_t v : {t.a, t.b, t.c}) {
+        const IntPoint& p = (*side)[v];
+        x0 = std::min<int64_t>(x0, p.x), y0 = std::min<int64_t>(y0, p.y);
+        x1 = std::max<int64_t>(x1, p.x), y1 = std::max<int64_t>(y1, p.y);
+      }
+    x0 = std::max<int64_t>(x0, 0), y0 = std::max<int64_t>(y0, 0), x1 = std::min(x1, w), y1 = std::min(y1, h);
+    if (x1 > x0 && y1 > y0) total += double(x1 - x0) * double(y1 - y0);
+  }
+  if (total > limit) return Corrupt("parameter packet folds the mesh beyond the limit");
   return Status::Ok();
 }
 

@@ -16,6 +16,10 @@
 
 namespace knotcast {
 
+// The triangles of a frame may cover at most this many times the picture
+// (bounding boxes): an ordinary mesh covers it about twice.
+constexpr double kMaxMeshCover = 6.0;
+
 struct View {
   Image image;
   std::vector<IntPoint> knots;  // 1/8 pixel: border knots first, then tracked ones
@@ -47,8 +51,6 @@ class ReceiverState {
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   bool span_pending() const { return span_done_ < span_total_; }
   int border_count() const { return border_count_; }
-  // Each tracked knot's displacement by the last motion packet, 1/8 pixel (the velocity predictor).
-  const std::vector<IntPoint>& last_motion() const { return last_motion_; }
   IntPoint centre() const { return IntPoint{(stream_.width - 1) * 4, (stream_.height - 1) * 4}; }  // 1/8 pixel
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
@@ -58,6 +60,7 @@ class ReceiverState {
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size);
   void StepSpan();  // shows the next frame of the span under way
+  Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
 
   StreamInfo stream_;
@@ -67,7 +70,6 @@ class ReceiverState {
   int border_count_ = 0;
   int quant_step_ = 1;
   std::vector<IntPoint> current_;
-  std::vector<IntPoint> last_motion_;
   // The span under way: knots go from span_from_ to span_to_ over span_total_
   // frames, of which span_done_ are shown.
   std::vector<IntPoint> span_from_, span_to_;

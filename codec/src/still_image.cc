@@ -61,9 +61,41 @@ Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_by
   return best;
 }
 
+namespace {
+
+// The picture size a WebP file declares, read from its header alone, so that
+// a picture of the wrong size is refused before any memory goes to decoding it.
+bool WebPSize(const std::vector<uint8_t>& d, int* width, int* height) {
+  if (d.size() < 30 || std::memcmp(d.data(), "RIFF", 4) != 0 || std::memcmp(d.data() + 8, "WEBP", 4) != 0) return false;
+  const uint8_t* c = d.data() + 12;
+  auto le16 = [&](size_t o) { return int(d[o]) | int(d[o + 1]) << 8; };
+  auto le24 = [&](size_t o) { return int(d[o]) | int(d[o + 1]) << 8 | int(d[o + 2]) << 16; };
+  if (std::memcmp(c, "VP8 ", 4) == 0) {  // lossy: start code, then 14-bit width and height
+    if (d[23] != 0x9d || d[24] != 0x01 || d[25] != 0x2a) return false;
+    *width = le16(26) & 0x3FFF;
+    *height = le16(28) & 0x3FFF;
+  } else if (std::memcmp(c, "VP8L", 4) == 0) {  // lossless: signature, then 14-bit width-1 and height-1
+    if (d[20] != 0x2f) return false;
+    const uint32_t bits = uint32_t(d[21]) | uint32_t(d[22]) << 8 | uint32_t(d[23]) << 16 | uint32_t(d[24]) << 24;
+    *width = int(bits & 0x3FFF) + 1;
+    *height = int((bits >> 14) & 0x3FFF) + 1;
+  } else if (std::memcmp(c, "VP8X", 4) == 0) {  // extended: 24-bit canvas width-1 and height-1
+    *width = le24(24) + 1;
+    *height = le24(27) + 1;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+}  // namespace
+
 Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height) {
   if (codec != static_cast<uint32_t>(StillCodec::kWebP)) return Unsupported("unknown still-image codec");
   if (data.empty()) return Corrupt("keyframe without picture data");
+  int declared_w = 0, declared_h = 0;
+  if (!WebPSize(data, &declared_w, &declared_h)) return Corrupt("keyframe picture is not WebP");
+  if (declared_w != width || declared_h != height) return Corrupt("keyframe picture has the wrong size");
   cv::Mat mat;
   try {
     mat = cv::imdecode(data, cv::IMREAD_COLOR);
