@@ -12,6 +12,7 @@
 #include "knotcast/container.h"
 #include "receiver_state.h"
 #include "still_image.h"
+#include "warp.h"
 
 namespace knotcast {
 
@@ -29,6 +30,10 @@ const char* KeyframeReasonName(KeyframeReason r) {
 namespace {
 
 constexpr int kAnalysisStep = 2;  // the analysis error samples every 2nd pixel of every 2nd row
+// A knot is held when holding it is this much better than moving it, and its
+// triangles are sampled on a grid about this many samples across the picture.
+constexpr double kGateMargin = 0.97;
+constexpr int kGateSamplesAcross = 176;
 
 cv::Mat Wrap(const FrameView& f) {
   return cv::Mat(f.height, f.width, CV_8UC3, const_cast<uint8_t*>(f.data), static_cast<size_t>(f.stride));
@@ -94,6 +99,9 @@ class EncoderImpl final : public Encoder {
   Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
               std::vector<EncodedFrame>* out);
   Status EmitSpan(std::vector<EncodedFrame>* out);
+  bool GateMotion(const FrameView& target, Motion* motion);
+  static std::vector<uint8_t> MotionRecord(const Motion& m);
+  static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded);
 
   struct Held {  // a frame waiting for the end of its span
     Image image;
@@ -124,6 +132,7 @@ class EncoderImpl final : public Encoder {
   int packet_interval_ = 1;
   std::vector<Held> held_;
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
+  std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
 };
 
 // At each new view, the knot step follows what the knots cost since the last
@@ -297,10 +306,67 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
     have_best = true;
   }
+  return MotionRecord(best);
+}
+
+std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m) { return MotionRecord(EncodeMotion(m)); }
+
+std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded) {
   wire::Packet packet;
-  packet.set_params(best.data(), best.size());
+  packet.set_params(coded.data(), coded.size());
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
+}
+
+// Analysis by synthesis, knot by knot: a knot whose move makes its own
+// triangles look less like the frame than holding it still does (it slid off
+// a moving hand onto the wall, or followed a small figure and drags the
+// background with it) is held. Returns whether any knot was.
+bool EncoderImpl::GateMotion(const FrameView& target, Motion* m) {
+  const View& view = receiver_.view();
+  const std::vector<IntPoint>& cur = receiver_.knots();
+  const size_t border = static_cast<size_t>(receiver_.border_count());
+  const size_t n = m->steps.size();
+  if (n == 0 || cur.size() != border + n) return false;
+  if (incident_.empty()) {  // a new view: which triangles touch each knot
+    incident_.assign(cur.size(), {});
+    for (const Triangle& t : view.mesh)
+      for (uint16_t v : {t.a, t.b, t.c}) incident_[v].push_back(t);
+  }
+  const IntPoint centre = receiver_.centre();
+  const int step = quant_step_;
+  std::vector<Knot> moved(cur.size()), held(cur.size());
+  std::vector<IntPoint> base(n);
+  for (size_t i = 0; i < cur.size(); ++i) moved[i] = Knot{cur[i].x / float(kSubpixel), cur[i].y / float(kSubpixel)};
+  held = moved;
+  bool any_motion = false;
+  for (size_t i = 0; i < n; ++i) {
+    const IntPoint& c = cur[border + i];
+    base[i] = PredictDisplacement(*m, c, centre, step);
+    const IntPoint to{c.x + base[i].x + m->steps[i].x * step, c.y + base[i].y + m->steps[i].y * step};
+    moved[border + i] = Knot{to.x / float(kSubpixel), to.y / float(kSubpixel)};
+    any_motion |= to.x != c.x || to.y != c.y;
+  }
+  if (!any_motion) return false;
+  const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
+  bool changed = false;
+  for (size_t i = 0; i < n; ++i) {
+    const size_t k = border + i;
+    if (moved[k].x == held[k].x && moved[k].y == held[k].y) continue;
+    const WarpError go = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
+    std::swap(moved[k], held[k]);  // every other knot moves; this one stays
+    const WarpError stay = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
+    if (stay.samples > 0 && go.samples > 0 && stay.mean() < kGateMargin * go.mean()) {
+      m->steps[i] = IntPoint{QuantiseMotion(-base[i].x, step), QuantiseMotion(-base[i].y, step)};
+      const IntPoint& c = cur[k];
+      moved[k] = Knot{(c.x + base[i].x + m->steps[i].x * step) / float(kSubpixel),
+                      (c.y + base[i].y + m->steps[i].y * step) / float(kSubpixel)};
+      changed = true;
+    } else {
+      std::swap(moved[k], held[k]);
+    }
+  }
+  return changed;
 }
 
 Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
@@ -328,6 +394,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   const uint32_t span = static_cast<uint32_t>(held_.size());
   Motion motion;
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, &motion);
+  if (GateMotion(held_.back().image.view(), &motion)) packet = MotionRecord(motion);
   const bool still = !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
                      std::all_of(motion.steps.begin(), motion.steps.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; });
   for (uint32_t j = 0; j < span; ++j) {
@@ -366,10 +433,16 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (since_key >= config_.min_keyframe_interval_s && last_error_ - keyframe_error_ > config_.refresh_error) {
-    // Refresh only when the budget can pay for a picture like the last one.
+  } else if (since_key >= config_.min_keyframe_interval_s && last_error_ > keyframe_error_) {
+    // Refresh only when the budget can pay for a picture like the last one;
+    // the more it holds beyond that, the smaller the growth of the error that
+    // is worth a refresh (unspent bits buy nothing).
+    const double picture_bits = 8.0 * last_keyframe_bytes_;
     const double avail = Budget((frame_index_ + 1) / fps_ + 0.5) - bits_spent_;
-    if (config_.target_kbps <= 0 || avail >= 0.7 * 8.0 * last_keyframe_bytes_) reason = KeyframeReason::kRefresh;
+    const double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
+    if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
+                                 : avail >= 0.7 * picture_bits && last_error_ - keyframe_error_ > wanted)
+      reason = KeyframeReason::kRefresh;
   }
 
   std::vector<EncodedFrame> out;
@@ -384,6 +457,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     if (!packet.ok()) return packet.status();
     generation_ = set->generation;
     force_keyframe_ = false;
+    incident_.clear();
     last_keyframe_ = frame_index_;
     last_keyframe_bytes_ = packet->size();
     Status st = Emit(packet.value(), reason, frame, &out);

@@ -107,15 +107,21 @@ bool SetupTriangle(const std::vector<Knot>& src_knots, const std::vector<Knot>& 
 
 }  // namespace
 
-void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-              const std::vector<Triangle>& tris, Image* dst, int grid) {
+namespace {
+
+// Rasterises each triangle once (top-left rule) and calls
+// out(x, y, pixel) with the bilinear sample of `src` for every pixel whose x
+// and y are multiples of `grid`.
+template <typename Out>
+void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                const std::vector<Triangle>& tris, int grid, Out&& out) {
   const int w = src.width, h = src.height;
-  if (w < 2 || h < 2 || dst->width != w || dst->height != h || grid < 1) return;
   const int stride = w * 3;
   const int32_t xmax = ((w - 1) << 16) - 1;  // keeps x0 + 1 inside the row
   const int32_t ymax = ((h - 1) << 16) - 1;
   const uint8_t* s = src.pixels.data();
   TriangleSetup t;
+  uint8_t pixel[3];
   for (const Triangle& tri : tris) {
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
     // Source positions step in 32.32 fixed point: no visible drift along even
@@ -137,8 +143,7 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
       const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
       sx += (first - lo) * dsx;
       sy += (first - lo) * dsy;
-      uint8_t* out = dst->row(y) + first * 3;
-      for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy, out += 3 * grid) {
+      for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy) {
         const int32_t cx = static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, xmax));
         const int32_t cy = static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, ymax));
         const int x0 = cx >> 16, y0 = cy >> 16;
@@ -149,11 +154,35 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
         for (int c = 0; c < 3; ++c) {
           const uint32_t top = p[c] * (4096 - fx) + p[c + 3] * fx;
           const uint32_t bot = q[c] * (4096 - fx) + q[c + 3] * fx;
-          out[c] = static_cast<uint8_t>((top * (4096 - fy) + bot * fy + (1u << 23)) >> 24);
+          pixel[c] = static_cast<uint8_t>((top * (4096 - fy) + bot * fy + (1u << 23)) >> 24);
         }
+        out(x, y, pixel);
       }
     }
   }
+}
+
+}  // namespace
+
+void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+              const std::vector<Triangle>& tris, Image* dst, int grid) {
+  if (src.width < 2 || src.height < 2 || dst->width != src.width || dst->height != src.height || grid < 1) return;
+  RasterMesh(src, src_knots, dst_knots, tris, grid, [dst](int x, int y, const uint8_t* p) {
+    uint8_t* o = dst->row(y) + x * 3;
+    o[0] = p[0], o[1] = p[1], o[2] = p[2];
+  });
+}
+
+WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                           const std::vector<Triangle>& tris, const FrameView& target, int grid) {
+  WarpError e;
+  if (src.width < 2 || src.height < 2 || target.width != src.width || target.height != src.height || grid < 1) return e;
+  RasterMesh(src, src_knots, dst_knots, tris, grid, [&](int x, int y, const uint8_t* p) {
+    const uint8_t* q = target.data + y * target.stride + x * 3;
+    e.sum += std::abs(p[0] - q[0]) + std::abs(p[1] - q[1]) + std::abs(p[2] - q[2]);
+    e.samples += 3;
+  });
+  return e;
 }
 
 void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,

@@ -3,6 +3,7 @@
 #ifndef KNOTCAST_CODEC_WARP_H_
 #define KNOTCAST_CODEC_WARP_H_
 
+#include <cstdint>
 #include <vector>
 
 #include "knotcast/image.h"
@@ -22,6 +23,16 @@ namespace knotcast {
 // its error on such a grid at a fraction of the cost.
 void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
               const std::vector<Triangle>& tris, Image* dst, int grid = 1);
+
+// The absolute difference between the warped triangles and `target`, summed
+// over their pixels on the grid: what the encoder weighs a knot's move by.
+struct WarpError {
+  uint64_t sum = 0;      // grey levels, all channels
+  uint64_t samples = 0;  // pixel channels visited
+  double mean() const { return samples ? double(sum) / samples : 0.0; }
+};
+WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                           const std::vector<Triangle>& tris, const FrameView& target, int grid);
 
 // The same picture computed the obvious way: for every pixel, the last
 // triangle that contains it, its affine map in double precision and a
