@@ -164,6 +164,8 @@ double Dissimilarity(const Image& a, const Image& b) {
 // Below this quality a smaller picture is worth trying; from this one a larger.
 constexpr int kTrySmallerBelowQuality = 30;
 constexpr int kTryLargerFromQuality = 70;
+// A WebP picture of middling quality (about 30) takes this many bytes a pixel.
+constexpr double kStartBytesPerPixel = 0.045;
 constexpr int kMinScaledSide = 32;
 
 }  // namespace
@@ -178,7 +180,14 @@ Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, Pictu
     return scale >= 1 && scale <= kMaxImageScale &&
            (scale == 1 || std::min(ScaledSize(picture.width, scale), ScaledSize(picture.height, scale)) >= kMinScaledSide);
   };
-  int scale = hint && allowed(hint->scale) ? hint->scale : 1;
+  int scale = 1;
+  if (hint && hint->quality > 0 && allowed(hint->scale)) {
+    scale = hint->scale;
+  } else {
+    // No history: the scale at which the budget buys about kStartBytesPerPixel.
+    const double pixels = double(picture.width) * picture.height;
+    while (allowed(scale + 1) && pixels / (scale * scale) * kStartBytesPerPixel > double(max_bytes)) ++scale;
+  }
   int direction = 0;  // +1: trying smaller pictures, -1: larger
   CodedPicture best;
   double best_error = -1;

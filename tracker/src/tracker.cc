@@ -79,8 +79,8 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   const int w = grey.cols, h = grey.rows;
   face_ = FaceBox{};
   if (!cascade_.empty()) {
-    // Detect on a picture about 320 pixels wide: faces in calls are large.
-    const double scale = std::min(1.0, 320.0 / w);
+    // Detect on a picture about 240 pixels wide: faces in calls are large.
+    const double scale = std::min(1.0, 240.0 / w);
     cv::Mat small;
     cv::resize(grey, small, cv::Size(), scale, scale, cv::INTER_AREA);
     cv::equalizeHist(small, small);
