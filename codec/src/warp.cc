@@ -143,9 +143,14 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
       const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
       sx += (first - lo) * dsx;
       sy += (first - lo) * dsy;
-      for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy) {
-        const int32_t cx = static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, xmax));
-        const int32_t cy = static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, ymax));
+      if (first > hi) continue;
+      // The source position is linear along the span: when both ends are
+      // inside the picture every pixel is, and the clamps can go.
+      const int last = first + (hi - first) / grid * grid;
+      const int64_t ex = sx + int64_t(last - first) / grid * gsx, ey = sy + int64_t(last - first) / grid * gsy;
+      const bool inside = std::min(sx, ex) >= 0 && std::max(sx, ex) >> 16 <= xmax && std::min(sy, ey) >= 0 &&
+                          std::max(sy, ey) >> 16 <= ymax;
+      auto sample = [&](int32_t cx, int32_t cy) {
         const int x0 = cx >> 16, y0 = cy >> 16;
         // 12-bit weights: 255 * 4096 * 4096 plus the rounding still fits 32 bits unsigned.
         const uint32_t fx = (cx >> 4) & 0xFFF, fy = (cy >> 4) & 0xFFF;
@@ -156,7 +161,18 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
           const uint32_t bot = q[c] * (4096 - fx) + q[c + 3] * fx;
           pixel[c] = static_cast<uint8_t>((top * (4096 - fy) + bot * fy + (1u << 23)) >> 24);
         }
-        out(x, y, pixel);
+      };
+      if (inside) {
+        for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy) {
+          sample(static_cast<int32_t>(sx >> 16), static_cast<int32_t>(sy >> 16));
+          out(x, y, pixel);
+        }
+      } else {
+        for (int x = first; x <= hi; x += grid, sx += gsx, sy += gsy) {
+          sample(static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, xmax)),
+                 static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, ymax)));
+          out(x, y, pixel);
+        }
       }
     }
   }
