@@ -16,6 +16,8 @@ namespace {
 constexpr int kNeighbours = 4;  // neighbours whose motion re-predicts a lost knot
 // Knots off the face are at least diagonal / kSpacingDivisor apart.
 constexpr double kSpacingDivisor = 16.0;
+// Frames wider than this are tracked shrunk by an integer factor to about this width.
+constexpr int kTrackWidth = 360;
 // An anchored position further than this from the frame-to-frame one is not trusted, pixels.
 constexpr double kMaxAnchorShift = 1.5;
 
@@ -56,20 +58,30 @@ class TrackerImpl final : public Tracker {
   std::vector<uint8_t> repaired_;
   uint32_t generation_ = 0;
   bool seeded_ = false;
+  int scale_ = 1;  // the tracking picture is the frame shrunk by this factor
 };
 
 Status TrackerImpl::Grey(const FrameView& frame, cv::Mat* grey) {
   if (!frame.data || frame.width < 16 || frame.height < 16 || frame.stride < 3 * frame.width)
     return InvalidArgument("tracker: bad frame");
   const cv::Mat bgr(frame.height, frame.width, CV_8UC3, const_cast<uint8_t*>(frame.data), size_t(frame.stride));
-  cv::cvtColor(bgr, *grey, cv::COLOR_BGR2GRAY);
+  if (!seeded_) scale_ = std::max(1, frame.width / kTrackWidth);
+  if (scale_ == 1) {
+    cv::cvtColor(bgr, *grey, cv::COLOR_BGR2GRAY);
+  } else {
+    cv::Mat full;
+    cv::cvtColor(bgr, full, cv::COLOR_BGR2GRAY);
+    cv::resize(full, *grey, cv::Size(frame.width / scale_, frame.height / scale_), 0, 0, cv::INTER_AREA);
+  }
   return Status::Ok();
 }
 
 KnotSet TrackerImpl::Report() const {
   KnotSet s;
   s.knots.reserve(points_.size());
-  for (const auto& p : points_) s.knots.push_back(Knot{p.x, p.y});
+  // Pixel centres of the tracking picture back to those of the frame.
+  const float f = float(scale_);
+  for (const auto& p : points_) s.knots.push_back(Knot{(p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f});
   s.repaired = repaired_;
   s.generation = generation_;
   return s;
@@ -94,6 +106,8 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
       face_ = FaceBox{int(f.x / scale), int(f.y / scale), int(f.width / scale), int(f.height / scale)};
     }
   }
+  const FaceBox face = face_;  // in the tracking picture
+  face_ = FaceBox{face.x * scale_, face.y * scale_, face.width * scale_, face.height * scale_};
   // Corners are looked for on a picture at most ~360 pixels wide: seeding is
   // then cheap at any size, and a seed's exact position does not matter (the
   // view's knot is wherever the tracker starts it).
@@ -108,10 +122,10 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   mask(inner).setTo(255);
   std::vector<cv::Point2f> found;
   const int total = std::clamp(config_.max_knots, 4, kMaxKnots);
-  if (face_.width > 0) {
+  if (face.width > 0) {
     // The face, a little larger than the detector's box, gets most knots.
-    cv::Rect box((face_.x - face_.width / 8) / f, (face_.y - face_.height / 8) / f, face_.width * 5 / 4 / f,
-                 face_.height * 5 / 4 / f);
+    cv::Rect box((face.x - face.width / 8) / f, (face.y - face.height / 8) / f, face.width * 5 / 4 / f,
+                 face.height * 5 / 4 / f);
     box &= inner;
     cv::Mat face_mask(sh, sw, CV_8U, cv::Scalar(0));
     if (box.area() > 0) face_mask(box).setTo(255);
