@@ -74,30 +74,15 @@ int AutoPacketInterval(const EncoderConfig& c) {
   return std::clamp(static_cast<int>(std::lround(c.stream.fps() / 8.0)), 1, 4);
 }
 
-// A warped view loses likeness within a second or two; the more bits there
-// are, the more often a refresh pays (measured on the development clips:
-// every 2 s at 8 kbit/s, every 1 s from 16 kbit/s).
-double AutoKeyInterval(const EncoderConfig& c) {
-  return c.target_kbps > 0 ? std::clamp(16.0 / c.target_kbps, 1.0, 2.0) : 2.0;
-}
-
-// The knot step for the frame size and rate: one pixel per 240 pixels of
-// frame at 12 kbit/s and below, finer as the rate grows (down to 3/8). At a
-// few kbit/s the bits a finer step takes buy more picture as keyframes.
-int BaseStep(const EncoderConfig& c) {
-  const double rate_factor = c.target_kbps > 0 ? std::clamp(12.0 / c.target_kbps, 0.375, 1.0) : 0.375;
-  const double step = kSubpixel * std::max(c.stream.width, c.stream.height) / 240.0 * rate_factor;
-  return std::clamp(static_cast<int>(std::lround(step)), 1, int(kMaxQuantStep));
-}
-
 class EncoderImpl final : public Encoder {
  public:
   EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
     const StreamInfo& st = c.stream;
     fps_ = st.fps();
-    base_step_ = c.quant_step > 0 ? c.quant_step : BaseStep(c);
+    base_step_ = c.quant_step > 0 ? c.quant_step
+                                  : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
+                                               int(kMaxQuantStep));
     quant_step_ = base_step_;
-    key_interval_ = c.min_keyframe_interval_s > 0 ? c.min_keyframe_interval_s : AutoKeyInterval(c);
     packet_interval_ = c.packet_interval > 0 ? c.packet_interval : AutoPacketInterval(c);
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
@@ -145,7 +130,6 @@ class EncoderImpl final : public Encoder {
   double last_error_ = 0;
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
   int packet_interval_ = 1;
-  double key_interval_ = 2.0;  // seconds: the floor on refresh spacing, and what a new view may spend
   std::vector<Held> held_;
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
@@ -217,13 +201,13 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     // The picture may take what the budget holds one refresh interval ahead
     // (the first one borrows a few seconds), less what the knots will need.
     const double now = (frame_index_ + 1) / fps_;
-    const double ahead = first ? config_.first_keyframe_seconds : key_interval_;
+    const double ahead = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
     const double motion_reserve = motion_share_ * Budget(ahead);
     const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
     // However overspent the stream is, a new view gets at least a fair share
     // of one interval's budget: the frames after it repay the debt, because
     // refreshes wait until the budget is positive again.
-    const double floor_bits = 0.5 * Budget(key_interval_);
+    const double floor_bits = 0.5 * Budget(config_.min_keyframe_interval_s);
     const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
     image = EncodePicture(picture, target, &picture_hint_);
   }
@@ -449,7 +433,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (since_key >= key_interval_ && last_error_ > keyframe_error_) {
+  } else if (since_key >= config_.min_keyframe_interval_s && last_error_ > keyframe_error_) {
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
     // is worth a refresh (unspent bits buy nothing).
