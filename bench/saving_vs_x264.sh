@@ -6,6 +6,8 @@
 #
 #   bench/saving_vs_x264.sh SOURCE.y4m KBPS [x,y,w,h]
 #
+# KNOTCAST_ARGS adds encoder options; X264_LADDER=FILE caches the x264 ladder.
+#
 # Prints one line per region: knotcast kbit/s and SSIM, the x264 kbit/s at the
 # same SSIM (log-rate interpolated between the CRF points that bracket it) and
 # the ratio; then the SSIM of the first frame held still. Needs
@@ -30,10 +32,14 @@ ssim() {  # ssim DISTORTED [crop]
     sed -n 's/.*All:\([0-9.]*\).*/\1/p' | tail -1
 }
 
-"$knotcast" encode "$src" -o "$work/k.kc" --kbps "$kbps" --stats "$work/k.json" >/dev/null
+"$knotcast" encode "$src" -o "$work/k.kc" --kbps "$kbps" ${KNOTCAST_ARGS:-} --stats "$work/k.json" >/dev/null
 "$knotcast" decode "$work/k.kc" -o "$work/k.y4m" >/dev/null
 k_kbps=$(awk -v b="$(stat -c %s "$work/k.kc")" -v d="$duration" 'BEGIN{print b*8/d/1000}')
 
+# X264_LADDER=FILE keeps the x264 ladder of this source and ROI for the next run.
+if [ -n "${X264_LADDER:-}" ] && [ -s "$X264_LADDER" ]; then
+  cp "$X264_LADDER" "$work/x264.txt"
+else
 : > "$work/x264.txt"
 for crf in 51 49 47 45 43 41 39 37 35 33 31 29 27; do
   ffmpeg -nostdin -v error -y -i "$src" -c:v libx264 -preset veryslow -tune ssim -crf "$crf" -g 100000 -keyint_min 100000 \
@@ -42,6 +48,8 @@ for crf in 51 49 47 45 43 41 39 37 35 33 31 29 27; do
   x_kbps=$(awk -v b="$(stat -c %s "$work/x.264")" -v d="$duration" 'BEGIN{print b*8/d/1000}')
   echo "$crf $x_kbps $(ssim "$work/x.y4m") $( [ -n "$roi" ] && ssim "$work/x.y4m" "$roi" || echo 0)" >> "$work/x264.txt"
 done
+[ -n "${X264_LADDER:-}" ] && cp "$work/x264.txt" "$X264_LADDER"
+fi
 
 report() {  # report NAME KNOTCAST_SSIM COLUMN
   awk -v name="$1" -v ks="$2" -v kb="$k_kbps" -v col="$3" '
