@@ -261,6 +261,28 @@ TEST(RoundTripTest, FixedQualityThroughContainerFile) {
   std::filesystem::remove_all(dir);
 }
 
+// A tracker, an encoder that sends the knots of every frame, and a decoder, all on Stream().
+struct EveryFramePipeline {
+  std::unique_ptr<Tracker> tracker;
+  std::unique_ptr<Encoder> encoder;
+  std::unique_ptr<Decoder> decoder;
+  EveryFramePipeline() {
+    TrackerConfig tc;
+    tc.detect_face = false;
+    auto t = Tracker::Create(tc);
+    if (!t.ok()) return;
+    tracker = std::move(t.value());
+    EncoderConfig ec;
+    ec.stream = Stream();
+    ec.packet_interval = 1;
+    auto e = Encoder::Create(ec, tracker.get());
+    auto d = Decoder::Create(Stream());
+    if (e.ok()) encoder = std::move(e.value());
+    if (d.ok()) decoder = std::move(d.value());
+  }
+  bool ok() const { return tracker && encoder && decoder; }
+};
+
 TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   // Clip A then clip B: a cut at frame 30 that must become a keyframe. A
   // decoder that loses a parameter packet conceals and drifts from the
@@ -272,20 +294,13 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   std::vector<cv::Mat> frames;
   for (int t = 0; t < 30; ++t) frames.push_back(a.Frame(t));
   for (int t = 0; t < 20; ++t) frames.push_back(b.Frame(t));
-  TrackerConfig tc;
-  tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  auto enc = Encoder::Create(ec, tracker->get());
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  EveryFramePipeline p;
+  ASSERT_TRUE(p.ok());
+  Encoder* enc = p.encoder.get();
+  Decoder* dec = p.decoder.get();
   bool differed = false;
   for (size_t t = 0; t < frames.size(); ++t) {
-    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    const EncodedFrame e = Single(enc->Encode(ViewOf(frames[t])));
     ASSERT_FALSE(HasFailure());
     if (t == 30) {
       EXPECT_NE(e.keyframe, KeyframeReason::kNone) << "the cut is not a keyframe";
@@ -294,13 +309,13 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
     }
     if (t == 12) {
       ASSERT_FALSE(e.packet.empty()) << "the lost frame should carry motion";
-      const Image before = dec.value()->picture();
-      dec.value()->DecodeLost();
-      EXPECT_EQ(dec.value()->picture().pixels, before.pixels) << "a lost frame holds the picture";
+      const Image before = dec->picture();
+      dec->DecodeLost();
+      EXPECT_EQ(dec->picture().pixels, before.pixels) << "a lost frame holds the picture";
       continue;
     }
-    ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
-    const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
+    ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+    const bool same = dec->picture().pixels == enc->reconstruction().pixels;
     if (t > 12 && t < 30) differed |= !same;
     if (t >= 30) {
       ASSERT_TRUE(same) << "frame " << t << ": not back in step after the keyframe";
@@ -356,36 +371,29 @@ TEST(RoundTripTest, LossCostsAboutOneFrameOfMotion) {
 TEST(RoundTripTest, CorruptPacketsAreConcealed) {
   // Garbage in place of a packet is an error, concealed like a loss; the
   // decoder keeps working and never shows a picture of the wrong size.
-  TrackerConfig tc;
-  tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  auto enc = Encoder::Create(ec, tracker->get());
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  EveryFramePipeline p;
+  ASSERT_TRUE(p.ok());
+  Encoder* enc = p.encoder.get();
+  Decoder* dec = p.decoder.get();
   // Before any keyframe a parameter packet is refused.
-  const EncodedFrame e0 = Single(enc.value()->Encode(ViewOf(Frames()[0])));
-  const EncodedFrame e1 = Single(enc.value()->Encode(ViewOf(Frames()[1])));
+  const EncodedFrame e0 = Single(enc->Encode(ViewOf(Frames()[0])));
+  const EncodedFrame e1 = Single(enc->Encode(ViewOf(Frames()[1])));
   ASSERT_FALSE(HasFailure());
   ASSERT_EQ(e0.keyframe, KeyframeReason::kFirst);
   if (!e1.packet.empty()) {
-    EXPECT_FALSE(dec.value()->Decode(e1.packet.data(), e1.packet.size()).ok());
+    EXPECT_FALSE(dec->Decode(e1.packet.data(), e1.packet.size()).ok());
   }
-  EXPECT_FALSE(dec.value()->has_view());
-  ASSERT_TRUE(dec.value()->Decode(e0.packet.data(), e0.packet.size()).ok());
+  EXPECT_FALSE(dec->has_view());
+  ASSERT_TRUE(dec->Decode(e0.packet.data(), e0.packet.size()).ok());
   std::mt19937 rng(1);
   for (int i = 0; i < 500; ++i) {
     std::vector<uint8_t> junk(1 + rng() % 40);
     for (uint8_t& v : junk) v = static_cast<uint8_t>(rng());
     if (i % 3 == 0) junk[0] = 0x12;  // field 2 (params), length-delimited
     if (i % 3 == 0 && junk.size() > 1) junk[1] = static_cast<uint8_t>(junk.size() - 2);
-    (void)dec.value()->Decode(junk.data(), junk.size());
-    ASSERT_EQ(dec.value()->picture().width, 240);
-    ASSERT_EQ(dec.value()->picture().pixels.size(), 240u * 176 * 3);
+    (void)dec->Decode(junk.data(), junk.size());
+    ASSERT_EQ(dec->picture().width, 240);
+    ASSERT_EQ(dec->picture().pixels.size(), 240u * 176 * 3);
   }
 }
 
