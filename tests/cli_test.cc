@@ -473,6 +473,7 @@ TEST_F(CliTest, CorruptedKc) {
   flips.push_back({k0, k0 + 1, k0 + 2, k0 + 3});  // the keyframe's field tags
   for (size_t p = 1; p < spans.size(); p += 3) {
     const size_t b = spans[p].first, e = spans[p].second;
+    if (b >= e) continue;  // an empty record has no byte to flip
     flips.push_back({b});
     if (e > b + 2) flips.push_back({b + 2, e - 1});
   }
