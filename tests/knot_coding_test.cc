@@ -1,6 +1,7 @@
 // Knot coding: view knot positions and per-frame motion round-trip exactly,
 // and garbage never crashes the decoders nor yields values out of range.
 #include "knot_coding.h"
+#include "knotcast/stream.h"
 
 #include <gtest/gtest.h>
 
@@ -97,6 +98,7 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
   Motion m;
   m.sequence = rng() % (1u << kSequenceBits);
   m.span = 1 + rng() % kMaxSpan;
+  m.view_id = rng() % kMaxViews;
   m.steps.resize(n);
   auto step = [&]() -> int32_t {
     switch (style) {
@@ -124,6 +126,7 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
 void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.sequence, b.sequence);
   EXPECT_EQ(a.span, b.span);
+  EXPECT_EQ(a.view_id, b.view_id);
   EXPECT_EQ(a.global.x, b.global.x);
   EXPECT_EQ(a.global.y, b.global.y);
   EXPECT_EQ(a.affine, b.affine);
@@ -193,6 +196,7 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     ASSERT_LT(m.sequence, 1u << kSequenceBits);
     ASSERT_GE(m.span, 1u);
     ASSERT_LE(m.span, kMaxSpan);
+    ASSERT_LT(m.view_id, uint32_t(kMaxViews));
     ASSERT_EQ(m.steps.size(), count);
     for (const IntPoint& s : m.steps) {
       ASSERT_LE(std::abs(s.x), kMaxMotionSteps);

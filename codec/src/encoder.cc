@@ -281,6 +281,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     Motion m;
     m.sequence = receiver_.frame_number();
     m.span = span;
+    m.view_id = receiver_.view_id();
     m.steps.resize(n);
     if (global == 1 && n > 0) {
       for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(want[i].x, step), ys[i] = QuantiseMotion(want[i].y, step);

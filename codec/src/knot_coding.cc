@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cstdlib>
 
+#include "knotcast/stream.h"
 #include "range_coder.h"
 
 namespace knotcast {
@@ -20,6 +21,7 @@ int BitsFor(int32_t limit) {
 // (so a lost packet never desynchronises the next one).
 struct MotionModels {
   BitModel span[kGolombModels];
+  BitModel view[kGolombModels];
   BitModel any_motion{0.5};
   BitModel global{0.6};
   BitModel global_zero{0.5};
@@ -42,6 +44,7 @@ struct MotionModels {
     for (auto& m : global_magnitude) m = BitModel(0.6);
     for (auto& m : linear_magnitude) m = BitModel(0.8);
     for (auto& m : span) m = BitModel(0.5);
+    for (auto& m : view) m = BitModel(0.9);  // usually the first view
   }
 };
 
@@ -133,6 +136,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
+  rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
   bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
@@ -170,6 +174,8 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
   uint32_t span;
   if (!rc.DecodeGolomb(m.span, &span) || span >= kMaxSpan) return Corrupt("motion packet: span out of range");
   motion.span = span + 1;
+  if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews))
+    return Corrupt("motion packet: view out of range");
   motion.steps.assign(count, IntPoint{});
   if (rc.DecodeBit(m.any_motion)) {
     if (rc.DecodeBit(m.global)) {

@@ -32,6 +32,7 @@ constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
 // motion and never desynchronises the packets after it.
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
+  uint32_t view_id = 0;           // the view whose knots move, < kMaxViews
   uint32_t span = 1;              // frames until the knots arrive where this packet puts them, 1..kMaxSpan;
                                   // the receiver in-betweens the frames before (empty records)
   std::vector<IntPoint> steps;    // per knot residual, in quantiser steps

@@ -102,6 +102,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   for (size_t i = 0; i < v.knots.size(); ++i)
     v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
   view_ = std::move(v);
+  view_id_ = kf.view_id();
   has_view_ = true;
   quant_step_ = static_cast<int>(kf.quant_step());
   current_ = view_.knots;
@@ -118,6 +119,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   const size_t tracked = current_.size() - border_count_;
   auto motion = DecodeMotion(data, size, tracked);
   if (!motion.ok()) return motion.status();
+  if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
   // A packet that interrupts a span (its last records were lost) starts from
   // where that span was going.
   if (span_pending()) {

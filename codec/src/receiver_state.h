@@ -48,6 +48,7 @@ class ReceiverState {
   const Image& SampledPicture(int grid);
   bool has_view() const { return has_view_; }
   const View& view() const { return view_; }
+  uint32_t view_id() const { return view_id_; }
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   bool span_pending() const { return span_done_ < span_total_; }
   int border_count() const { return border_count_; }
@@ -67,6 +68,7 @@ class ReceiverState {
   DecoderConfig limits_;
   View view_;
   bool has_view_ = false;
+  uint32_t view_id_ = 0;
   int border_count_ = 0;
   int quant_step_ = 1;
   std::vector<IntPoint> current_;
