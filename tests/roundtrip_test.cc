@@ -149,12 +149,18 @@ void Report(const char* name, const RunResult& r) {
   ::testing::Test::RecordProperty(std::string(name) + "_psnr", std::to_string(r.psnr));
 }
 
-TEST(RoundTripTest, TrackerSourceDecoderMatchesEncoder) {
+// The tracker the round trips use: no face detection, default otherwise; null on failure.
+std::unique_ptr<Tracker> PlainTracker() {
   TrackerConfig tc;
   tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
-  const RunResult r = EncodeAndDecode(Frames(), tracker->get(), EncoderConfig{});
+  auto t = Tracker::Create(tc);
+  return t.ok() ? std::move(t.value()) : nullptr;
+}
+
+TEST(RoundTripTest, TrackerSourceDecoderMatchesEncoder) {
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
+  const RunResult r = EncodeAndDecode(Frames(), tracker.get(), EncoderConfig{});
   ASSERT_FALSE(HasFailure());
   EXPECT_EQ(r.frames, size_t(kFrames));
   Report("tracker", r);
@@ -182,13 +188,11 @@ TEST(RoundTripTest, GroundTruthSourceDecoderMatchesEncoder) {
 TEST(RoundTripTest, EveryFrameMatchesWithPacketInterval1) {
   // Knots in every frame: one record per Encode() call, and the decoder
   // compared with the encoder after every single frame.
-  TrackerConfig tc;
-  tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
   EncoderConfig ec;
   ec.packet_interval = 1;
-  const RunResult r = EncodeAndDecode(Frames(), tracker->get(), ec);
+  const RunResult r = EncodeAndDecode(Frames(), tracker.get(), ec);
   ASSERT_FALSE(HasFailure());
   EXPECT_EQ(r.frames, size_t(kFrames));
   EXPECT_EQ(r.compared, size_t(kFrames));
@@ -215,14 +219,12 @@ TEST(RoundTripTest, LongPacketInterval) {
 
 TEST(RoundTripTest, FixedQualityThroughContainerFile) {
   // Fixed keyframe quality, the packets through a real .kc file and back.
-  TrackerConfig tc;
-  tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
   EncoderConfig ec;
   ec.target_kbps = 0;
   ec.keyframe_quality = 90;
-  const RunResult r = EncodeAndDecode(Frames(), tracker->get(), ec);
+  const RunResult r = EncodeAndDecode(Frames(), tracker.get(), ec);
   ASSERT_FALSE(HasFailure());
   Report("fixed-q90", r);
   EXPECT_GT(r.ssim, r.frozen_ssim + 0.2);
@@ -267,11 +269,8 @@ struct EveryFramePipeline {
   std::unique_ptr<Encoder> encoder;
   std::unique_ptr<Decoder> decoder;
   EveryFramePipeline() {
-    TrackerConfig tc;
-    tc.detect_face = false;
-    auto t = Tracker::Create(tc);
-    if (!t.ok()) return;
-    tracker = std::move(t.value());
+    tracker = PlainTracker();
+    if (!tracker) return;
     EncoderConfig ec;
     ec.stream = Stream();
     ec.packet_interval = 1;
@@ -594,13 +593,11 @@ TEST(RoundTripTest, MissingTailOfSpanResumesFromItsTarget) {
 TEST(RoundTripTest, MutatedStreamsNeverCrash) {
   // Real packets with a few bytes changed, decoded from the start by a fresh
   // decoder: errors are fine, crashes, hangs and wrong-sized pictures are not.
-  TrackerConfig tc;
-  tc.detect_face = false;
-  auto tracker = Tracker::Create(tc);
-  ASSERT_TRUE(tracker.ok());
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
   EncoderConfig ec;
   ec.stream = Stream();
-  auto enc = Encoder::Create(ec, tracker->get());
+  auto enc = Encoder::Create(ec, tracker.get());
   ASSERT_TRUE(enc.ok());
   std::vector<std::vector<uint8_t>> packets;
   for (int t = 0; t <= 12; ++t) {
