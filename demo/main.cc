@@ -117,30 +117,29 @@ bool SameFile(const std::string& a, const std::string& b) {
   return stat(a.c_str(), &sa) == 0 && stat(b.c_str(), &sb) == 0 && sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
 }
 
-bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
+// Reads option `name` into *out when given; false (with *err set) when it is
+// not a number in [lo, hi].
+template <typename T>
+bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out, std::string* err) {
+  const auto it = a.options.find(name);
+  if (it == a.options.end()) return true;
   double v;
-  if (a.options.count("--kbps")) {
-    if (!ToNumber(a.options.at("--kbps"), 0, 100000, &v)) return *err = "--kbps must be a number 0..100000", false;
-    o->kbps = v;
+  if (!ToNumber(it->second, lo, hi, &v)) {
+    char range[96];
+    std::snprintf(range, sizeof range, "%s must be a number %g..%g", name, lo, hi);
+    *err = range;
+    return false;
   }
-  if (a.options.count("--quality")) {
-    if (!ToNumber(a.options.at("--quality"), 1, 100, &v)) return *err = "--quality must be 1..100", false;
-    o->quality = int(v);
-  }
-  if (a.options.count("--knots")) {
-    if (!ToNumber(a.options.at("--knots"), 4, 1024, &v)) return *err = "--knots must be 4..1024", false;
-    o->knots = int(v);
-  }
-  if (a.options.count("--packet-interval")) {
-    if (!ToNumber(a.options.at("--packet-interval"), 1, 16, &v)) return *err = "--packet-interval must be 1..16", false;
-    o->packet_interval = int(v);
-  }
-  if (a.options.count("--step")) {
-    if (!ToNumber(a.options.at("--step"), 1, 64, &v)) return *err = "--step must be 1..64", false;
-    o->quant_step = int(v);
-  }
-  o->face = !a.flags.count("--no-face");
+  *out = static_cast<T>(v);
   return true;
+}
+
+bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
+  o->face = !a.flags.count("--no-face");
+  return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
+         NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
+         NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
+         NumberOption(a, "--step", 1, 64, &o->quant_step, err);
 }
 
 int Encode(int argc, char** argv) {
