@@ -4,6 +4,7 @@ add_library(knotcast_codec
   src/encoder.cc
   src/knot_coding.cc
   src/mesh.cc
+  src/rbf.cc
   src/range_coder.cc
   src/receiver_state.cc
   src/still_image.cc
@@ -12,7 +13,9 @@ add_library(knotcast::codec ALIAS knotcast_codec)
 target_include_directories(knotcast_codec
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
-target_link_libraries(knotcast_codec PRIVATE knotcast_proto opencv_core opencv_imgproc opencv_imgcodecs)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+# Eigen is header-only and used inside the library only: nothing to export.
+target_link_libraries(knotcast_codec PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> knotcast_proto opencv_core opencv_imgproc opencv_imgcodecs)
 set_target_properties(knotcast_codec PROPERTIES OUTPUT_NAME knotcast_codec EXPORT_NAME codec)
 install(TARGETS knotcast_codec EXPORT knotcastTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})

@@ -21,6 +21,7 @@ function(knotcast_add_test name source)
 endfunction()
 
 knotcast_add_test(mesh_test mesh_test.cc INTERNAL)
+knotcast_add_test(rbf_test rbf_test.cc)
 knotcast_add_test(warp_test warp_test.cc INTERNAL)
 knotcast_add_test(range_coder_test range_coder_test.cc INTERNAL)
 knotcast_add_test(knot_coding_test knot_coding_test.cc INTERNAL)
