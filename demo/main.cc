@@ -27,9 +27,9 @@ constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Me
 const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
-    "         [--no-face] [--stats FILE.json]\n"
+    "         [--warp mesh|tps] [--no-face] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
-    "  demo [INPUT] [--kbps N] [--knots N] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "  demo [INPUT] [--kbps N] [--knots N] [--warp mesh|tps] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "Run `knotcast COMMAND --help` for details.\n";
 
 const char* kEncodeHelp =
@@ -42,6 +42,8 @@ const char* kEncodeHelp =
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
     "                    frames of latency; default: about 8 per second below 24 kbit/s, else 1)\n"
+    "  --warp mesh|tps   how the decoder warps a view: triangle mesh (default) or thin-plate spline,\n"
+    "                    smooth across the mesh's seams; recorded in the stream\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
@@ -58,6 +60,7 @@ const char* kDemoHelp =
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N         tracked knots (default 48)\n"
     "  --packet-interval N  knots every N frames (default: automatic, see encode --help)\n"
+    "  --warp mesh|tps   the decoder's warp (default mesh)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -136,6 +139,16 @@ bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out,
 
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->face = !a.flags.count("--no-face");
+  if (const auto it = a.options.find("--warp"); it != a.options.end()) {
+    if (it->second == "mesh") {
+      o->warp = knotcast::WarpKind::kMesh;
+    } else if (it->second == "tps") {
+      o->warp = knotcast::WarpKind::kThinPlateSpline;
+    } else {
+      *err = "--warp must be mesh or tps";
+      return false;
+    }
+  }
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
@@ -145,7 +158,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--stats"}, {"--no-face"}, &a, &err))
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--warp", "--stats"}, {"--no-face"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -207,7 +220,7 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--warp", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];

@@ -91,6 +91,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   info.height = src.height();
   info.fps_num = src.fps_num();
   info.fps_den = src.fps_den();
+  info.warp = opt.warp;
 
   TrackerConfig tc;
   tc.max_knots = opt.knots;

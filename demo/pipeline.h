@@ -18,6 +18,7 @@ struct EncodeOptions {
   bool face = true;
   int quant_step = 0;     // 1/8 pixel; 0 automatic
   int packet_interval = 0;  // knots every N frames; 0 automatic
+  WarpKind warp = WarpKind::kMesh;
   bool quiet = false;
 };
 

@@ -77,13 +77,15 @@ struct RunResult {
 // at once; its reconstruction() is what a decoder shows after the last of
 // them, so the decoder is compared with it, byte for byte, after every batch
 // (with N = 1: after every frame).
-RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source, EncoderConfig config) {
+RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source, EncoderConfig config,
+                          WarpKind warp = WarpKind::kMesh) {
   RunResult out;
   config.stream = Stream();
+  config.stream.warp = warp;
   auto enc = Encoder::Create(config, source);
   EXPECT_TRUE(enc.ok()) << enc.status().message();
   if (!enc.ok()) return out;
-  auto dec = Decoder::Create(Stream());
+  auto dec = Decoder::Create(config.stream);
   EXPECT_TRUE(dec.ok()) << dec.status().message();
   if (!dec.ok()) return out;
   EXPECT_FALSE(dec.value()->has_view());
@@ -170,6 +172,19 @@ TEST(RoundTripTest, TrackerSourceDecoderMatchesEncoder) {
   EXPECT_GE(r.psnr, kGoldenTrackerPsnr - kPsnrMargin) << "golden figure";
   // The stream keeps to its budget roughly (8 kbit/s, keyframe included).
   EXPECT_LT(r.bytes * 8.0 / (kFrames / 30.0) / 1000.0, 8.0 * 1.5);
+}
+
+TEST(RoundTripTest, ThinPlateSplineWarpMatchesEncoderAndMeshQuality) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth_mesh(&clip), truth_tps(&clip);
+  const RunResult mesh = EncodeAndDecode(Frames(), &truth_mesh, EncoderConfig{});
+  const RunResult tps = EncodeAndDecode(Frames(), &truth_tps, EncoderConfig{}, WarpKind::kThinPlateSpline);
+  ASSERT_FALSE(HasFailure());
+  Report("mesh", mesh);
+  Report("tps", tps);
+  EXPECT_EQ(tps.frames, size_t(kFrames));
+  EXPECT_GT(tps.ssim, tps.frozen_ssim + 0.1);
+  EXPECT_GT(tps.ssim, mesh.ssim - 0.02) << "the spline should be about as good as the mesh";
 }
 
 TEST(RoundTripTest, GroundTruthSourceDecoderMatchesEncoder) {

@@ -51,7 +51,7 @@ Status ValidateStreamInfo(const StreamInfo& s) {
   if (s.fps_num < 1 || s.fps_den < 1 || s.fps_num > 1000000 || s.fps_den > 1000000 || s.fps() > 1000 || s.fps() < 0.1)
     return Corrupt("frame rate out of range");
   if (s.frame_count > kMaxFrameCount) return Corrupt("frame count out of range");
-  if (s.warp != WarpKind::kMesh) return Unsupported("unknown warp kind");
+  if (s.warp != WarpKind::kMesh && s.warp != WarpKind::kThinPlateSpline) return Unsupported("unknown warp kind");
   return Status::Ok();
 }
 

@@ -145,6 +145,11 @@ Result<Prepared> Prepare(const RbfSamples& samples, const RbfSettings& settings)
   p.xs = Scaled(samples, p.frame);
   if (settings.lambda == 0) KNOTCAST_RETURN_IF_ERROR(CheckDistinct(p.xs, d, n));
   p.sys = BuildSystem(p.xs, d, n, settings);
+  if (q > 0) {
+    Eigen::ColPivHouseholderQR<MatrixXd> qr(p.sys.p);
+    qr.setThreshold(1e-10);
+    if (qr.rank() < q) return InvalidArgument("rbf: the examples do not determine the polynomial term (all on one line?)");
+  }
   p.rhs = MatrixXd::Zero(n + q, m);
   for (size_t i = 0; i < n; ++i)
     for (int o = 0; o < m; ++o) p.rhs(i, o) = samples.y[i * m + o];

@@ -174,7 +174,7 @@ Status ReceiverState::CheckFolding(const std::vector<IntPoint>& from, const std:
 const Image& ReceiverState::picture() {
   if (!picture_valid_) {
     std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
-    WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &picture_);
+    Render(&picture_, 1);
     picture_valid_ = true;
   }
   return picture_;
@@ -184,10 +184,17 @@ const Image& ReceiverState::SampledPicture(int grid) {
   if (picture_valid_ || grid <= 1) return picture();
   if (sampled_grid_ != grid) {
     sampled_ = view_.image;  // uncovered pixels show the view, as in picture()
-    WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, &sampled_, grid);
+    Render(&sampled_, grid);
     sampled_grid_ = grid;
   }
   return sampled_;
+}
+
+void ReceiverState::Render(Image* out, int grid) const {
+  // The spline exists for any knots that are not all on one line; the mesh
+  // is drawn in the rare case they are, so a picture is always there.
+  if (stream_.warp == WarpKind::kThinPlateSpline && WarpTps(view_.image, view_.knots_px, current_px_, out, grid)) return;
+  WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, out, grid);
 }
 
 }  // namespace knotcast

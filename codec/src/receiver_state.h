@@ -62,6 +62,7 @@ class ReceiverState {
   Status ApplyMotion(const uint8_t* data, size_t size);
   void StepSpan();  // shows the next frame of the span under way
   Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
+  void Render(Image* out, int grid) const;  // the view through the stream's warp at the current knots
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
 
   StreamInfo stream_;

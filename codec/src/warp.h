@@ -40,6 +40,52 @@ WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots,
 void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                        const std::vector<Triangle>& tris, Image* dst);
 
+// ---------------------------------------------------------------------------
+// Thin-plate-spline warp: the smooth map (r^2 log r plus an affine part) that
+// takes every destination knot to its place in the view, with no seams where
+// the mesh has triangle edges.
+
+// The backward map on a lattice: source position of every pixel (x, y) with
+// x, y multiples of `step` (plus the last row and column); bilinear between.
+struct TpsField {
+  int width = 0, height = 0, step = 0;
+  std::vector<int> xs, ys;       // lattice columns and rows, pixels
+  std::vector<float> sx, sy;     // ys.size() x xs.size(), source position in pixels
+  bool identity = false;         // every knot is where the view has it: the picture is the view
+};
+
+// Pixels between lattice lines: 8 keeps the interpolation error of smooth
+// knot motion far below a pixel (the tests measure it) at 1/64 of the kernel
+// evaluations of an exact field.
+constexpr int kTpsLatticeStep = 8;
+
+// The spline's regularisation lambda (inputs scaled to unit RMS radius): a
+// smoothing spline, since tracked and quantised knots carry noise that an
+// interpolating one would bend the picture around. Part of the bitstream's
+// definition of the warp: encoder and decoder must agree. 0.01 beat 0, 1e-3
+// and 0.1 on every development clip (SSIM at 8 kbit/s).
+constexpr double kTpsSmoothing = 0.01;
+
+// Fits the spline to the knots (they must be as many on both sides, at
+// least 3 and not all on one line; affine motion is reproduced exactly) and evaluates it on the lattice. False
+// when there is no such spline; `field` is then untouched.
+bool ComputeTpsField(const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, int width, int height,
+                     int step, TpsField* field);
+
+// Renders `dst` (sized like `src`) through the field, on the pixels whose x
+// and y are multiples of `grid` (all of them for grid 1), with the mesh
+// warp's sampler.
+void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid = 1);
+
+// ComputeTpsField + WarpTpsField; false (dst untouched) when there is no spline.
+bool WarpTps(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, Image* dst,
+             int grid = 1);
+
+// The same picture the obvious way, for tests: the spline evaluated exactly
+// in double precision at every pixel and a double-precision bilinear sample.
+bool WarpTpsReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                      Image* dst);
+
 }  // namespace knotcast
 
 #endif  // KNOTCAST_CODEC_WARP_H_

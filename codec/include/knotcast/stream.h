@@ -19,7 +19,9 @@ constexpr uint32_t kMaxQuantStep = 64;     // 1/8 pixel units: 8 px
 constexpr uint32_t kMaxPacketBytes = 16u << 20;
 constexpr uint32_t kMaxFrameCount = 100000000;
 
-enum class WarpKind : uint32_t { kMesh = 0 };
+// How the decoder warps a view: the piecewise-affine triangle mesh, or the
+// thin-plate spline through the same knots (smooth across triangle seams).
+enum class WarpKind : uint32_t { kMesh = 0, kThinPlateSpline = 1 };
 
 struct StreamInfo {
   int width = 0;
