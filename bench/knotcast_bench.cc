@@ -2,11 +2,15 @@
 //
 //   build/bin/knotcast_bench [--benchmark_min_time=0.2] [--benchmark_filter=Warp|Remap]
 //
-// - BM_WarpMesh: the decoder's piecewise-affine warp of a whole view.
-// - BM_RemapFloor: a bare cv::remap (bilinear, BGR) of the same frame through
-//   the same displacement, precomputed; the floor for any backward warp. Read
-//   the two together: WarpMesh time / RemapFloor/threads:1 time is the warp's
-//   overhead (threads:0 is OpenCV's multi-threaded default, for reference).
+// - BM_Remap/WxH: a bare cv::remap (bilinear, BGR, one thread) of the frame
+//   through the mesh's displacement, precomputed: the floor for any backward
+//   warp. BM_RemapFixedMaps/WxH: the same with OpenCV's fixed-point maps.
+// - BM_MeshWarp/WxH: the decoder's piecewise-affine warp of a call's picture
+//   (100 knots, the face's moving, the background's still);
+//   BM_MeshWarpAllMoving/WxH: every knot moving.
+// - BM_TpsWarp/WxH: the thin-plate-spline warp of the same picture, the
+//   spline's fit and field included.
+// - BM_RbfFit/N: an exact thin-plate-spline fit through N 2-D examples.
 // - BM_TrackerTrack: knotcast::Tracker on consecutive real frames.
 // - BM_EncodeMotion / BM_DecodeMotion: the knot motion coder, 48 knots.
 // - BM_DecodeParams / BM_DecodeKeyframe: Decoder::Decode of real packets made
@@ -22,9 +26,11 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <map>
 #include <memory>
 #include <random>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include <opencv2/core.hpp>
@@ -35,6 +41,7 @@
 #include "knotcast/decoder.h"
 #include "knotcast/encoder.h"
 #include "knotcast/image.h"
+#include "knotcast/rbf.h"
 #include "knotcast/tracker.h"
 #include "mesh.h"
 #include "receiver_state.h"
@@ -112,26 +119,35 @@ const Clip& GetClip() {
 // ---------------------------------------------------------------------------
 // The warp and its floor.
 
+// A call's picture at any size: the clip's frame scaled to width x height,
+// the border knots, and 100 tracked knots, 60 on the face (the middle of
+// the frame) and 40 on the background. With `all_moving` every tracked
+// knot moves; otherwise only the face ones do, as in a call where the
+// background stands still.
 struct WarpScene {
+  int width = 0, height = 0;
   Image src;
   std::vector<IntPoint> src_units;  // 1/8 pixel, corners first
   std::vector<Knot> src_knots, dst_knots;
   std::vector<Triangle> mesh;
   cv::Mat map;  // CV_32FC2: for each destination pixel, where WarpMesh samples the source
+  cv::Mat fixed_map, fixed_frac;  // the same map converted to OpenCV's fixed-point form
 };
 
-// A smooth displacement of a few pixels, like a head turning a little.
-Knot Displacement(float x, float y) {
-  const double u = x / kWidth, v = y / kHeight;
-  return Knot{float(3.0 * std::sin(2 * M_PI * (u + 0.3 * v)) + 1.5 * std::cos(2 * M_PI * 2 * v)),
-              float(2.5 * std::cos(2 * M_PI * (v - 0.2 * u)) + 1.0 * std::sin(2 * M_PI * 3 * u))};
+constexpr int kSceneFaceKnots = 60, kSceneBackgroundKnots = 40;
+
+// A smooth displacement of a few pixels (at 720 wide), like a head turning a little.
+Knot Displacement(float x, float y, int w, int h) {
+  const double u = x / w, v = y / h, a = w / 720.0;
+  return Knot{float(a * (3.0 * std::sin(2 * M_PI * (u + 0.3 * v)) + 1.5 * std::cos(2 * M_PI * 2 * v))),
+              float(a * (2.5 * std::cos(2 * M_PI * (v - 0.2 * u)) + 1.0 * std::sin(2 * M_PI * 3 * u)))};
 }
 
 // The exact backward map of the piecewise-affine warp, triangle by triangle.
 cv::Mat BackwardMap(const WarpScene& s) {
-  cv::Mat map(kHeight, kWidth, CV_32FC2);
-  for (int y = 0; y < kHeight; ++y)
-    for (int x = 0; x < kWidth; ++x) map.at<cv::Vec2f>(y, x) = cv::Vec2f(float(x), float(y));
+  cv::Mat map(s.height, s.width, CV_32FC2);
+  for (int y = 0; y < s.height; ++y)
+    for (int x = 0; x < s.width; ++x) map.at<cv::Vec2f>(y, x) = cv::Vec2f(float(x), float(y));
   for (const Triangle& t : s.mesh) {
     const Knot& d0 = s.dst_knots[t.a];
     const Knot& d1 = s.dst_knots[t.b];
@@ -142,9 +158,9 @@ cv::Mat BackwardMap(const WarpScene& s) {
     const double det = (double(d1.x) - d0.x) * (double(d2.y) - d0.y) - (double(d2.x) - d0.x) * (double(d1.y) - d0.y);
     if (std::abs(det) < 1e-9) continue;
     const int x0 = std::max(0, int(std::floor(std::min({d0.x, d1.x, d2.x}))));
-    const int x1 = std::min(kWidth - 1, int(std::ceil(std::max({d0.x, d1.x, d2.x}))));
+    const int x1 = std::min(s.width - 1, int(std::ceil(std::max({d0.x, d1.x, d2.x}))));
     const int y0 = std::max(0, int(std::floor(std::min({d0.y, d1.y, d2.y}))));
-    const int y1 = std::min(kHeight - 1, int(std::ceil(std::max({d0.y, d1.y, d2.y}))));
+    const int y1 = std::min(s.height - 1, int(std::ceil(std::max({d0.y, d1.y, d2.y}))));
     for (int y = y0; y <= y1; ++y) {
       for (int x = x0; x <= x1; ++x) {
         // Barycentric coordinates of (x, y) in the destination triangle.
@@ -160,44 +176,66 @@ cv::Mat BackwardMap(const WarpScene& s) {
   return map;
 }
 
-const WarpScene& GetWarpScene() {
-  static const WarpScene scene = [] {
-    WarpScene s;
-    s.src = ImageOf(GetClip().frames[0]);
-    // Corners first, then the rest of the border, as the codec lays them out.
-    s.src_units = BorderKnots(kWidth, kHeight, kBorderPerEdge);
-    const size_t border = s.src_units.size();
-    std::mt19937 rng(2024);
-    const int32_t margin = 24 * kSubpixel;
-    std::uniform_int_distribution<int32_t> ux(margin, (kWidth - 1) * kSubpixel - margin);
-    std::uniform_int_distribution<int32_t> uy(margin, (kHeight - 1) * kSubpixel - margin);
-    for (int i = 0; i < kInteriorKnots; ++i) s.src_units.push_back({ux(rng), uy(rng)});
-    s.mesh = Triangulate(s.src_units);
-    for (size_t i = 0; i < s.src_units.size(); ++i) {
-      const IntPoint p = s.src_units[i];
-      const Knot k{p.x / float(kSubpixel), p.y / float(kSubpixel)};
-      s.src_knots.push_back(k);
-      if (i < border) {
-        s.dst_knots.push_back(k);  // the border stays put
-      } else {
-        // The receiver's knots are 1/8-pixel integers too.
-        const Knot d = Displacement(k.x, k.y);
-        const int32_t qx = p.x + int32_t(std::lround(d.x * kSubpixel));
-        const int32_t qy = p.y + int32_t(std::lround(d.y * kSubpixel));
-        s.dst_knots.push_back(Knot{qx / float(kSubpixel), qy / float(kSubpixel)});
-      }
+WarpScene MakeWarpScene(int w, int h, bool all_moving) {
+  WarpScene s;
+  s.width = w, s.height = h;
+  cv::Mat frame;
+  cv::resize(GetClip().frames[0], frame, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+  s.src = ImageOf(frame);
+  // Corners first, then the rest of the border, as the codec lays them out.
+  s.src_units = BorderKnots(w, h, kBorderPerEdge);
+  const size_t border = s.src_units.size();
+  std::mt19937 rng(2024);
+  const int32_t margin = 24 * kSubpixel;
+  std::uniform_int_distribution<int32_t> ux(margin, (w - 1) * kSubpixel - margin);
+  std::uniform_int_distribution<int32_t> uy(margin, (h - 1) * kSubpixel - margin);
+  // The face: an ellipse in the middle third of the frame.
+  auto on_face = [&](const IntPoint& p) {
+    const double dx = (p.x / double(kSubpixel) - w / 2.0) / (w / 6.0), dy = (p.y / double(kSubpixel) - h / 2.0) / (h / 3.0);
+    return dx * dx + dy * dy <= 1.0;
+  };
+  std::vector<bool> moving(border, false);
+  int face = 0, background = 0;
+  while (face < kSceneFaceKnots || background < kSceneBackgroundKnots) {
+    const IntPoint p{ux(rng), uy(rng)};
+    const bool f = on_face(p);
+    if (f ? face >= kSceneFaceKnots : background >= kSceneBackgroundKnots) continue;
+    (f ? face : background)++;
+    s.src_units.push_back(p);
+    moving.push_back(f || all_moving);
+  }
+  s.mesh = Triangulate(s.src_units);
+  for (size_t i = 0; i < s.src_units.size(); ++i) {
+    const IntPoint p = s.src_units[i];
+    const Knot k{p.x / float(kSubpixel), p.y / float(kSubpixel)};
+    s.src_knots.push_back(k);
+    if (!moving[i]) {
+      s.dst_knots.push_back(k);
+    } else {
+      // The receiver's knots are 1/8-pixel integers too.
+      const Knot d = Displacement(k.x, k.y, w, h);
+      const int32_t qx = p.x + int32_t(std::lround(d.x * kSubpixel));
+      const int32_t qy = p.y + int32_t(std::lround(d.y * kSubpixel));
+      s.dst_knots.push_back(Knot{qx / float(kSubpixel), qy / float(kSubpixel)});
     }
-    s.map = BackwardMap(s);
-    // A triangulation of n points, h of them on the hull, has 2n - 2 - h
-    // triangles; fewer means Triangulate() dropped points and the warp below
-    // is not the decoder's real workload.
-    const size_t expected = 2 * s.src_units.size() - 2 - border;
-    if (s.mesh.size() != expected)
-      std::fprintf(stderr, "knotcast_bench: warning: Triangulate() gave %zu triangles for %zu knots, expected %zu\n",
-                   s.mesh.size(), s.src_units.size(), expected);
-    return s;
-  }();
-  return scene;
+  }
+  s.map = BackwardMap(s);
+  cv::convertMaps(s.map, cv::noArray(), s.fixed_map, s.fixed_frac, CV_16SC2);
+  // A triangulation of n points, h of them on the hull, has 2n - 2 - h
+  // triangles; fewer means Triangulate() dropped points and the warp below
+  // is not the decoder's real workload.
+  const size_t expected = 2 * s.src_units.size() - 2 - border;
+  if (s.mesh.size() != expected)
+    std::fprintf(stderr, "knotcast_bench: warning: Triangulate() gave %zu triangles for %zu knots, expected %zu\n",
+                 s.mesh.size(), s.src_units.size(), expected);
+  return s;
+}
+
+const WarpScene& GetWarpScene(int w, int h, bool all_moving = false) {
+  static std::map<std::tuple<int, int, bool>, std::unique_ptr<WarpScene>> scenes;
+  auto& slot = scenes[{w, h, all_moving}];
+  if (!slot) slot = std::make_unique<WarpScene>(MakeWarpScene(w, h, all_moving));
+  return *slot;
 }
 
 double MeanAbsDiff(const Image& a, const cv::Mat& b) {
@@ -210,45 +248,113 @@ double MeanAbsDiff(const Image& a, const cv::Mat& b) {
   return sum / (double(a.width) * a.height * 3);
 }
 
-void BM_WarpMesh(benchmark::State& state) {
-  const WarpScene& s = GetWarpScene();
-  Image dst(kWidth, kHeight);
+// Every warp benchmark runs single-threaded, like the codec (OpenCV's own
+// threads are switched off for the remaps).
+class OneOpenCvThread {
+ public:
+  OneOpenCvThread() : saved_(cv::getNumThreads()) { cv::setNumThreads(1); }
+  ~OneOpenCvThread() { cv::setNumThreads(saved_); }
+
+ private:
+  int saved_;
+};
+
+// The decoder's piecewise-affine warp of a whole view.
+void BM_MeshWarp(benchmark::State& state, int w, int h, bool all_moving) {
+  const WarpScene& s = GetWarpScene(w, h, all_moving);
+  Image dst(w, h);
   for (auto _ : state) {
     WarpMesh(s.src, s.src_knots, s.dst_knots, s.mesh, &dst);
     benchmark::DoNotOptimize(dst.pixels.data());
     benchmark::ClobberMemory();
   }
   state.SetItemsProcessed(state.iterations());
-  state.SetBytesProcessed(state.iterations() * int64_t(dst.pixels.size()));
   state.counters["knots"] = double(s.src_knots.size());
   state.counters["triangles"] = double(s.mesh.size());
   // The two warps must draw the same picture, or the comparison means nothing.
   cv::Mat ref;
-  cv::Mat src_mat(kHeight, kWidth, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
+  cv::Mat src_mat(h, w, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
   cv::remap(src_mat, ref, s.map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
   state.counters["mad_vs_remap"] = MeanAbsDiff(dst, ref);
 }
-BENCHMARK(BM_WarpMesh)->Unit(benchmark::kMicrosecond);
 
-// Arg: OpenCV threads for the remap; 1 is the fair floor for the
-// single-threaded WarpMesh, 0 leaves OpenCV's default (all cores).
-void BM_RemapFloor(benchmark::State& state) {
-  const WarpScene& s = GetWarpScene();
-  const cv::Mat src(kHeight, kWidth, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
-  cv::Mat dst(kHeight, kWidth, CV_8UC3);
-  const int saved_threads = cv::getNumThreads();
-  if (state.range(0) > 0) cv::setNumThreads(int(state.range(0)));
-  state.counters["opencv_threads"] = cv::getNumThreads();
+// The thin-plate-spline warp of the same view through the same knots,
+// everything included: the spline's fit, its field on the lattice, the warp.
+void BM_TpsWarp(benchmark::State& state, int w, int h) {
+  const WarpScene& s = GetWarpScene(w, h);
+  Image dst(w, h);
+  bool ok = true;
   for (auto _ : state) {
-    cv::remap(src, dst, s.map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+    ok &= WarpTps(s.src, s.src_knots, s.dst_knots, &dst);
+    benchmark::DoNotOptimize(dst.pixels.data());
+    benchmark::ClobberMemory();
+  }
+  if (!ok) state.SkipWithError("WarpTps found no spline");
+  state.SetItemsProcessed(state.iterations());
+  state.counters["knots"] = double(s.src_knots.size());
+}
+
+// The floor for any backward warp: a bare cv::remap (bilinear, BGR) of the
+// frame through the mesh's displacement, precomputed. BM_Remap takes the
+// float map, as most callers do; BM_RemapFixedMaps OpenCV's own fixed-point
+// maps, converted once in advance (its fastest path).
+void BM_Remap(benchmark::State& state, int w, int h, bool fixed_maps) {
+  const WarpScene& s = GetWarpScene(w, h);
+  const cv::Mat src(h, w, CV_8UC3, const_cast<uint8_t*>(s.src.pixels.data()));
+  cv::Mat dst(h, w, CV_8UC3);
+  OneOpenCvThread one;
+  for (auto _ : state) {
+    if (fixed_maps) {
+      cv::remap(src, dst, s.fixed_map, s.fixed_frac, cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+    } else {
+      cv::remap(src, dst, s.map, cv::noArray(), cv::INTER_LINEAR, cv::BORDER_REPLICATE);
+    }
     benchmark::DoNotOptimize(dst.data);
     benchmark::ClobberMemory();
   }
-  cv::setNumThreads(saved_threads);
   state.SetItemsProcessed(state.iterations());
-  state.SetBytesProcessed(state.iterations() * int64_t(dst.total() * dst.elemSize()));
 }
-BENCHMARK(BM_RemapFloor)->ArgName("threads")->Arg(1)->Arg(0)->Unit(benchmark::kMicrosecond);
+
+const bool kWarpBenchmarksRegistered = [] {
+  const std::pair<int, int> sizes[] = {{720, 528}, {1280, 720}};
+  for (auto [w, h] : sizes) {
+    const std::string size = std::to_string(w) + "x" + std::to_string(h);
+    benchmark::RegisterBenchmark(("BM_Remap/" + size).c_str(), BM_Remap, w, h, false)->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_RemapFixedMaps/" + size).c_str(), BM_Remap, w, h, true)
+        ->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_MeshWarp/" + size).c_str(), BM_MeshWarp, w, h, false)
+        ->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_MeshWarpAllMoving/" + size).c_str(), BM_MeshWarp, w, h, true)
+        ->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_TpsWarp/" + size).c_str(), BM_TpsWarp, w, h)->Unit(benchmark::kMicrosecond);
+  }
+  return true;
+}();
+
+// ---------------------------------------------------------------------------
+// The RBF module: a thin-plate spline with its linear term through N
+// scattered 2-D examples with 2 outputs (a warp's knots), solved exactly.
+
+void BM_RbfFit(benchmark::State& state) {
+  const int n = int(state.range(0));
+  RbfSamples samples;
+  samples.dims = 2, samples.outputs = 2;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<double> u(0, 1280), d(-3, 3);
+  for (int i = 0; i < n; ++i) {
+    samples.x.push_back(u(rng)), samples.x.push_back(u(rng) * 0.5625);
+    samples.y.push_back(d(rng)), samples.y.push_back(d(rng));
+  }
+  bool ok = true;
+  for (auto _ : state) {
+    auto model = RbfModel::Fit(samples, RbfSettings{});
+    ok &= model.ok();
+    benchmark::DoNotOptimize(model);
+  }
+  if (!ok) state.SkipWithError("RbfModel::Fit failed");
+  state.SetItemsProcessed(state.iterations());
+}
+BENCHMARK(BM_RbfFit)->Arg(100)->Arg(1000)->Unit(benchmark::kMicrosecond);
 
 // ---------------------------------------------------------------------------
 // The tracker.

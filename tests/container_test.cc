@@ -200,7 +200,7 @@ TEST_F(ContainerTest, AbsurdHeadersAreRefused) {
                        {0xFFFFFFFFu, 16, 30, 1, 0, 0}, {0x80000000u, 0x80000000u, 30, 1, 0, 0},
                        {240, 176, 0, 1, 0, 0},        {240, 176, 30, 0, 0, 0},  {240, 176, 2000000, 1, 0, 0},
                        {240, 176, 1, 1000000, 0, 0},  {240, 176, 30, 1, kMaxFrameCount + 1, 0},
-                       {240, 176, 30, 1, 0, 1},       {240, 176, 30, 1, 0, 0xFFFFFFFFu}};
+                       {240, 176, 30, 1, 0, 2},       {240, 176, 30, 1, 0, 0xFFFFFFFFu}};  // warp 1 is the spline
   for (const Bad& b : cases) {
     wire::StreamHeader h = GoodHeader();
     h.set_width(b.w);

@@ -78,7 +78,7 @@ TEST(TpsWarp, LatticeNodesHoldTheExactSpline) {
   const int w = 320, h = 240;
   const Knots k = TalkingHeadKnots(w, h, 48, 6, 1.0, 1);
   TpsField field;
-  ASSERT_TRUE(ComputeTpsField(k.view, k.now, w, h, kTpsLatticeStep, &field));
+  ASSERT_TRUE(ComputeTpsField(k.view, k.now, w, h, TpsLatticeStep(w, h, k.view.size()), &field));
   RbfSamples s;
   s.dims = 2, s.outputs = 2;
   for (size_t i = 0; i < k.view.size(); ++i) {
@@ -101,17 +101,32 @@ TEST(TpsWarp, LatticeNodesHoldTheExactSpline) {
   EXPECT_LT(worst, 2e-3) << "pixels";
 }
 
+TEST(TpsWarp, LatticeStepFollowsTheKnotSpacing) {
+  EXPECT_EQ(TpsLatticeStep(240, 176, 64), 4);
+  EXPECT_EQ(TpsLatticeStep(720, 528, 112), 8);
+  EXPECT_EQ(TpsLatticeStep(1280, 720, 116), 16);
+  EXPECT_EQ(TpsLatticeStep(1920, 1080, 20), 16);
+  EXPECT_EQ(TpsLatticeStep(64, 48, 1000), 4);
+}
+
 TEST(TpsWarp, MatchesTheExactPerPixelSpline) {
-  for (uint32_t seed : {2u, 3u, 4u}) {
+  struct Size {
+    int w, h, knots;
+    double amplitude;
+  };
+  // Odd sizes, a call's 240 x 176, and 1280 x 720 with 100 knots (lattice 16).
+  const Size sizes[] = {{257, 181, 48, 8}, {274, 186, 48, 8}, {291, 191, 48, 8}, {1280, 720, 100, 30}};
+  for (uint32_t seed = 0; seed < 4; ++seed) {
     for (double jitter : {0.0, 0.5, 1.0}) {
-      const int w = 240 + int(seed) * 17, h = 176 + int(seed) * 5;  // odd sizes too
+      const int w = sizes[seed].w, h = sizes[seed].h;
       const Image view = TexturedPicture(w, h, seed);
-      const Knots k = TalkingHeadKnots(w, h, 48, 8, jitter, seed);
+      const Knots k = TalkingHeadKnots(w, h, sizes[seed].knots, sizes[seed].amplitude, jitter, seed);
       Image fast(w, h), ref(w, h);
       ASSERT_TRUE(WarpTps(view, k.view, k.now, &fast));
       ASSERT_TRUE(WarpTpsReference(view, k.view, k.now, &ref));
       const Difference d = Compare(fast, ref);
-      std::printf("  %dx%d jitter %.1f: mean %.3f, max %d, >2 levels %.5f\n", w, h, jitter, d.mean, d.max, d.over2);
+      std::printf("  %dx%d lattice %d, jitter %.1f: mean %.3f, max %d, >2 levels %.5f\n", w, h,
+                  TpsLatticeStep(w, h, k.view.size()), jitter, d.mean, d.max, d.over2);
       // The lattice misses only the spline's sharp bend at a knot that moved
       // against its neighbours (jitter); smooth motion is near exact.
       EXPECT_LT(d.mean, 0.35);

@@ -5,6 +5,10 @@
 #include <cstdint>
 #include <cstring>
 
+#if defined(__x86_64__) || defined(__i386__)
+#include <immintrin.h>
+#endif
+
 #include "knotcast/rbf.h"
 
 namespace knotcast {
@@ -116,79 +120,221 @@ namespace {
 // the widest row; the sampler uses the top 16 fractional bits.
 constexpr double kFixedOne = 4294967296.0;
 
-// Draws pixels first, first + grid, ... <= last of row y, whose source
-// positions start at (sx, sy) and step by (gsx, gsy) per drawn pixel (32.32
-// fixed point), calling out(x, y, pixel) with the bilinear sample of `src`.
-template <typename Out>
-inline void DrawSpan(const Image& src, int y, int first, int last, int grid, int64_t sx, int64_t sy, int64_t gsx,
-                     int64_t gsy, Out& out) {
-  if (first > last) return;
-  const int w = src.width, h = src.height;
-  const int stride = w * 3;
-  const int32_t xmax = ((w - 1) << 16) - 1;  // keeps x0 + 1 inside the row
-  const int32_t ymax = ((h - 1) << 16) - 1;
-  const uint8_t* s = src.pixels.data();
-  uint8_t pixel[3];
-  // The source position is linear along the span: when both ends are
-  // inside the picture every pixel is, and the clamps can go.
-  const int steps = (last - first) / grid;
-  const int64_t ex = sx + int64_t(steps) * gsx, ey = sy + int64_t(steps) * gsy;
-  const bool inside = std::min(sx, ex) >= 0 && std::max(sx, ex) >> 16 <= xmax && std::min(sy, ey) >= 0 &&
-                      std::max(sy, ey) >> 16 <= ymax;
-  auto sample = [&](int32_t cx, int32_t cy) {
-    const int x0 = cx >> 16, y0 = cy >> 16;
-    // 12-bit weights: 255 * 4096 * 4096 plus the rounding still fits 32 bits unsigned.
-    const uint32_t fx = (cx >> 4) & 0xFFF, fy = (cy >> 4) & 0xFFF;
-    const uint8_t* p = s + y0 * stride + x0 * 3;
-    const uint8_t* q = p + stride;
-    for (int c = 0; c < 3; ++c) {
-      const uint32_t top = p[c] * (4096 - fx) + p[c + 3] * fx;
-      const uint32_t bot = q[c] * (4096 - fx) + q[c + 3] * fx;
-      pixel[c] = static_cast<uint8_t>((top * (4096 - fy) + bot * fy + (1u << 23)) >> 24);
-    }
-  };
-  if (inside) {
-    for (int x = first; x <= last; x += grid, sx += gsx, sy += gsy) {
-      sample(static_cast<int32_t>(sx >> 16), static_cast<int32_t>(sy >> 16));
-      out(x, y, pixel);
-    }
-  } else {
-    for (int x = first; x <= last; x += grid, sx += gsx, sy += gsy) {
-      sample(static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, xmax)),
-             static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, ymax)));
-      out(x, y, pixel);
-    }
+// v in 32.32 fixed point, rounded half away from zero; |v| < 2^30. Inline
+// (std::llround is a library call, and the TPS warp makes one per 4..16 pixels).
+inline int64_t ToFixed(double v) {
+  const double t = v * kFixedOne;
+  return static_cast<int64_t>(t >= 0 ? t + 0.5 : t - 0.5);
+}
+
+// Bilinear sampling of a span: n source positions starting at (sx, sy) and
+// stepping by (gsx, gsy), 32.32 fixed point, written as n BGR pixels to
+// out. Positions are rounded to 1/256 pixel and weighted in integers:
+//   top = p00 (256 - fx) + p01 fx,  bottom likewise,
+//   pixel = (top (256 - fy) + bottom fy + 2^15) >> 16,
+// the same in the portable and the SIMD sampler, bit for bit.
+constexpr int32_t kHalfStep = 128;  // 16.16 -> nearest 1/256
+
+struct SpanGeometry {
+  int32_t xmax, ymax;  // largest 16.16 position whose rounded x0 + 1, y0 + 1 stay inside
+};
+
+inline SpanGeometry GeometryOf(const Image& src) {
+  return SpanGeometry{((src.width - 1) << 16) - 1 - kHalfStep, ((src.height - 1) << 16) - 1 - kHalfStep};
+}
+
+inline void SamplePixel(const uint8_t* s, int stride, int32_t cx, int32_t cy, uint8_t* out) {
+  cx += kHalfStep, cy += kHalfStep;
+  const int x0 = cx >> 16, y0 = cy >> 16;
+  const uint32_t fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+  const uint8_t* p = s + y0 * stride + x0 * 3;
+  const uint8_t* q = p + stride;
+  for (int c = 0; c < 3; ++c) {
+    const uint32_t top = p[c] * (256 - fx) + p[c + 3] * fx;
+    const uint32_t bot = q[c] * (256 - fx) + q[c + 3] * fx;
+    out[c] = static_cast<uint8_t>((top * (256 - fy) + bot * fy + (1u << 15)) >> 16);
   }
 }
+
+}  // namespace
+
+void SampleSpanPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, bool clamp,
+                        uint8_t* out) {
+  const SpanGeometry g = GeometryOf(src);
+  const uint8_t* s = src.pixels.data();
+  const int stride = src.width * 3;
+  for (int i = 0; i < n; ++i, sx += gsx, sy += gsy, out += 3) {
+    int32_t cx = static_cast<int32_t>(sx >> 16), cy = static_cast<int32_t>(sy >> 16);
+    if (clamp) {
+      cx = static_cast<int32_t>(std::clamp<int64_t>(sx >> 16, 0, g.xmax));
+      cy = static_cast<int32_t>(std::clamp<int64_t>(sy >> 16, 0, g.ymax));
+    }
+    SamplePixel(s, stride, cx, cy, out);
+  }
+}
+
+#if defined(__x86_64__) || defined(__i386__)
+// SSSE3 + SSE4.1: one pixel per step, both rows' pairs through one load
+// each, the horizontal weights by madd, the vertical by 32-bit multiplies.
+__attribute__((target("ssse3,sse4.1"))) static void SampleSpanSse41(const Image& src, int n, int64_t sx, int64_t sy,
+                                                                    int64_t gsx, int64_t gsy, uint8_t* out) {
+  const uint8_t* s = src.pixels.data();
+  const int stride = src.width * 3;
+  // Bytes 0..7: b0 g0 r0 b1 g1 r1 (top row), 8..15 the same of the bottom
+  // row; as 16-bit pairs (x0, x0 + 1) per channel.
+  const __m128i pairs_a = _mm_setr_epi8(0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, 8, -1, 11, -1);
+  const __m128i pairs_b = _mm_setr_epi8(9, -1, 12, -1, 10, -1, 13, -1, -1, -1, -1, -1, -1, -1, -1, -1);
+  const __m128i round = _mm_set1_epi32(1 << 15);
+  for (int i = 0; i < n; ++i, sx += gsx, sy += gsy) {
+    const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
+    const int x0 = cx >> 16, y0 = cy >> 16;
+    const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+    const uint8_t* p = s + y0 * stride + x0 * 3;
+    const __m128i v = _mm_unpacklo_epi64(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)),
+                                         _mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
+    const __m128i wx = _mm_set1_epi32((fx << 16) | (256 - fx));
+    const __m128i a = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs_a), wx);  // top b, g, r; bottom b
+    const __m128i b = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs_b), wx);  // bottom g, r
+    const __m128i bottom = _mm_alignr_epi8(b, a, 12);
+    __m128i r = _mm_add_epi32(_mm_mullo_epi32(a, _mm_set1_epi32(256 - fy)), _mm_mullo_epi32(bottom, _mm_set1_epi32(fy)));
+    r = _mm_srli_epi32(_mm_add_epi32(r, round), 16);
+    r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
+    const uint32_t bgr = static_cast<uint32_t>(_mm_cvtsi128_si32(r));
+    std::memcpy(out + 3 * i, &bgr, 3);
+  }
+}
+#endif
+
+bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out) {
+#if defined(__x86_64__) || defined(__i386__)
+  static const bool available = __builtin_cpu_supports("ssse3") && __builtin_cpu_supports("sse4.1");
+  if (!available || n <= 0) return false;
+  // The 8-byte loads read two bytes past pixel x0 + 1: only the last pixels
+  // of the picture have nothing there, and spans reaching its last two rows
+  // take the portable sampler.
+  const int64_t ey = sy + int64_t(n - 1) * gsy;
+  if (((std::max(sy, ey) >> 16) + kHalfStep) >> 16 >= src.height - 2) return false;
+  SampleSpanSse41(src, n, sx, sy, gsx, gsy, out);
+  return true;
+#else
+  (void)src, (void)n, (void)sx, (void)sy, (void)gsx, (void)gsy, (void)out;
+  return false;
+#endif
+}
+
+namespace {
+
+// Draws pixels first, first + grid, ... <= last of row y, whose source
+// positions start at (sx, sy) and step by (gsx, gsy) per drawn pixel (32.32
+// fixed point). `sink.Target(y, first, n)` says where the n pixels go
+// (contiguous), `sink.Done(y, first, n, pixels)` takes them.
+template <typename Sink>
+inline void DrawSpan(const Image& src, int y, int first, int last, int grid, int64_t sx, int64_t sy, int64_t gsx,
+                     int64_t gsy, Sink& sink) {
+  if (first > last) return;
+  const int n = (last - first) / grid + 1;
+  const SpanGeometry g = GeometryOf(src);
+  // The source position is linear along the span: when both ends are
+  // inside the picture every pixel is, and the clamps can go.
+  const int64_t ex = sx + int64_t(n - 1) * gsx, ey = sy + int64_t(n - 1) * gsy;
+  const bool inside = std::min(sx, ex) >= 0 && std::max(sx, ex) >> 16 <= g.xmax && std::min(sy, ey) >= 0 &&
+                      std::max(sy, ey) >> 16 <= g.ymax;
+  uint8_t* px = sink.Target(y, first, n);
+  if (!inside || !SampleSpanSimd(src, n, sx, sy, gsx, gsy, px))
+    SampleSpanPortable(src, n, sx, sy, gsx, gsy, !inside, px);
+  sink.Done(y, first, n, px);
+}
+
+// Copies pixels first, first + grid, ... <= last of row y of `src` as they
+// are: a span that did not move.
+template <typename Sink>
+inline void CopySpan(const Image& src, int y, int first, int last, int grid, Sink& sink) {
+  if (first > last) return;
+  const int n = (last - first) / grid + 1;
+  uint8_t* px = sink.Target(y, first, n);
+  const uint8_t* from = src.row(y) + first * 3;
+  if (grid == 1) {
+    if (px != from) std::memcpy(px, from, size_t(n) * 3);
+  } else {
+    for (int i = 0; i < n; ++i) std::memcpy(px + 3 * i, from + 3 * i * grid, 3);
+  }
+  sink.Done(y, first, n, px);
+}
+
+// Sinks. Writing into an image: with grid 1 the pixels go straight into
+// the row; otherwise through a scratch span, then every grid-th pixel.
+struct ImageSink {
+  Image* dst;
+  int grid;
+  std::vector<uint8_t> scratch;
+  uint8_t* Target(int y, int first, int n) {
+    if (grid == 1) return dst->row(y) + first * 3;
+    if (scratch.size() < size_t(n) * 3) scratch.resize(size_t(n) * 3);
+    return scratch.data();
+  }
+  void Done(int y, int first, int n, const uint8_t* px) {
+    if (grid == 1) return;
+    uint8_t* row = dst->row(y);
+    for (int i = 0; i < n; ++i) std::memcpy(row + (first + i * grid) * 3, px + 3 * i, 3);
+  }
+};
+
+// Comparing with a target frame.
+struct ErrorSink {
+  const FrameView* target;
+  int grid;
+  WarpError* e;
+  std::vector<uint8_t> scratch;
+  uint8_t* Target(int, int, int n) {
+    if (scratch.size() < size_t(n) * 3) scratch.resize(size_t(n) * 3);
+    return scratch.data();
+  }
+  void Done(int y, int first, int n, const uint8_t* px) {
+    const uint8_t* q = target->data + y * target->stride + first * 3;
+    uint64_t sum = 0;
+    for (int i = 0; i < n; ++i, px += 3, q += 3 * grid)
+      sum += std::abs(px[0] - q[0]) + std::abs(px[1] - q[1]) + std::abs(px[2] - q[2]);
+    e->sum += sum;
+    e->samples += uint64_t(n) * 3;
+  }
+};
 
 // Rasterises each triangle once (top-left rule) and calls
 // out(x, y, pixel) with the bilinear sample of `src` for every pixel whose x
 // and y are multiples of `grid`.
-template <typename Out>
+template <typename Sink>
 void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-                const std::vector<Triangle>& tris, int grid, Out&& out) {
+                const std::vector<Triangle>& tris, int grid, Sink& sink) {
   const int w = src.width, h = src.height;
   TriangleSetup t;
   for (const Triangle& tri : tris) {
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
-    constexpr double kOne = kFixedOne;
-    const int64_t dsx = static_cast<int64_t>(std::llround(t.m[0] * kOne));
-    const int64_t dsy = static_cast<int64_t>(std::llround(t.m[3] * kOne));
+    // A triangle none of whose knots moved shows the view as it is: copied,
+    // not sampled (the background of a call, most of the time).
+    const bool still = src_knots[tri.a].x == dst_knots[tri.a].x && src_knots[tri.a].y == dst_knots[tri.a].y &&
+                       src_knots[tri.b].x == dst_knots[tri.b].x && src_knots[tri.b].y == dst_knots[tri.b].y &&
+                       src_knots[tri.c].x == dst_knots[tri.c].x && src_knots[tri.c].y == dst_knots[tri.c].y;
+    const int64_t dsx = ToFixed(t.m[0]);
+    const int64_t dsy = ToFixed(t.m[3]);
     for (int y = t.ymin + (grid - t.ymin % grid) % grid; y <= t.ymax; y += grid) {
       int lo, hi;
       RowSpan(t, y, w, &lo, &hi);
       if (lo > hi) continue;
+      if (still) {
+        CopySpan(src, y, lo + (grid - lo % grid) % grid, hi, grid, sink);
+        continue;
+      }
       double fsx = t.m[0] * lo + t.m[1] * y + t.m[2];
       double fsy = t.m[3] * lo + t.m[4] * y + t.m[5];
       fsx = std::clamp(fsx, -2.0 * w, 3.0 * w);  // keeps the fixed-point values in range
       fsy = std::clamp(fsy, -2.0 * h, 3.0 * h);
-      int64_t sx = static_cast<int64_t>(std::llround(fsx * kOne));
-      int64_t sy = static_cast<int64_t>(std::llround(fsy * kOne));
+      int64_t sx = ToFixed(fsx);
+      int64_t sy = ToFixed(fsy);
       const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
       sx += (first - lo) * dsx;
       sy += (first - lo) * dsy;
       if (first > hi) continue;
-      DrawSpan(src, y, first, hi, grid, sx, sy, dsx * grid, dsy * grid, out);
+      DrawSpan(src, y, first, hi, grid, sx, sy, dsx * grid, dsy * grid, sink);
     }
   }
 }
@@ -198,21 +344,16 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
 void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
               const std::vector<Triangle>& tris, Image* dst, int grid) {
   if (src.width < 2 || src.height < 2 || dst->width != src.width || dst->height != src.height || grid < 1) return;
-  RasterMesh(src, src_knots, dst_knots, tris, grid, [dst](int x, int y, const uint8_t* p) {
-    uint8_t* o = dst->row(y) + x * 3;
-    o[0] = p[0], o[1] = p[1], o[2] = p[2];
-  });
+  ImageSink sink{dst, grid, {}};
+  RasterMesh(src, src_knots, dst_knots, tris, grid, sink);
 }
 
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const std::vector<Triangle>& tris, const FrameView& target, int grid) {
   WarpError e;
   if (src.width < 2 || src.height < 2 || target.width != src.width || target.height != src.height || grid < 1) return e;
-  RasterMesh(src, src_knots, dst_knots, tris, grid, [&](int x, int y, const uint8_t* p) {
-    const uint8_t* q = target.data + y * target.stride + x * 3;
-    e.sum += std::abs(p[0] - q[0]) + std::abs(p[1] - q[1]) + std::abs(p[2] - q[2]);
-    e.samples += 3;
-  });
+  ErrorSink sink{&target, grid, &e, {}};
+  RasterMesh(src, src_knots, dst_knots, tris, grid, sink);
   return e;
 }
 
@@ -250,18 +391,55 @@ void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, con
 
 namespace {
 
-// ln x for x > 0 to about 2e-6, in plain arithmetic the compiler vectorises:
-// x = m 2^e with m in [1, 2), ln m = 2 atanh((m - 1) / (m + 1)) by its series.
-inline float FastLog(float x) {
+// ln x for x >= 0 (finite at 0) to a few float ulps, branch-free so that
+// the loops over lattice nodes vectorise: Cephes' logf, x = m 2^e with m in
+// [sqrt(1/2), sqrt(2)) and a degree-8 polynomial in m - 1.
+inline float KernelLog(float x) {
   uint32_t bits;
   std::memcpy(&bits, &x, sizeof bits);
-  const float e = float(int32_t(bits >> 23) - 127);
-  bits = (bits & 0x7FFFFFu) | 0x3F800000u;
+  bits = bits < 0x00800000u ? 0x00800000u : bits;  // the smallest normal float: 0 and subnormals stay finite
+  // m in [sqrt(1/2), sqrt(2)): take the exponent of 0.5, and of 1 where the
+  // mantissa is below sqrt(1/2). Integer selects only, so the loop vectorises.
+  const uint32_t low = (bits & 0x007FFFFFu) < 0x003504F3u ? 1u : 0u;
+  const float e = float(int32_t(bits >> 23) - 126 - int32_t(low));
+  bits = (bits & 0x007FFFFFu) | (0x3F000000u + (low << 23));
   float m;
   std::memcpy(&m, &bits, sizeof m);
-  const float t = (m - 1.0f) / (m + 1.0f), t2 = t * t;
-  const float series = t * (2.0f + t2 * (0.6666667f + t2 * (0.4f + t2 * (0.2857143f + t2 * 0.2222222f))));
-  return e * 0.69314718f + series;
+  const float f = m - 1.0f;
+  const float z = f * f;
+  float y = 7.0376836292e-2f;
+  y = y * f - 1.1514610310e-1f;
+  y = y * f + 1.1676998740e-1f;
+  y = y * f - 1.2420140846e-1f;
+  y = y * f + 1.4249322787e-1f;
+  y = y * f - 1.6668057665e-1f;
+  y = y * f + 2.0000714765e-1f;
+  y = y * f - 2.4999993993e-1f;
+  y = y * f + 3.3333331174e-1f;
+  y = y * f * z;
+  y += -2.12194440e-4f * e;
+  y -= 0.5f * z;
+  return f + y + 0.693359375f * e;
+}
+
+// acc += sum_a w_a s_a ln s_a over the centres, for one row of lattice nodes
+// (s_a the squared distance of node i to centre a): centres outside, nodes
+// inside, so each centre's term is one vector loop. Built for AVX2 as well
+// and chosen when the CPU has it; no contraction or reordering, so both
+// builds give the same floats.
+__attribute__((target_clones("avx2", "default"))) void AccumulateTpsRow(
+    int cols, const float* ux, float uy, size_t centres, const float* cx, const float* cy, const float* wx,
+    const float* wy, float* ax, float* ay) {
+  for (size_t a = 0; a < centres; ++a) {
+    const float dy = uy - cy[a], dy2 = dy * dy, cxa = cx[a], wxa = wx[a], wya = wy[a];
+    for (int i = 0; i < cols; ++i) {
+      const float dx = ux[i] - cxa;
+      const float sq = dx * dx + dy2;
+      const float g = sq * KernelLog(sq);
+      ax[i] += wxa * g;
+      ay[i] += wya * g;
+    }
+  }
 }
 
 // The spline of the displacement src - dst as a function of the destination
@@ -281,6 +459,13 @@ Result<RbfModel> FitTps(const std::vector<Knot>& src_knots, const std::vector<Kn
 }
 
 }  // namespace
+
+int TpsLatticeStep(int width, int height, size_t knots) {
+  const double spacing = std::sqrt(double(width) * height / double(std::max<size_t>(knots, 1)));
+  int step = 4;
+  while (step < 16 && 2 * step <= spacing / 5) step *= 2;
+  return step;
+}
 
 bool ComputeTpsField(const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, int width, int height,
                      int step, TpsField* field) {
@@ -316,20 +501,16 @@ bool ComputeTpsField(const std::vector<Knot>& src_knots, const std::vector<Knot>
   }
   const double k = model.scale(), ox = model.offset()[0], oy = model.offset()[1];
   const std::vector<double>& poly = model.polynomial();  // rows: 1, u, v; two outputs each
+  std::vector<float> ux(cols), ax(cols), ay(cols);
+  for (size_t i = 0; i < cols; ++i) ux[i] = float((f.xs[i] - ox) * k);
   for (size_t j = 0; j < rows; ++j) {
     const float uy = float((f.ys[j] - oy) * k);
+    std::fill(ax.begin(), ax.end(), 0.0f);
+    std::fill(ay.begin(), ay.end(), 0.0f);
+    AccumulateTpsRow(int(cols), ux.data(), uy, n, cx.data(), cy.data(), wx.data(), wy.data(), ax.data(), ay.data());
     for (size_t i = 0; i < cols; ++i) {
-      const float ux = float((f.xs[i] - ox) * k);
-      float ax = 0, ay = 0;
-      for (size_t a = 0; a < n; ++a) {
-        const float dx = ux - cx[a], dy = uy - cy[a];
-        const float sq = dx * dx + dy * dy;
-        const float g = sq > 0 ? sq * FastLog(sq) : 0.0f;
-        ax += wx[a] * g;
-        ay += wy[a] * g;
-      }
-      const double dx = poly[0] + poly[2] * ux + poly[4] * uy + ax;
-      const double dy = poly[1] + poly[3] * ux + poly[5] * uy + ay;
+      const double dx = poly[0] + poly[2] * ux[i] + poly[4] * uy + ax[i];
+      const double dy = poly[1] + poly[3] * ux[i] + poly[5] * uy + ay[i];
       f.sx[j * cols + i] = float(f.xs[i] + dx);
       f.sy[j * cols + i] = float(f.ys[j] + dy);
     }
@@ -342,13 +523,9 @@ void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid)
   const int w = src.width, h = src.height;
   if (w < 2 || h < 2 || dst->width != w || dst->height != h || field.width != w || field.height != h || grid < 1)
     return;
-  auto put = [dst](int x, int y, const uint8_t* p) {
-    uint8_t* o = dst->row(y) + x * 3;
-    o[0] = p[0], o[1] = p[1], o[2] = p[2];
-  };
+  ImageSink sink{dst, grid, {}};
   if (field.identity) {
-    for (int y = 0; y < h; y += grid)
-      for (int x = 0; x < w; x += grid) put(x, y, src.row(y) + x * 3);
+    for (int y = 0; y < h; y += grid) CopySpan(src, y, 0, w - 1, grid, sink);
     return;
   }
   const size_t cols = field.xs.size(), rows = field.ys.size();
@@ -374,10 +551,10 @@ void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid)
         if (first > x_last) continue;
         const double fsx = std::clamp(lx[i] + stx * (first - x0), -2.0 * w, 3.0 * w);
         const double fsy = std::clamp(ly[i] + sty * (first - x0), -2.0 * h, 3.0 * h);
-        DrawSpan(src, y, first, x_last, grid, static_cast<int64_t>(std::llround(fsx * kFixedOne)),
-                 static_cast<int64_t>(std::llround(fsy * kFixedOne)),
-                 static_cast<int64_t>(std::llround(stx * grid * kFixedOne)),
-                 static_cast<int64_t>(std::llround(sty * grid * kFixedOne)), put);
+        DrawSpan(src, y, first, x_last, grid, ToFixed(fsx),
+                 ToFixed(fsy),
+                 ToFixed(stx * grid),
+                 ToFixed(sty * grid), sink);
       }
     }
   }
@@ -386,7 +563,9 @@ void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid)
 bool WarpTps(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, Image* dst,
              int grid) {
   TpsField field;
-  if (!ComputeTpsField(src_knots, dst_knots, src.width, src.height, kTpsLatticeStep, &field)) return false;
+  if (!ComputeTpsField(src_knots, dst_knots, src.width, src.height,
+                       TpsLatticeStep(src.width, src.height, dst_knots.size()), &field))
+    return false;
   WarpTpsField(src, field, dst, grid);
   return true;
 }

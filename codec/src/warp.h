@@ -40,6 +40,15 @@ WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots,
 void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                        const std::vector<Triangle>& tris, Image* dst);
 
+// The samplers under both warps, exposed for their tests: n bilinear
+// samples of `src` at (sx, sy) + i (gsx, gsy) (32.32 fixed point) into
+// `out` (3n bytes). The portable one clamps positions into the picture when
+// asked; the SIMD one needs positions inside it and returns false (writing
+// nothing) when this CPU or span cannot take it. Both give the same bytes.
+void SampleSpanPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, bool clamp,
+                        uint8_t* out);
+bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out);
+
 // ---------------------------------------------------------------------------
 // Thin-plate-spline warp: the smooth map (r^2 log r plus an affine part) that
 // takes every destination knot to its place in the view, with no seams where
@@ -54,10 +63,12 @@ struct TpsField {
   bool identity = false;         // every knot is where the view has it: the picture is the view
 };
 
-// Pixels between lattice lines: 8 keeps the interpolation error of smooth
-// knot motion far below a pixel (the tests measure it) at 1/64 of the kernel
-// evaluations of an exact field.
-constexpr int kTpsLatticeStep = 8;
+// Pixels between lattice lines for `knots` knots on a width x height
+// picture: the largest power of two, 4..16, within a fifth of the knots'
+// mean spacing. The field bends on the scale of that spacing, so the
+// interpolation error stays far below a pixel at any size (the tests
+// measure it) with 1/16..1/256 of the kernel evaluations of an exact field.
+int TpsLatticeStep(int width, int height, size_t knots);
 
 // The spline's regularisation lambda (inputs scaled to unit RMS radius): a
 // smoothing spline, since tracked and quantised knots carry noise that an
