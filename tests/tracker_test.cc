@@ -7,6 +7,7 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <functional>
 
 #include <opencv2/imgproc.hpp>
 
@@ -141,6 +142,95 @@ TEST(TrackerTest, MedianErrorAfter60FramesIsSubpixel) {
   // Not only the median: knots away from the frame edge all stay sub-pixel.
   EXPECT_LE(p90, 0.3);
   EXPECT_LE(interior.back(), 1.0);
+}
+
+// Tracks the clip's frames 0..last, each passed through `spoil` first, and
+// returns the knots' errors against the ground truth at the last frame.
+template <typename Spoil>
+std::vector<double> TrackedErrors(const SyntheticClip& clip, TrackerConfig config, int last, Spoil spoil) {
+  auto tracker = MakeTracker(config);
+  EXPECT_TRUE(tracker);
+  if (!tracker) return {};
+  auto seed = tracker->Reseed(ViewOf(clip.Frame(0)));
+  EXPECT_TRUE(seed.ok());
+  std::vector<cv::Point2d> origins;
+  for (const Knot& k : seed->knots) origins.emplace_back(k.x, k.y);
+  KnotSet set;
+  for (int t = 1; t <= last; ++t) {
+    cv::Mat frame = clip.Frame(t);
+    spoil(t, &frame);
+    auto r = tracker->Track(ViewOf(frame));
+    EXPECT_TRUE(r.ok());
+    EXPECT_EQ(r->generation, seed->generation) << "frame " << t;
+    set = std::move(r).value();
+  }
+  return ErrorsAt(clip, last, origins, set).all;
+}
+
+double Mean(const std::vector<double>& v) {
+  double s = 0;
+  for (double x : v) s += x;
+  return v.empty() ? 0 : s / v.size();
+}
+
+// Before / after: repair from the RBF motion field with outliers, against
+// the nearest-neighbour repair without them, on three spoiled clips.
+TEST(TrackerTest, RbfRepairLowersTheTrackingError) {
+  const SyntheticClip clip;
+  TrackerConfig neighbours, rbf;
+  neighbours.repair = TrackerConfig::Repair::kNeighbours;
+  rbf.repair = TrackerConfig::Repair::kRbf;
+  struct Case {
+    const char* name;
+    std::function<void(int, cv::Mat*)> spoil;
+  };
+  // A textured ball flies across the scene from frame 5 to 45: knots it
+  // passes over follow it (its texture fools the forward-backward check).
+  auto ball = [](int t, cv::Mat* f) {
+    if (t < 5 || t > 45) return;
+    const cv::Point c(-20 + (t - 5) * 7, 70 + (t - 5));
+    cv::circle(*f, c, 18, cv::Scalar(40, 200, 90), cv::FILLED);
+    for (int k = -18; k <= 18; k += 6) cv::line(*f, c + cv::Point(k, -18), c + cv::Point(k, 18), cv::Scalar(250, 30, 60), 2);
+    cv::circle(*f, c, 18, cv::Scalar(0, 0, 0), 2);
+  };
+  // A flat patch from frame 10 on (lost knots, as in the test below).
+  auto flat = [&clip](int t, cv::Mat* f) {
+    if (t < 10) return;
+    const cv::Rect block(120, 40, 90, 80);
+    for (int y = 0; y < f->rows; ++y)
+      for (int x = 0; x < f->cols; ++x) {
+        const cv::Point2d p = clip.Inverse(t, cv::Point2d(x, y));
+        if (block.contains(cv::Point(int(std::floor(p.x)), int(std::floor(p.y)))))
+          f->at<cv::Vec3b>(y, x) = cv::Vec3b(128, 128, 128);
+      }
+  };
+  // Bursts of heavy sensor noise every 7th frame.
+  auto bursts = [](int t, cv::Mat* f) {
+    if (t % 7) return;
+    cv::Mat noise(f->size(), CV_16SC3);
+    cv::randn(noise, cv::Scalar::all(0), cv::Scalar::all(25));
+    cv::Mat wide;
+    f->convertTo(wide, CV_16SC3);
+    wide += noise;
+    wide.convertTo(*f, CV_8UC3);
+  };
+  const Case cases[] = {{"textured ball", ball}, {"flat patch", flat}, {"noise bursts", bursts}};
+  for (const Case& c : cases) {
+    const std::vector<double> before = TrackedErrors(clip, neighbours, 60, c.spoil);
+    const std::vector<double> after = TrackedErrors(clip, rbf, 60, c.spoil);
+    ASSERT_FALSE(HasFailure());
+    std::sort(const_cast<std::vector<double>&>(before).begin(), const_cast<std::vector<double>&>(before).end());
+    std::sort(const_cast<std::vector<double>&>(after).begin(), const_cast<std::vector<double>&>(after).end());
+    const size_t p90 = before.size() * 9 / 10;
+    std::printf("tracker, %s, error at frame 60: neighbours mean %.3f px p90 %.3f max %.2f; rbf mean %.3f px p90 %.3f max %.2f\n",
+                c.name, Mean(before), before[p90], before.back(), Mean(after), after[p90], after.back());
+    ::testing::Test::RecordProperty(std::string(c.name) + "_before", std::to_string(Mean(before)));
+    ::testing::Test::RecordProperty(std::string(c.name) + "_after", std::to_string(Mean(after)));
+    EXPECT_LE(Mean(after), Mean(before) * 1.02) << c.name;
+    if (c.name == std::string("textured ball")) {
+      EXPECT_LT(Mean(after), 0.25 * Mean(before)) << "knots dragged by the ball are outliers of the field";
+    }
+  }
 }
 
 TEST(TrackerTest, LostKnotsAreRepairedNotDropped) {

@@ -3,6 +3,9 @@
 #include <algorithm>
 #include <cmath>
 #include <fstream>
+#include <vector>
+
+#include "knotcast/rbf.h"
 #include <opencv2/imgproc.hpp>
 #include <opencv2/objdetect.hpp>
 #include <opencv2/video/tracking.hpp>
@@ -46,6 +49,11 @@ class TrackerImpl final : public Tracker {
   Status Grey(const FrameView& frame, cv::Mat* grey);
   void Seed(const cv::Mat& grey);
   KnotSet Report() const;
+  // Moves lost knots (and, with Repair::kRbf, outliers, which become lost)
+  // from points_ to where the good knots' motion says; `width` is the
+  // tracked picture's.
+  void RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next) const;
+  bool RepairRbf(std::vector<uint8_t>* lost, std::vector<cv::Point2f>* next, int width) const;
 
   TrackerConfig config_;
   cv::CascadeClassifier cascade_;
@@ -216,10 +224,24 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
     Seed(grey);
     return Report();
   }
-  // A lost knot moves with its nearest good neighbours (inverse-distance
-  // weighted), so the mesh stays whole and nothing is dropped.
+  // Nothing is dropped: a lost knot is put where the others' motion says,
+  // so the mesh stays whole.
+  if (config_.repair != TrackerConfig::Repair::kRbf || !RepairRbf(&lost, &next, grey.cols))
+    RepairNeighbours(lost, &next);
   for (size_t i = 0; i < n; ++i) {
     repaired_[i] = lost[i];
+    next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
+    next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
+  }
+  points_ = std::move(next);
+  return Report();
+}
+
+// Inverse-distance weighted motion of the nearest good neighbours.
+void TrackerImpl::RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next_out) const {
+  std::vector<cv::Point2f>& next = *next_out;
+  const size_t n = points_.size();
+  for (size_t i = 0; i < n; ++i) {
     if (!lost[i]) continue;
     std::vector<std::pair<float, size_t>> near;
     for (size_t j = 0; j < n; ++j)
@@ -235,11 +257,80 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
     }
     next[i] = points_[i];
     if (wsum > 0) next[i] += cv::Point2f(float(dx / wsum), float(dy / wsum));
-    next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
-    next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
   }
-  points_ = std::move(next);
-  return Report();
+}
+
+// The motion field of the good knots: displacement this frame as a smoothing
+// thin-plate spline of the position, lambda chosen by closed-form
+// leave-one-out; outliers by their leave-one-out residual (the motion the
+// others predict for them) against a robust spread; then lost knots and
+// outliers move with a field fitted without them, clamped to the range of
+// their nearest good neighbours' motion. False when too few knots
+// are good for a field (the caller falls back to neighbours).
+bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point2f>* next_io, int width) const {
+  std::vector<uint8_t>& lost = *lost_io;
+  std::vector<cv::Point2f>& next = *next_io;
+  constexpr size_t kMinGood = 8;
+  auto fit = [&](const std::vector<uint8_t>& excluded, RbfSamples* samples, std::vector<size_t>* index) {
+    samples->dims = 2, samples->outputs = 2;
+    for (size_t i = 0; i < points_.size(); ++i) {
+      if (excluded[i]) continue;
+      samples->x.insert(samples->x.end(), {double(points_[i].x), double(points_[i].y)});
+      samples->y.insert(samples->y.end(), {double(next[i].x - points_[i].x), double(next[i].y - points_[i].y)});
+      index->push_back(i);
+    }
+    return index->size() >= kMinGood;
+  };
+  RbfSamples samples;
+  std::vector<size_t> index;
+  if (!fit(lost, &samples, &index)) return false;
+  RbfSettings base;  // thin-plate spline, linear term
+  auto cv_choice = RbfChooseByCrossValidation(samples, base, {1e-3, 1e-2, 1e-1, 1.0, 10.0});
+  if (!cv_choice.ok()) return false;
+  const RbfSettings settings = cv_choice->settings;
+  auto loo = RbfLeaveOneOutResiduals(samples, settings);
+  if (!loo.ok()) return false;
+  std::vector<double> residual(index.size());
+  for (size_t k = 0; k < index.size(); ++k) residual[k] = std::hypot((*loo)[2 * k], (*loo)[2 * k + 1]);
+  std::vector<double> sorted = residual;
+  std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
+  const double spread = 1.4826 * sorted[sorted.size() / 2];
+  const double limit = std::max(config_.outlier_min_px * width / 240.0, config_.outlier_spread * spread);
+  std::vector<uint8_t> excluded = lost;
+  bool any = std::count(lost.begin(), lost.end(), 1) > 0;
+  for (size_t k = 0; k < index.size(); ++k)
+    if (residual[k] > limit) excluded[index[k]] = 1, any = true;
+  if (!any) return true;
+  RbfSamples kept;
+  std::vector<size_t> kept_index;
+  if (!fit(excluded, &kept, &kept_index)) return false;
+  auto field = RbfModel::Fit(kept, settings);
+  if (!field.ok()) return false;
+  for (size_t i = 0; i < points_.size(); ++i) {
+    if (!excluded[i]) continue;
+    const double p[2] = {points_[i].x, points_[i].y};
+    double d[2];
+    field->Evaluate(p, d);
+    {
+      // Never beyond what its nearest good neighbours do: across a face's
+      // edge the smooth field mixes the face's motion with the background's.
+      std::vector<std::pair<float, size_t>> near;
+      for (size_t j = 0; j < points_.size(); ++j)
+        if (!excluded[j]) near.emplace_back(std::hypot(points_[j].x - points_[i].x, points_[j].y - points_[i].y), j);
+      const size_t k = std::min<size_t>(kNeighbours, near.size());
+      std::partial_sort(near.begin(), near.begin() + k, near.end());
+      double lo[2] = {1e9, 1e9}, hi[2] = {-1e9, -1e9};
+      for (size_t m = 0; m < k; ++m) {
+        const size_t j = near[m].second;
+        const double dj[2] = {next[j].x - points_[j].x, next[j].y - points_[j].y};
+        for (int c = 0; c < 2; ++c) lo[c] = std::min(lo[c], dj[c]), hi[c] = std::max(hi[c], dj[c]);
+      }
+      for (int c = 0; c < 2; ++c) d[c] = std::clamp(d[c], lo[c], hi[c]);
+    }
+    next[i] = points_[i] + cv::Point2f(float(d[0]), float(d[1]));
+  }
+  lost = std::move(excluded);
+  return true;
 }
 
 }  // namespace
@@ -249,6 +340,8 @@ Result<std::unique_ptr<Tracker>> Tracker::Create(const TrackerConfig& config) {
   if (config.window < 5 || config.window > 63) return InvalidArgument("window must be 5..63");
   if (config.pyramid_levels < 0 || config.pyramid_levels > 6) return InvalidArgument("pyramid_levels must be 0..6");
   if (!(config.face_share >= 0 && config.face_share <= 1)) return InvalidArgument("face_share must be 0..1");
+  if (!(config.outlier_min_px >= 0 && config.outlier_min_px < 1e6) || !(config.outlier_spread > 0 && config.outlier_spread < 1e6))
+    return InvalidArgument("outlier_min_px must be >= 0 and outlier_spread > 0");
   return std::unique_ptr<Tracker>(new TrackerImpl(config));
 }
 

@@ -21,6 +21,21 @@ struct TrackerConfig {
   double reseed_fraction = 0.5;   // replace the whole set when more than this share is lost at once
   double quality_level = 0.01;    // goodFeaturesToTrack's corner quality, relative to the best corner
   bool anchor_to_seed = true;     // refine each knot against the frame it was seeded on (no drift)
+  // Repair of lost knots, and of outliers: knots whose motion this frame
+  // disagrees with the smooth motion field of the others.
+  enum class Repair {
+    kNeighbours,  // a lost knot moves with its nearest good neighbours; no outlier test
+    kRbf,         // a smoothing thin-plate spline of the good knots' motion (lambda by
+                  // closed-form leave-one-out) predicts lost knots, within the range
+                  // of their nearest neighbours' motion; a knot whose leave-one-out
+                  // residual is an outlier is repaired the same way
+  };
+  Repair repair = Repair::kRbf;
+  // A knot is an outlier when its leave-one-out residual exceeds both this
+  // (pixels, at 240 pixels of tracked width; scaled with it) and
+  // outlier_spread times the residuals' robust spread (1.4826 x median).
+  double outlier_min_px = 2.0;
+  double outlier_spread = 4.0;
 };
 
 struct FaceBox {
