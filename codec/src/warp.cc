@@ -129,10 +129,11 @@ inline int64_t ToFixed(double v) {
 
 // Bilinear sampling of a span: n source positions starting at (sx, sy) and
 // stepping by (gsx, gsy), 32.32 fixed point, written as n BGR pixels to
-// out. Positions are rounded to 1/256 pixel and weighted in integers:
-//   top = p00 (256 - fx) + p01 fx,  bottom likewise,
-//   pixel = (top (256 - fy) + bottom fy + 2^15) >> 16,
-// the same in the portable and the SIMD sampler, bit for bit.
+// out. Positions are rounded to 1/256 pixel and weighted in integers,
+// vertically first:
+//   v(x) = (p(x, y0) (256 - fy) + p(x, y0 + 1) fy) >> 1          (15 bits)
+//   pixel = (v(x0) (256 - fx) + v(x0 + 1) fx + 2^14) >> 15,
+// the same in the portable and the SIMD samplers, bit for bit.
 constexpr int32_t kHalfStep = 128;  // 16.16 -> nearest 1/256
 
 struct SpanGeometry {
@@ -150,9 +151,9 @@ inline void SamplePixel(const uint8_t* s, int stride, int32_t cx, int32_t cy, ui
   const uint8_t* p = s + y0 * stride + x0 * 3;
   const uint8_t* q = p + stride;
   for (int c = 0; c < 3; ++c) {
-    const uint32_t top = p[c] * (256 - fx) + p[c + 3] * fx;
-    const uint32_t bot = q[c] * (256 - fx) + q[c + 3] * fx;
-    out[c] = static_cast<uint8_t>((top * (256 - fy) + bot * fy + (1u << 15)) >> 16);
+    const uint32_t left = (p[c] * (256 - fy) + q[c] * fy) >> 1;
+    const uint32_t right = (p[c + 3] * (256 - fy) + q[c + 3] * fy) >> 1;
+    out[c] = static_cast<uint8_t>((left * (256 - fx) + right * fx + (1u << 14)) >> 15);
   }
 }
 
@@ -174,39 +175,45 @@ void SampleSpanPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t
 }
 
 #if defined(__x86_64__) || defined(__i386__)
-// SSSE3 + SSE4.1: one pixel per step, both rows' pairs through one load
-// each, the horizontal weights by madd, the vertical by 32-bit multiplies.
-__attribute__((target("ssse3,sse4.1"))) static void SampleSpanSse41(const Image& src, int n, int64_t sx, int64_t sy,
-                                                                    int64_t gsx, int64_t gsy, uint8_t* out) {
-  const uint8_t* s = src.pixels.data();
-  const int stride = src.width * 3;
-  // Bytes 0..7: b0 g0 r0 b1 g1 r1 (top row), 8..15 the same of the bottom
-  // row; as 16-bit pairs (x0, x0 + 1) per channel.
-  const __m128i pairs_a = _mm_setr_epi8(0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, 8, -1, 11, -1);
-  const __m128i pairs_b = _mm_setr_epi8(9, -1, 12, -1, 10, -1, 13, -1, -1, -1, -1, -1, -1, -1, -1, -1);
-  const __m128i round = _mm_set1_epi32(1 << 15);
+namespace {
+
+// The 16-bit lanes (b0 g0 r0 b1 g1 r1 . .) after the vertical step, as the
+// pairs (x0, x0 + 1) of each channel for madd.
+#define KNOTCAST_PAIRS 0, 1, 6, 7, 2, 3, 8, 9, 4, 5, 10, 11, -1, -1, -1, -1
+
+// SSSE3 + SSE4.1, one pixel per step.
+__attribute__((target("ssse3,sse4.1"))) void SampleSse41(const uint8_t* s, int stride, int n, int64_t sx, int64_t sy,
+                                                         int64_t gsx, int64_t gsy, uint8_t* out) {
+  const __m128i pairs = _mm_setr_epi8(KNOTCAST_PAIRS);
+  const __m128i round = _mm_set1_epi32(1 << 14);
   for (int i = 0; i < n; ++i, sx += gsx, sy += gsy) {
     const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
-    const int x0 = cx >> 16, y0 = cy >> 16;
     const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
-    const uint8_t* p = s + y0 * stride + x0 * 3;
-    const __m128i v = _mm_unpacklo_epi64(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)),
-                                         _mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
-    const __m128i wx = _mm_set1_epi32((fx << 16) | (256 - fx));
-    const __m128i a = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs_a), wx);  // top b, g, r; bottom b
-    const __m128i b = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs_b), wx);  // bottom g, r
-    const __m128i bottom = _mm_alignr_epi8(b, a, 12);
-    __m128i r = _mm_add_epi32(_mm_mullo_epi32(a, _mm_set1_epi32(256 - fy)), _mm_mullo_epi32(bottom, _mm_set1_epi32(fy)));
-    r = _mm_srli_epi32(_mm_add_epi32(r, round), 16);
+    const uint8_t* p = s + (cy >> 16) * stride + (cx >> 16) * 3;
+    const __m128i top = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
+    const __m128i bottom = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
+    const __m128i v = _mm_srli_epi16(_mm_add_epi16(_mm_mullo_epi16(top, _mm_set1_epi16(int16_t(256 - fy))),
+                                                   _mm_mullo_epi16(bottom, _mm_set1_epi16(int16_t(fy)))),
+                                     1);
+    __m128i r = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs), _mm_set1_epi32((fx << 16) | (256 - fx)));
+    r = _mm_srli_epi32(_mm_add_epi32(r, round), 15);
     r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
     const uint32_t bgr = static_cast<uint32_t>(_mm_cvtsi128_si32(r));
-    std::memcpy(out + 3 * i, &bgr, 3);
+    // Four bytes, the last one overwritten by the next pixel; the last pixel three.
+    std::memcpy(out + 3 * i, &bgr, i + 1 < n ? 4 : 3);
   }
 }
+
+#undef KNOTCAST_PAIRS
+
+
+}  // namespace
 #endif
 
 bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out) {
 #if defined(__x86_64__) || defined(__i386__)
+  // (An AVX2 version, two pixels per step, measured slower here: the
+  // per-pixel address and weight set-up dominates, not the arithmetic.)
   static const bool available = __builtin_cpu_supports("ssse3") && __builtin_cpu_supports("sse4.1");
   if (!available || n <= 0) return false;
   // The 8-byte loads read two bytes past pixel x0 + 1: only the last pixels
@@ -214,7 +221,7 @@ bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx
   // take the portable sampler.
   const int64_t ey = sy + int64_t(n - 1) * gsy;
   if (((std::max(sy, ey) >> 16) + kHalfStep) >> 16 >= src.height - 2) return false;
-  SampleSpanSse41(src, n, sx, sy, gsx, gsy, out);
+  SampleSse41(src.pixels.data(), src.width * 3, n, sx, sy, gsx, gsy, out);
   return true;
 #else
   (void)src, (void)n, (void)sx, (void)sy, (void)gsx, (void)gsy, (void)out;

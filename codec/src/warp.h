@@ -44,7 +44,8 @@ void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, con
 // samples of `src` at (sx, sy) + i (gsx, gsy) (32.32 fixed point) into
 // `out` (3n bytes). The portable one clamps positions into the picture when
 // asked; the SIMD one needs positions inside it and returns false (writing
-// nothing) when this CPU or span cannot take it. Both give the same bytes.
+// nothing) when this CPU (SSE4.1) or span cannot take it. Both give the
+// same bytes.
 void SampleSpanPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, bool clamp,
                         uint8_t* out);
 bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out);
