@@ -18,6 +18,7 @@
 #include <opencv2/videoio.hpp>
 
 #include "knotcast.pb.h"
+#include "knotcast/container.h"
 #include "knotcast/stream.h"
 #include "synthetic_clip.h"
 
@@ -284,6 +285,19 @@ TEST_F(CliTest, EncodeDecodeKeepsFrameCountSizeAndRate) {
   EXPECT_GT(JsonNumber(s, "fps"), 0);
   const std::string d = ReadText(P("d.json"));
   EXPECT_EQ(JsonNumber(d, "frames"), 60) << d;
+}
+
+TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {
+  WriteClip("clip.y4m", 30);
+  const RunResult enc = Knotcast({"encode", "clip.y4m", "-o", "tps.kc", "--warp", "tps"});
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  auto reader = ContainerReader::Open(P("tps.kc").string());
+  ASSERT_TRUE(reader.ok()) << reader.status().message();
+  EXPECT_EQ(reader.value()->stream().warp, WarpKind::kThinPlateSpline);
+  const RunResult dec = Knotcast({"decode", "tps.kc", "-o", "out.y4m"});
+  ASSERT_EQ(dec.code, 0) << Describe(dec);
+  EXPECT_EQ(ParseY4m(P("out.y4m")).frames, 30);
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--warp", "spline"}), P("bad.kc"), "bad warp");
 }
 
 TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
