@@ -364,6 +364,25 @@ WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots,
   return e;
 }
 
+namespace {
+
+// The references' sampler: (sx, sy) clamped into the picture, bilinear in
+// double precision, rounded.
+void ReferenceSample(const Image& src, double sx, double sy, uint8_t* out) {
+  const int w = src.width, h = src.height;
+  sx = std::clamp(sx, 0.0, w - 1.0), sy = std::clamp(sy, 0.0, h - 1.0);
+  const int x0 = std::min(static_cast<int>(sx), w - 2), y0 = std::min(static_cast<int>(sy), h - 2);
+  const double fx = sx - x0, fy = sy - y0;
+  for (int c = 0; c < 3; ++c) {
+    auto at = [&](int xx, int yy) { return double(src.row(yy)[xx * 3 + c]); };
+    const double v = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0)) +
+                     fy * ((1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1));
+    out[c] = static_cast<uint8_t>(std::lround(v));
+  }
+}
+
+}  // namespace
+
 void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                        const std::vector<Triangle>& tris, Image* dst) {
   const int w = src.width, h = src.height;
@@ -379,16 +398,8 @@ void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, con
       for (const TriangleSetup& t : setups)
         if (Inside(t, x, y)) owner = &t;
       if (!owner) continue;
-      const double sx = std::clamp(owner->m[0] * x + owner->m[1] * y + owner->m[2], 0.0, w - 1.0);
-      const double sy = std::clamp(owner->m[3] * x + owner->m[4] * y + owner->m[5], 0.0, h - 1.0);
-      const int x0 = std::min(static_cast<int>(sx), w - 2), y0 = std::min(static_cast<int>(sy), h - 2);
-      const double fx = sx - x0, fy = sy - y0;
-      for (int c = 0; c < 3; ++c) {
-        auto at = [&](int xx, int yy) { return double(src.row(yy)[xx * 3 + c]); };
-        const double v = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0)) +
-                         fy * ((1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1));
-        dst->row(y)[x * 3 + c] = static_cast<uint8_t>(std::lround(v));
-      }
+      ReferenceSample(src, owner->m[0] * x + owner->m[1] * y + owner->m[2],
+                      owner->m[3] * x + owner->m[4] * y + owner->m[5], dst->row(y) + x * 3);
     }
   }
 }
@@ -588,15 +599,7 @@ bool WarpTpsReference(const Image& src, const std::vector<Knot>& src_knots, cons
       const double p[2] = {double(x), double(y)};
       double d[2];
       model->Evaluate(p, d);
-      const double sx = std::clamp(x + d[0], 0.0, w - 1.0), sy = std::clamp(y + d[1], 0.0, h - 1.0);
-      const int x0 = std::min(static_cast<int>(sx), w - 2), y0 = std::min(static_cast<int>(sy), h - 2);
-      const double fx = sx - x0, fy = sy - y0;
-      for (int c = 0; c < 3; ++c) {
-        auto at = [&](int xx, int yy) { return double(src.row(yy)[xx * 3 + c]); };
-        const double v = (1 - fy) * ((1 - fx) * at(x0, y0) + fx * at(x0 + 1, y0)) +
-                         fy * ((1 - fx) * at(x0, y0 + 1) + fx * at(x0 + 1, y0 + 1));
-        dst->row(y)[x * 3 + c] = static_cast<uint8_t>(std::lround(v));
-      }
+      ReferenceSample(src, x + d[0], y + d[1], dst->row(y) + x * 3);
     }
   return true;
 }
