@@ -41,7 +41,7 @@ const char* kEncodeHelp =
     "  --knots N         tracked knots, 4..1024 (default 48); fixed border knots are added\n"
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
-    "                    frames of latency; default: about 8 per second below 24 kbit/s, else 1)\n"
+    "                    frames of latency; default: about 5 per second below 6 kbit/s, 8 below 24 kbit/s, else 1)\n"
     "  --warp mesh|tps   how the decoder warps a view: triangle mesh (default) or thin-plate spline,\n"
     "                    smooth across the mesh's seams; recorded in the stream\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"

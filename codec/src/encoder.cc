@@ -69,9 +69,12 @@ int32_t QuantiseMotion(int32_t delta, int step) {
 
 // Below about 24 kbit/s the knots cost much of the stream, and sending them
 // about eight times a second, in-betweened, costs little picture (FINDINGS.md).
+// Below 6 kbit/s eight a second alone would take most of the budget (about
+// 3 kbit/s on the development clips), so five.
 int AutoPacketInterval(const EncoderConfig& c) {
   if (c.target_kbps <= 0 || c.target_kbps >= 24) return 1;
-  return std::clamp(static_cast<int>(std::lround(c.stream.fps() / 8.0)), 1, 4);
+  const double per_second = c.target_kbps < 6 ? 5.0 : 8.0;
+  return std::clamp(static_cast<int>(std::lround(c.stream.fps() / per_second)), 1, 8);
 }
 
 class EncoderImpl final : public Encoder {

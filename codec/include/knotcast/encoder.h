@@ -42,8 +42,8 @@ struct EncoderConfig {
                                          // levels, above which a refresh is wanted when the budget allows
   double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
-                                         // rest; costs N-1 frames of latency. 0: about 8 per second below
-                                         // 24 kbit/s, every frame above
+                                         // rest; costs N-1 frames of latency. 0: about 5 per second below
+                                         // 6 kbit/s, 8 below 24 kbit/s, every frame above
 };
 
 enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh };
