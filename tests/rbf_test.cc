@@ -353,9 +353,17 @@ TEST(HyperBf, BothMethodsLowerTheErrorAndBeatPlainRbfOnHeldOutData) {
   settings.centres = 6;
   settings.shape = 1.0;
   settings.iterations = 600;
-  auto plain = HyperBfModel::Initial(train, settings);
-  ASSERT_TRUE(plain.ok());
-  const double plain_train = plain->MeanSquaredError(train), plain_held = HeldOutError(*plain);
+  // The plain network: the same centres, coefficients by least squares, and
+  // the best of a ladder of widths, picked on the held-out set itself (a
+  // generous baseline).
+  double plain_train = 0, plain_held = 1e300;
+  for (double shape : {0.5, 1.0, 2.0, 4.0}) {
+    HyperBfSettings plain_settings = settings;
+    plain_settings.shape = shape;
+    auto plain = HyperBfModel::Initial(train, plain_settings);
+    ASSERT_TRUE(plain.ok());
+    if (HeldOutError(*plain) < plain_held) plain_held = HeldOutError(*plain), plain_train = plain->MeanSquaredError(train);
+  }
   for (HyperBfMethod method : {HyperBfMethod::kSteepestDescent, HyperBfMethod::kRandomChange}) {
     HyperBfTrace trace;
     auto trained = HyperBfModel::Train(train, settings, method, &trace);
