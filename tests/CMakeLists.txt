@@ -29,7 +29,7 @@ knotcast_add_test(knot_coding_test knot_coding_test.cc INTERNAL)
 knotcast_add_test(container_test container_test.cc INTERNAL)
 knotcast_add_test(decoder_test decoder_test.cc INTERNAL)
 knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
-knotcast_add_test(roundtrip_test roundtrip_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
+knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
 
 if(TARGET knotcast)
   knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_synthetic_clip)

@@ -13,6 +13,7 @@
 #include <numeric>
 #include <random>
 
+#include "knotcast.pb.h"
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
 #include "knotcast/encoder.h"
@@ -380,6 +381,125 @@ TEST(RoundTripTest, LossCostsAboutOneFrameOfMotion) {
               "%.2f off, %d packets refused\n", one_frame, worst_after, errors);
   EXPECT_EQ(errors, 0);
   EXPECT_LT(worst_after, 2 * one_frame + 1.0);
+}
+
+// The kind of a record: 'k' keyframe, 'p' knot packet, 'r' knot refresh, '-' empty.
+char RecordKind(const std::vector<uint8_t>& record) {
+  if (record.empty()) return '-';
+  wire::Packet p;
+  if (!p.ParseFromArray(record.data(), int(record.size()))) return '?';
+  return p.has_keyframe() ? 'k' : p.has_knot_refresh() ? 'r' : p.has_params() ? 'p' : '?';
+}
+
+TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
+  // With a knot refresh every second, a lost knot packet leaves the decoder
+  // off (and saying so) only until the next refresh; from there it shows
+  // exactly the encoder's picture again.
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 1;
+  ec.knot_refresh_s = 1.0;
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(dec.ok());
+  std::string kinds;
+  int lost_at = -1, resynced_at = -1;
+  double worst_while_off = 0;
+  for (int t = 0; t < kFrames; ++t) {
+    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(Frames()[t])));
+    ASSERT_FALSE(HasFailure());
+    kinds += RecordKind(e.packet);
+    if (lost_at < 0 && t >= 35 && kinds.back() == 'p') {
+      lost_at = t;
+      dec.value()->DecodeLost();
+      EXPECT_FALSE(dec.value()->knots_in_sync());
+    } else {
+      ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+    }
+    const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
+    if (lost_at >= 0 && resynced_at < 0) {
+      if (kinds.back() == 'r') {
+        resynced_at = t;
+        EXPECT_TRUE(dec.value()->knots_in_sync());
+        EXPECT_TRUE(same) << "frame " << t << ": the refresh must make the decoder exact";
+      } else {
+        EXPECT_FALSE(dec.value()->knots_in_sync()) << "frame " << t;
+        worst_while_off = std::max(worst_while_off, MeanAbsDiff(dec.value()->picture(), enc.value()->reconstruction()));
+      }
+    } else {
+      EXPECT_TRUE(same) << "frame " << t;
+      EXPECT_TRUE(dec.value()->knots_in_sync()) << "frame " << t;
+    }
+  }
+  std::printf("records: %s\nlost at frame %d, exact again at frame %d (up to %.2f grey levels off before)\n",
+              kinds.c_str(), lost_at, resynced_at, worst_while_off);
+  ASSERT_GE(lost_at, 0);
+  ASSERT_GE(resynced_at, 0) << "no refresh after the loss";
+  EXPECT_LE(resynced_at - lost_at, 31) << "refreshes at least once a second (30 fps)";
+  EXPECT_GT(worst_while_off, 0.0) << "the loss should have mattered";
+  EXPECT_EQ(std::count(kinds.begin(), kinds.end(), 'k'), 1);
+  EXPECT_GE(std::count(kinds.begin(), kinds.end(), 'r'), 2) << "a refresh every second of the clip";
+}
+
+TEST(RoundTripTest, RequestedKnotRefreshComesNext) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 2;  // refresh_s 0: only on request
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(dec.ok());
+  std::string kinds;
+  for (int t = 0; t < 40; ++t) {
+    if (t == 21) enc.value()->RequestKnotRefresh();
+    auto batch = enc.value()->Encode(ViewOf(Frames()[t]));
+    ASSERT_TRUE(batch.ok());
+    for (const EncodedFrame& e : batch.value()) {
+      kinds += RecordKind(e.packet);
+      ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+    }
+    if (!batch->empty()) {
+      EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+    }
+  }
+  std::printf("records: %s\n", kinds.c_str());
+  EXPECT_EQ(std::count(kinds.begin(), kinds.end(), 'r'), 1) << kinds;
+  const size_t first_after = kinds.find_first_of("pr", 21);
+  ASSERT_NE(first_after, std::string::npos);
+  EXPECT_EQ(kinds[first_after], 'r') << kinds;
+}
+
+TEST(RoundTripTest, LostInBetweenRecordKeepsKnotsInSync) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 3;
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(dec.ok());
+  bool dropped = false;
+  for (int t = 0; t < 30; ++t) {
+    auto batch = enc.value()->Encode(ViewOf(Frames()[t]));
+    ASSERT_TRUE(batch.ok());
+    for (size_t j = 0; j < batch->size(); ++j) {
+      const EncodedFrame& e = batch.value()[j];
+      if (!dropped && t > 10 && j == 1 && e.packet.empty()) {
+        dec.value()->DecodeLost();  // the middle of a span: nothing is lost
+        dropped = true;
+      } else {
+        ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+      }
+      EXPECT_TRUE(dec.value()->knots_in_sync()) << "frame " << t;
+    }
+  }
+  EXPECT_TRUE(dropped);
 }
 
 TEST(RoundTripTest, CorruptPacketsAreConcealed) {

@@ -17,6 +17,7 @@ class DecoderImpl final : public Decoder {
   void DecodeLost() override { state_.Hold(); }
   const Image& picture() const override { return state_.picture(); }  // renders on first use
   bool has_view() const override { return state_.has_view(); }
+  bool knots_in_sync() const override { return state_.knots_in_sync(); }
 
  private:
   mutable ReceiverState state_;  // picture() renders lazily

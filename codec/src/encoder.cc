@@ -94,17 +94,18 @@ class EncoderImpl final : public Encoder {
   Result<std::vector<EncodedFrame>> Encode(const FrameView& frame) override;
   Result<std::vector<EncodedFrame>> Flush() override;
   const Image& reconstruction() const override { return receiver_.picture(); }  // renders on first use
+  void RequestKnotRefresh() override { refresh_requested_ = true; }
 
  private:
   bool SceneCut(const FrameView& frame);
   Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
-  std::vector<uint8_t> MakeMotion(const KnotSet& knots, uint32_t span, Motion* chosen);
+  std::vector<uint8_t> MakeMotion(const KnotSet& knots, uint32_t span, bool refresh, Motion* chosen);
   Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
               std::vector<EncodedFrame>* out);
   Status EmitSpan(std::vector<EncodedFrame>* out);
-  bool GateMotion(const FrameView& target, Motion* motion);
-  static std::vector<uint8_t> MotionRecord(const Motion& m);
-  static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded);
+  bool GateMotion(const FrameView& target, bool refresh, Motion* motion);
+  static std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh);
+  static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
 
   struct Held {  // a frame waiting for the end of its span
     Image image;
@@ -135,6 +136,8 @@ class EncoderImpl final : public Encoder {
   int packet_interval_ = 1;
   std::vector<Held> held_;
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
+  bool refresh_requested_ = false;
+  uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
 };
 
@@ -260,10 +263,12 @@ bool FitAffine(const std::vector<IntPoint>& pos, const std::vector<IntPoint>& di
   return std::isfinite(out[1]) && std::isfinite(out[2]) && std::isfinite(out[4]) && std::isfinite(out[5]);
 }
 
-std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, Motion* chosen) {
+// With `refresh`, the motion is coded from the view's own knots rather than
+// from where the receiver has them now.
+std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, bool refresh, Motion* chosen) {
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
-  const std::vector<IntPoint>& cur_all = receiver_.knots();
+  const std::vector<IntPoint>& cur_all = refresh ? receiver_.view().knots : receiver_.knots();
   const size_t border = static_cast<size_t>(receiver_.border_count());
   const size_t n = order_.size();
   const IntPoint centre = receiver_.centre();
@@ -310,14 +315,20 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
     have_best = true;
   }
-  return MotionRecord(best);
+  return MotionRecord(best, refresh);
 }
 
-std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m) { return MotionRecord(EncodeMotion(m)); }
+std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m, bool refresh) {
+  return MotionRecord(EncodeMotion(m), refresh);
+}
 
-std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded) {
+std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded, bool refresh) {
   wire::Packet packet;
-  packet.set_params(coded.data(), coded.size());
+  if (refresh) {
+    packet.set_knot_refresh(coded.data(), coded.size());
+  } else {
+    packet.set_params(coded.data(), coded.size());
+  }
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -326,9 +337,12 @@ std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded
 // triangles look less like the frame than holding it still does (it slid off
 // a moving hand onto the wall, or followed a small figure and drags the
 // background with it) is held. Returns whether any knot was.
-bool EncoderImpl::GateMotion(const FrameView& target, Motion* m) {
+// A refresh codes the knots from the view's own; holding a knot still means
+// coding where the receiver has it now.
+bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
   const View& view = receiver_.view();
   const std::vector<IntPoint>& cur = receiver_.knots();
+  const std::vector<IntPoint>& from = refresh ? view.knots : cur;
   const size_t border = static_cast<size_t>(receiver_.border_count());
   const size_t n = m->steps.size();
   if (n == 0 || cur.size() != border + n) return false;
@@ -346,8 +360,9 @@ bool EncoderImpl::GateMotion(const FrameView& target, Motion* m) {
   bool any_motion = false;
   for (size_t i = 0; i < n; ++i) {
     const IntPoint& c = cur[border + i];
-    base[i] = PredictDisplacement(*m, c, centre, step);
-    const IntPoint to{c.x + base[i].x + m->steps[i].x * step, c.y + base[i].y + m->steps[i].y * step};
+    const IntPoint& f = from[border + i];
+    base[i] = PredictDisplacement(*m, f, centre, step);
+    const IntPoint to{f.x + base[i].x + m->steps[i].x * step, f.y + base[i].y + m->steps[i].y * step};
     moved[border + i] = Knot{to.x / float(kSubpixel), to.y / float(kSubpixel)};
     any_motion |= to.x != c.x || to.y != c.y;
   }
@@ -361,10 +376,11 @@ bool EncoderImpl::GateMotion(const FrameView& target, Motion* m) {
     std::swap(moved[k], held[k]);  // every other knot moves; this one stays
     const WarpError stay = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
     if (stay.samples > 0 && go.samples > 0 && stay.mean() < kGateMargin * go.mean()) {
-      m->steps[i] = IntPoint{QuantiseMotion(-base[i].x, step), QuantiseMotion(-base[i].y, step)};
       const IntPoint& c = cur[k];
-      moved[k] = Knot{(c.x + base[i].x + m->steps[i].x * step) / float(kSubpixel),
-                      (c.y + base[i].y + m->steps[i].y * step) / float(kSubpixel)};
+      const IntPoint& f = from[k];
+      m->steps[i] = IntPoint{QuantiseMotion(c.x - f.x - base[i].x, step), QuantiseMotion(c.y - f.y - base[i].y, step)};
+      moved[k] = Knot{(f.x + base[i].x + m->steps[i].x * step) / float(kSubpixel),
+                      (f.y + base[i].y + m->steps[i].y * step) / float(kSubpixel)};
       changed = true;
     } else {
       std::swap(moved[k], held[k]);
@@ -396,11 +412,15 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
 Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   if (held_.empty()) return Status::Ok();
   const uint32_t span = static_cast<uint32_t>(held_.size());
+  const bool refresh = refresh_requested_ || (config_.knot_refresh_s > 0 &&
+                                              (frame_index_ + 1 - last_knot_refresh_) / fps_ >= config_.knot_refresh_s);
   Motion motion;
-  std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, &motion);
-  if (GateMotion(held_.back().image.view(), &motion)) packet = MotionRecord(motion);
-  const bool still = !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
+  std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, refresh, &motion);
+  if (GateMotion(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
+  // A refresh is sent even when it moves nothing: it is what puts a receiver right.
+  const bool still = !refresh && !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
                      std::all_of(motion.steps.begin(), motion.steps.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; });
+  if (refresh) refresh_requested_ = false, last_knot_refresh_ = frame_index_ + 1 - span;
   for (uint32_t j = 0; j < span; ++j) {
     std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
     Status st = Emit(record, KeyframeReason::kNone, held_[j].image.view(), out);
@@ -463,6 +483,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     force_keyframe_ = false;
     incident_.clear();
     last_keyframe_ = frame_index_;
+    last_knot_refresh_ = frame_index_;
+    refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
@@ -497,6 +519,7 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
   if (config.packet_interval < 0 || config.packet_interval > int(kMaxSpan))
     return InvalidArgument("packet_interval must be 0..16");
+  if (!(config.knot_refresh_s >= 0 && config.knot_refresh_s <= 3600)) return InvalidArgument("knot_refresh_s must be 0..3600");
   return std::unique_ptr<Encoder>(new EncoderImpl(config, source));
 }
 

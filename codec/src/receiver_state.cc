@@ -42,7 +42,11 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
       st = ApplyKeyframe(&packet.keyframe());
       break;
     case wire::Packet::kParams:
-      st = ApplyMotion(reinterpret_cast<const uint8_t*>(packet.params().data()), packet.params().size());
+      st = ApplyMotion(reinterpret_cast<const uint8_t*>(packet.params().data()), packet.params().size(), false);
+      break;
+    case wire::Packet::kKnotRefresh:
+      st = ApplyMotion(reinterpret_cast<const uint8_t*>(packet.knot_refresh().data()), packet.knot_refresh().size(),
+                       true);
       break;
     default:
       st = Corrupt("packet of unknown kind");
@@ -52,9 +56,15 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
   return Status::Ok();
 }
 
-// A lost record: an in-between frame moves on as if it had come; otherwise hold.
+// A lost record: an in-between frame moves on as if it had come; otherwise
+// hold. Records in the middle of a span are empty, so losing one costs
+// nothing; any other lost record may have moved the knots.
 void ReceiverState::Hold() {
-  if (span_pending()) StepSpan();
+  if (span_pending()) {
+    StepSpan();
+  } else {
+    knots_in_sync_ = false;
+  }
   ++frame_number_;
 }
 
@@ -108,13 +118,14 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   current_ = view_.knots;
   current_px_ = view_.knots_px;
   span_total_ = span_done_ = 0;
+  knots_in_sync_ = true;
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;
   return Status::Ok();
 }
 
-Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
+Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
   const size_t tracked = current_.size() - border_count_;
   auto motion = DecodeMotion(data, size, tracked);
@@ -130,7 +141,8 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   // Knots may leave the picture a little (a head turning out of frame) but
   // not without bound: the warp's fixed-point arithmetic relies on it.
   const int64_t lx = int64_t(stream_.width) * kSubpixel, ly = int64_t(stream_.height) * kSubpixel;
-  std::vector<IntPoint> next = current_;
+  // A refresh moves the view's own knots; other packets the knots as they are.
+  std::vector<IntPoint> next = refresh ? view_.knots : current_;
   for (size_t i = 0; i < tracked; ++i) {
     IntPoint& k = next[border_count_ + i];
     const IntPoint pred = PredictDisplacement(*motion, k, centre(), quant_step_);
@@ -146,6 +158,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size) {
   span_total_ = motion->span;
   span_done_ = 0;
   StepSpan();
+  if (refresh) knots_in_sync_ = true;
   return Status::Ok();
 }
 

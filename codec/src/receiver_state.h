@@ -38,8 +38,12 @@ class ReceiverState {
   // Applies the record of the next frame. An empty record is an in-between
   // frame of the current span, or, with no span under way, the same knots again.
   Status Apply(const uint8_t* data, size_t size);
-  // No packet for this frame: keep the knots where they are.
+  // No packet for this frame (lost, or refused): keep the knots where they
+  // are; unless the frame was in the middle of a span, they may now be wrong.
   void Hold();
+  // False from a record that may have moved the knots and was lost or
+  // refused, until the next keyframe or knot refresh puts them right.
+  bool knots_in_sync() const { return knots_in_sync_; }
 
   // The picture, rendered on first use after a change.
   const Image& picture();
@@ -59,7 +63,7 @@ class ReceiverState {
 
  private:
   Status ApplyKeyframe(const void* keyframe);
-  Status ApplyMotion(const uint8_t* data, size_t size);
+  Status ApplyMotion(const uint8_t* data, size_t size, bool refresh);
   void StepSpan();  // shows the next frame of the span under way
   Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
   void Render(Image* out, int grid) const;  // the view through the stream's warp at the current knots
@@ -84,6 +88,7 @@ class ReceiverState {
   int sampled_grid_ = 0;  // grid of the sampled picture, 0 when stale
   uint32_t frame_number_ = 0;  // frames seen, packets and losses
   uint32_t sequence_gaps_ = 0;
+  bool knots_in_sync_ = true;
 };
 
 }  // namespace knotcast

@@ -44,6 +44,11 @@ struct EncoderConfig {
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
+  double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
+                                         // least this often, so that a receiver that lost packets is
+                                         // exact again; 0: only on request (RequestKnotRefresh). A file
+                                         // loses nothing; a stream without feedback wants 1-2 s (each
+                                         // refresh costs about two knot packets)
 };
 
 enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh };
@@ -71,6 +76,9 @@ class Encoder {
   virtual Result<std::vector<EncodedFrame>> Flush() = 0;
   // What a decoder shows after the last record returned: the encoder decodes its own output.
   virtual const Image& reconstruction() const = 0;
+  // The next knot packet is a self-contained refresh (a receiver reported
+  // lost packets: Decoder::knots_in_sync() is false there).
+  virtual void RequestKnotRefresh() = 0;
 };
 
 }  // namespace knotcast

@@ -7,7 +7,8 @@
 namespace knotcast {
 
 // Version of the bitstream this build writes; it reads this and older ones.
-constexpr uint32_t kBitstreamVersion = 1;
+// Version 2 added knot refresh packets.
+constexpr uint32_t kBitstreamVersion = 2;
 
 // Hard limits: anything beyond them in a file or packet is corrupt.
 constexpr int kMaxDimension = 8192;        // width and height, pixels
