@@ -27,9 +27,10 @@ constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Me
 const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
-    "         [--warp mesh|tps] [--no-face] [--stats FILE.json]\n"
+    "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
-    "  demo [INPUT] [--kbps N] [--knots N] [--warp mesh|tps] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "  demo [INPUT] [--kbps N] [--knots N] [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps]\n"
+    "       [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "Run `knotcast COMMAND --help` for details.\n";
 
 const char* kEncodeHelp =
@@ -42,6 +43,9 @@ const char* kEncodeHelp =
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
     "                    frames of latency; default: about 5 per second below 6 kbit/s, 8 below 24 kbit/s, else 1)\n"
+    "  --packet-rate R   send knots about R times a second (0.5..1000): --packet-interval fps/R\n"
+    "  --inbetween linear|rbf  how the decoder moves the knots between packets: on straight lines\n"
+    "                    (default) or along an RBF in time through the last packets; recorded in the stream\n"
     "  --warp mesh|tps   how the decoder warps a view: triangle mesh (default) or thin-plate spline,\n"
     "                    smooth across the mesh's seams; recorded in the stream\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"
@@ -60,6 +64,8 @@ const char* kDemoHelp =
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N         tracked knots (default 48)\n"
     "  --packet-interval N  knots every N frames (default: automatic, see encode --help)\n"
+    "  --packet-rate R   knots about R times a second\n"
+    "  --inbetween linear|rbf  the decoder's in-betweening (default linear)\n"
     "  --warp mesh|tps   the decoder's warp (default mesh)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
@@ -149,16 +155,31 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
       return false;
     }
   }
+  if (const auto it = a.options.find("--inbetween"); it != a.options.end()) {
+    if (it->second == "linear") {
+      o->inbetween = knotcast::InbetweenKind::kLinear;
+    } else if (it->second == "rbf") {
+      o->inbetween = knotcast::InbetweenKind::kRbfTime;
+    } else {
+      *err = "--inbetween must be linear or rbf";
+      return false;
+    }
+  }
+  if (a.options.count("--packet-rate") && a.options.count("--packet-interval")) {
+    *err = "give --packet-rate or --packet-interval, not both";
+    return false;
+  }
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
+         NumberOption(a, "--packet-rate", 0.5, 1000, &o->packet_rate, err) &&
          NumberOption(a, "--step", 1, 64, &o->quant_step, err);
 }
 
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--warp", "--stats"}, {"--no-face"}, &a, &err))
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--stats"}, {"--no-face"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -220,7 +241,7 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--warp", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];

@@ -18,6 +18,7 @@
 #include "knotcast/decoder.h"
 #include "knotcast/encoder.h"
 #include "knotcast/tracker.h"
+#include "receiver_state.h"
 #include "synthetic_clip.h"
 
 namespace knotcast {
@@ -500,6 +501,77 @@ TEST(RoundTripTest, LostInBetweenRecordKeepsKnotsInSync) {
     }
   }
   EXPECT_TRUE(dropped);
+}
+
+// Mean distance (pixels) between the knots a receiver shows on the frames
+// between knot packets and where the clip's points truly are, with knots
+// sent every 6th frame and in-betweened `how`.
+double InbetweenError(InbetweenKind how, double* sent_error) {
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.stream.inbetween = how;
+  ec.packet_interval = 6;
+  ec.quant_step = 1;
+  ec.target_kbps = 0;  // no rate control: the same knots either way
+  auto enc = Encoder::Create(ec, &truth);
+  EXPECT_TRUE(enc.ok());
+  if (!enc.ok()) return 0;
+  ReceiverState rs(ec.stream, DecoderConfig{});
+  GroundTruthKnots oracle(&clip);  // where the points truly are, frame by frame
+  std::vector<int> match;  // receiver knot -> ground-truth knot
+  double between = 0, at_packets = 0;
+  int n_between = 0, n_packets = 0, t = 0;
+  auto take = [&](const std::vector<EncodedFrame>& batch) {
+    for (const EncodedFrame& e : batch) {
+      EXPECT_TRUE(rs.Apply(e.packet.data(), e.packet.size()).ok());
+      std::vector<Knot> now;
+      const auto& k = rs.knots();
+      for (size_t i = rs.border_count(); i < k.size(); ++i) now.push_back(Knot{k[i].x / 8.f, k[i].y / 8.f});
+      auto tr = t == 0 ? oracle.Reseed(ViewOf(Frames()[t])) : oracle.Track(ViewOf(Frames()[t]));
+      if (match.empty()) {
+        for (const Knot& r : now) {
+          size_t best = 0;
+          for (size_t j = 1; j < tr->knots.size(); ++j)
+            if (std::hypot(tr->knots[j].x - r.x, tr->knots[j].y - r.y) <
+                std::hypot(tr->knots[best].x - r.x, tr->knots[best].y - r.y))
+              best = j;
+          match.push_back(int(best));
+        }
+      }
+      double err = 0;
+      for (size_t i = 0; i < now.size(); ++i)
+        err += std::hypot(now[i].x - tr->knots[match[i]].x, now[i].y - tr->knots[match[i]].y);
+      err /= double(now.size());
+      if (t % 6 == 0) {
+        at_packets += err, ++n_packets;
+      } else if (t > 12) {  // the spline needs two packets before
+        between += err, ++n_between;
+      }
+      ++t;
+    }
+  };
+  for (int f = 0; f < kFrames; ++f) {
+    auto batch = enc.value()->Encode(ViewOf(Frames()[f]));
+    EXPECT_TRUE(batch.ok());
+    if (batch.ok()) take(batch.value());
+  }
+  auto rest = enc.value()->Flush();
+  if (rest.ok()) take(rest.value());
+  *sent_error = at_packets / std::max(1, n_packets);
+  return between / std::max(1, n_between);
+}
+
+TEST(RoundTripTest, RbfInTimeFollowsCurvedMotionBetweenPackets) {
+  double sent_linear = 0, sent_rbf = 0;
+  const double linear = InbetweenError(InbetweenKind::kLinear, &sent_linear);
+  const double rbf = InbetweenError(InbetweenKind::kRbfTime, &sent_rbf);
+  ASSERT_FALSE(HasFailure());
+  std::printf("knots every 6th frame: error between packets linear %.3f px, RBF in time %.3f px "
+              "(at the packets %.3f / %.3f px)\n", linear, rbf, sent_linear, sent_rbf);
+  EXPECT_LT(rbf, linear);
+  EXPECT_NEAR(sent_linear, sent_rbf, 0.02) << "at the packets both are the sent knots";
 }
 
 TEST(RoundTripTest, CorruptPacketsAreConcealed) {

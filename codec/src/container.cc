@@ -52,6 +52,8 @@ Status ValidateStreamInfo(const StreamInfo& s) {
     return Corrupt("frame rate out of range");
   if (s.frame_count > kMaxFrameCount) return Corrupt("frame count out of range");
   if (s.warp != WarpKind::kMesh && s.warp != WarpKind::kThinPlateSpline) return Unsupported("unknown warp kind");
+  if (s.inbetween != InbetweenKind::kLinear && s.inbetween != InbetweenKind::kRbfTime)
+    return Unsupported("unknown in-betweening kind");
   return Status::Ok();
 }
 
@@ -64,6 +66,7 @@ std::vector<uint8_t> EncodeStreamHeader(const StreamInfo& s) {
   h.set_fps_den(s.fps_den);
   h.set_frame_count(s.frame_count);
   h.set_warp(static_cast<uint32_t>(s.warp));
+  h.set_inbetween(static_cast<uint32_t>(s.inbetween));
   std::string bytes = h.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -84,6 +87,7 @@ Result<StreamInfo> DecodeStreamHeader(const uint8_t* data, size_t size) {
   s.fps_den = h.fps_den();
   s.frame_count = h.frame_count();
   s.warp = static_cast<WarpKind>(h.warp());
+  s.inbetween = static_cast<InbetweenKind>(h.inbetween());
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(s));
   return s;
 }

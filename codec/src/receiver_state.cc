@@ -1,9 +1,11 @@
 #include "receiver_state.h"
 
 #include <algorithm>
+#include <cmath>
 #include <cstring>
 
 #include "knot_coding.h"
+#include "knotcast/rbf.h"
 #include "knotcast.pb.h"
 #include "still_image.h"
 #include "warp.h"
@@ -64,6 +66,7 @@ void ReceiverState::Hold() {
     StepSpan();
   } else {
     knots_in_sync_ = false;
+    anchors_.clear();  // the knots' path has a gap
   }
   ++frame_number_;
 }
@@ -76,6 +79,21 @@ int64_t RoundDiv(int64_t a, int64_t b) { return a >= 0 ? (a + b / 2) / b : -((-a
 void ReceiverState::StepSpan() {
   ++span_done_;
   const size_t n = span_to_.size();
+  if (!span_weights_.empty() && span_done_ < span_total_ && anchors_.size() == 3) {
+    // RBF in time: a fixed blend of the three anchors' knots for this frame.
+    const double* w = &span_weights_[3 * (span_done_ - 1)];
+    for (size_t i = 0; i < n; ++i) {
+      IntPoint& k = current_[border_count_ + i];
+      const IntPoint& a = anchors_[0].knots[i];
+      const IntPoint& b = anchors_[1].knots[i];
+      const IntPoint& c = anchors_[2].knots[i];
+      k.x = static_cast<int32_t>(std::llround(w[0] * a.x + w[1] * b.x + w[2] * c.x));
+      k.y = static_cast<int32_t>(std::llround(w[0] * a.y + w[1] * b.y + w[2] * c.y));
+      current_px_[border_count_ + i] = Knot{k.x / float(kSubpixel), k.y / float(kSubpixel)};
+    }
+    Invalidate();
+    return;
+  }
   for (size_t i = 0; i < n; ++i) {
     IntPoint& k = current_[border_count_ + i];
     const int64_t dx = int64_t(span_to_[i].x) - span_from_[i].x, dy = int64_t(span_to_[i].y) - span_from_[i].y;
@@ -119,6 +137,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   current_px_ = view_.knots_px;
   span_total_ = span_done_ = 0;
   knots_in_sync_ = true;
+  anchors_.clear();
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;
@@ -133,7 +152,8 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
   // A packet that interrupts a span (its last records were lost) starts from
   // where that span was going.
-  if (span_pending()) {
+  const bool interrupted = span_pending();
+  if (interrupted) {
     span_done_ = span_total_ - 1;
     StepSpan();
   }
@@ -157,9 +177,48 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   span_to_.assign(next.begin() + border_count_, next.end());
   span_total_ = motion->span;
   span_done_ = 0;
+  PlanInbetween(interrupted);
   StepSpan();
   if (refresh) knots_in_sync_ = true;
   return Status::Ok();
+}
+
+// The anchors of the RBF in time are the knots at the ends of the last two
+// spans and this span's target, at their frames; they must follow each other
+// without a gap (a loss, an interrupted span or a new view starts afresh,
+// and the first span after that is linear). The blend weights of each frame
+// of the span are the cardinal functions of a 1-D polyharmonic (r^3) spline
+// with a linear term through the anchors' times.
+void ReceiverState::PlanInbetween(bool interrupted) {
+  span_weights_.clear();
+  if (stream_.inbetween != InbetweenKind::kRbfTime) return;
+  const int64_t from_time = int64_t(frame_number_) - 1, to_time = from_time + span_total_;
+  const auto same = [](const std::vector<IntPoint>& a, const std::vector<IntPoint>& b) {
+    return a.size() == b.size() && std::equal(a.begin(), a.end(), b.begin(),
+                                              [](const IntPoint& p, const IntPoint& q) { return p.x == q.x && p.y == q.y; });
+  };
+  if (interrupted || anchors_.empty() || anchors_.back().time != from_time || !same(anchors_.back().knots, span_from_))
+    anchors_.assign(1, Anchor{span_from_, from_time});
+  if (anchors_.size() == 3) anchors_.erase(anchors_.begin());
+  anchors_.push_back(Anchor{span_to_, to_time});
+  if (anchors_.size() < 3 || span_total_ < 2) return;
+  RbfSamples times;
+  times.dims = 1, times.outputs = 3;
+  for (int k = 0; k < 3; ++k) {
+    times.x.push_back(double(anchors_[k].time - from_time));
+    for (int o = 0; o < 3; ++o) times.y.push_back(o == k ? 1.0 : 0.0);
+  }
+  RbfSettings settings;
+  settings.kernel = RbfKernel::kPolyharmonic3;
+  settings.polynomial = RbfPolynomial::kLinear;
+  settings.scale_inputs = false;
+  auto spline = RbfModel::Fit(times, settings);
+  if (!spline.ok()) return;
+  span_weights_.resize(3 * size_t(span_total_ - 1));
+  for (uint32_t j = 1; j < span_total_; ++j) {
+    const double t = double(j);
+    spline->Evaluate(&t, &span_weights_[3 * (j - 1)]);
+  }
 }
 
 // Every frame of a span draws each triangle within the box that holds its

@@ -65,6 +65,7 @@ class ReceiverState {
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size, bool refresh);
   void StepSpan();  // shows the next frame of the span under way
+  void PlanInbetween(bool interrupted);  // anchors and weights of the span just begun
   Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
   void Render(Image* out, int grid) const;  // the view through the stream's warp at the current knots
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
@@ -81,6 +82,14 @@ class ReceiverState {
   // frames, of which span_done_ are shown.
   std::vector<IntPoint> span_from_, span_to_;
   uint32_t span_total_ = 0, span_done_ = 0;
+  // RBF in time: the knots at the last span ends and at this span's target,
+  // with their frames, and the blend weights of the frames in between.
+  struct Anchor {
+    std::vector<IntPoint> knots;
+    int64_t time;
+  };
+  std::vector<Anchor> anchors_;
+  std::vector<double> span_weights_;  // 3 per in-between frame
   std::vector<Knot> current_px_;
   Image picture_;
   bool picture_valid_ = true;

@@ -24,6 +24,11 @@ constexpr uint32_t kMaxFrameCount = 100000000;
 // thin-plate spline through the same knots (smooth across triangle seams).
 enum class WarpKind : uint32_t { kMesh = 0, kThinPlateSpline = 1 };
 
+// How the receiver moves the knots on the frames between two knot packets:
+// on a straight line, or along a 1-D RBF in time (r^3 with a linear term: a
+// natural cubic spline) through the two packets before and this one.
+enum class InbetweenKind : uint32_t { kLinear = 0, kRbfTime = 1 };
+
 struct StreamInfo {
   int width = 0;
   int height = 0;
@@ -31,6 +36,7 @@ struct StreamInfo {
   uint32_t fps_den = 1;
   uint32_t frame_count = 0;  // 0 when unknown (live)
   WarpKind warp = WarpKind::kMesh;
+  InbetweenKind inbetween = InbetweenKind::kLinear;
 
   double fps() const { return fps_den ? double(fps_num) / fps_den : 0.0; }
 };
