@@ -1,7 +1,9 @@
 // knotcast: the command-line program. See ../shared/DESIGN.md for the contract
 // and `knotcast COMMAND --help` for each command.
 #include <sys/stat.h>
+#include <unistd.h>
 
+#include <algorithm>
 #include <cerrno>
 
 #include <cstdio>
@@ -31,7 +33,20 @@ const char* kUsage =
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  demo [INPUT] [--kbps N] [--knots N] [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps]\n"
     "       [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "  bench --suite params [INPUT...] [--knots N] [--step S] [--kbps N] [--packet-rate R] [--json]\n"
     "Run `knotcast COMMAND --help` for details.\n";
+
+const char* kBenchHelp =
+    "usage: knotcast bench --suite params [INPUT...] [options]\n"
+    "What the knots cost: encodes each INPUT (default: OpenCV's Megamind.avi) and reports the parameter\n"
+    "bits per frame (knot packets' bytes x 8 / frames that are not keyframes), knots, packets a second\n"
+    "and the bitrate. Nothing is written but a temporary file, removed afterwards.\n"
+    "  --knots N         tracked knots (default 64)\n"
+    "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
+    "  --kbps N          target bitrate (default 8)\n"
+    "  --packet-rate R   knot packets a second (default: automatic)\n"
+    "  --inbetween linear|rbf, --warp mesh|tps, --no-face as for encode\n"
+    "  --json            print JSON instead of a table\n";
 
 const char* kEncodeHelp =
     "usage: knotcast encode INPUT -o OUT.kc [options]\n"
@@ -318,6 +333,67 @@ int Demo(int argc, char** argv) {
 
 }  // namespace
 
+int Bench(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--packet-rate", "--inbetween", "--warp"},
+             {"--json", "--no-face"}, &a, &err))
+    return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
+  if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");
+  if (a.options["--suite"] != "params") return Fail("unknown bench suite " + a.options["--suite"] + " (params)");
+  kd::EncodeOptions o;
+  o.knots = 64;
+  o.quiet = true;
+  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  std::vector<std::string> inputs = a.positional;
+  if (inputs.empty()) inputs.push_back(kDefaultClip);
+  char dir_template[] = "/tmp/knotcast-bench-XXXXXX";
+  if (!mkdtemp(dir_template)) return Fail("cannot create a temporary directory");
+  const std::string kc = std::string(dir_template) + "/params.kc";
+  std::vector<kd::JsonObject> rows;
+  int status = 0;
+  for (const std::string& input : inputs) {
+    auto st = kd::EncodeFile(input, kc, o);
+    std::remove(kc.c_str());
+    if (!st.ok()) {
+      status = Fail(input + ": " + st.status().message());
+      break;
+    }
+    const size_t param_frames = st->frames - st->keyframes;
+    const double packets = double(std::count_if(st->per_frame.begin(), st->per_frame.end(), [](const kd::FrameStat& f) {
+      return f.keyframe == knotcast::KeyframeReason::kNone && f.bytes > 1;
+    }));
+    kd::JsonObject r;
+    r.Add("input", input)
+        .Add("frames", double(st->frames))
+        .Add("fps", st->duration_s > 0 ? st->frames / st->duration_s : 0.0)
+        .Add("knots", double(st->knots))
+        .Add("param_bits_per_frame", param_frames ? st->param_bytes * 8.0 / param_frames : 0.0)
+        .Add("param_bits_per_packet", packets > 0 ? st->param_bytes * 8.0 / packets : 0.0)
+        .Add("packets_per_second", st->duration_s > 0 ? packets / st->duration_s : 0.0)
+        .Add("param_kbps", st->duration_s > 0 ? st->param_bytes * 8.0 / st->duration_s / 1000.0 : 0.0)
+        .Add("kbps", st->kbps())
+        .Add("keyframes", double(st->keyframes));
+    if (!a.flags.count("--json"))
+      std::printf("%s: %zu frames, %zu knots (border included), %.1f parameter bits/frame (%.1f a packet, %.1f "
+                  "packets/s), %.2f kbit/s of %.2f\n",
+                  input.c_str(), st->frames, st->knots, param_frames ? st->param_bytes * 8.0 / param_frames : 0.0,
+                  packets > 0 ? st->param_bytes * 8.0 / packets : 0.0,
+                  st->duration_s > 0 ? packets / st->duration_s : 0.0,
+                  st->duration_s > 0 ? st->param_bytes * 8.0 / st->duration_s / 1000.0 : 0.0, st->kbps());
+    rows.push_back(r);
+  }
+  rmdir(dir_template);
+  if (status != 0) return status;
+  if (a.flags.count("--json")) {
+    kd::JsonObject j;
+    j.Add("suite", "params").Add("results", rows);
+    std::printf("%s\n", j.str().c_str());
+  }
+  return 0;
+}
+
 int main(int argc, char** argv) {
   if (argc < 2) return std::fputs("knotcast: missing command (try knotcast --help)\n", stderr), 2;
   // One thread: the codec is built for one core, and its speed figures are one core's.
@@ -330,6 +406,7 @@ int main(int argc, char** argv) {
     if (cmd == "encode") return Encode(argc, argv);
     if (cmd == "decode") return Decode(argc, argv);
     if (cmd == "demo") return Demo(argc, argv);
+    if (cmd == "bench") return Bench(argc, argv);
     if (cmd == "-h" || cmd == "--help" || cmd == "help") return std::fputs(kUsage, stdout), 0;
   } catch (const std::exception& e) {
     return Fail(std::string("internal error: ") + e.what());

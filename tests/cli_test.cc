@@ -300,6 +300,23 @@ TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--warp", "spline"}), P("bad.kc"), "bad warp");
 }
 
+TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
+  WriteClip("clip.y4m", 45);
+  const RunResult r = Knotcast({"bench", "--suite", "params", "clip.y4m", "--knots", "40", "--json"});
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  for (const char* key : {"frames", "fps", "knots", "param_bits_per_frame", "param_bits_per_packet", "packets_per_second",
+                          "param_kbps", "kbps", "keyframes"})
+    EXPECT_FALSE(std::isnan(JsonNumber(r.out, key))) << key << " missing: " << r.out.substr(0, 300);
+  EXPECT_EQ(JsonNumber(r.out, "frames"), 45);
+  EXPECT_GT(JsonNumber(r.out, "param_bits_per_frame"), 0);
+  // The same encode through `encode --stats` gives the same figure.
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--knots", "40", "--stats", "s.json"}).code, 0);
+  EXPECT_NEAR(JsonNumber(r.out, "param_bits_per_frame"), JsonNumber(ReadText(P("s.json")), "param_bits_per_frame"), 1e-3);
+  const RunResult bad = Knotcast({"bench", "--suite", "nonsense", "clip.y4m"});
+  EXPECT_NE(bad.code, 0);
+  EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
+}
+
 TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
   WriteClip("clip.y4m", 30);
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
