@@ -800,19 +800,28 @@ TEST(RoundTripTest, MissingTailOfSpanResumesFromItsTarget) {
 TEST(RoundTripTest, MutatedStreamsNeverCrash) {
   // Real packets with a few bytes changed, decoded from the start by a fresh
   // decoder: errors are fine, crashes, hangs and wrong-sized pictures are not.
+  // Every kind of record is in it: keyframe, knot packets, a knot refresh,
+  // empty records, and RBF-in-time in-betweening.
   const std::unique_ptr<Tracker> tracker = PlainTracker();
   ASSERT_TRUE(tracker);
   EncoderConfig ec;
   ec.stream = Stream();
+  ec.stream.inbetween = InbetweenKind::kRbfTime;
+  ec.packet_interval = 2;
   auto enc = Encoder::Create(ec, tracker.get());
   ASSERT_TRUE(enc.ok());
   std::vector<std::vector<uint8_t>> packets;
   for (int t = 0; t <= 12; ++t) {
+    if (t == 7) enc.value()->RequestKnotRefresh();
     auto batch = t < 12 ? enc.value()->Encode(ViewOf(Frames()[t])) : enc.value()->Flush();
     ASSERT_TRUE(batch.ok());
     for (const EncodedFrame& e : batch.value()) packets.push_back(e.packet);
   }
   ASSERT_EQ(packets.size(), 12u);
+  std::string kinds;
+  for (const auto& p : packets) kinds += RecordKind(p);
+  EXPECT_NE(kinds.find('r'), std::string::npos) << kinds;
+  EXPECT_NE(kinds.find('p'), std::string::npos) << kinds;
   std::mt19937 rng(2);
   int errors = 0;
   const auto t0 = std::chrono::steady_clock::now();
@@ -826,7 +835,7 @@ TEST(RoundTripTest, MutatedStreamsNeverCrash) {
       const size_t at = (trial % 3 == 0 && p.size() > 40) ? rng() % 40 : rng() % p.size();
       p[at] = (rng() % 2) ? static_cast<uint8_t>(rng()) : static_cast<uint8_t>(p[at] ^ (1u << (rng() % 8)));
     }
-    auto dec = Decoder::Create(Stream());
+    auto dec = Decoder::Create(ec.stream);
     ASSERT_TRUE(dec.ok());
     for (const auto& p : bad) {
       errors += !dec.value()->Decode(p.data(), p.size()).ok();
