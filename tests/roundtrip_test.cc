@@ -346,36 +346,52 @@ double MeanAbsDiff(const Image& a, const Image& b) {
   return sum / a.pixels.size();
 }
 
+// An encoder on the synthetic clip's ground-truth knots and a decoder for
+// its stream, with packet_interval `interval` and whatever `tweak` sets.
+struct TruthPair {
+  SyntheticClip clip;
+  GroundTruthKnots truth{&clip};
+  EncoderConfig config;
+  std::unique_ptr<Encoder> enc;
+  std::unique_ptr<Decoder> dec;
+  explicit TruthPair(int interval, const std::function<void(EncoderConfig*)>& tweak = {}) {
+    config.stream = Stream();
+    config.packet_interval = interval;
+    if (tweak) tweak(&config);
+    auto e = Encoder::Create(config, &truth);
+    auto d = Decoder::Create(config.stream);
+    EXPECT_TRUE(e.ok() && d.ok());
+    if (e.ok()) enc = std::move(e).value();
+    if (d.ok()) dec = std::move(d).value();
+  }
+  bool ok() const { return enc && dec; }
+};
+
 TEST(RoundTripTest, LossCostsAboutOneFrameOfMotion) {
   // After one lost parameter packet the decoder is a frame's motion behind
   // the encoder: the knots are sent relative to where they were, so it
   // stays about that far off until the next keyframe, but the packets that
   // follow must still decode to the same motion (no desynchronised coder).
-  const SyntheticClip clip;
-  GroundTruthKnots truth(&clip);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  auto enc = Encoder::Create(ec, &truth);
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  TruthPair pair(1);
+  ASSERT_TRUE(pair.ok());
+  auto& enc = pair.enc;
+  auto& dec = pair.dec;
   Image previous;
   double one_frame = 0, worst_after = 0;
   int errors = 0;
   for (int t = 0; t < kFrames; ++t) {
-    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(Frames()[t])));
+    const EncodedFrame e = Single(enc->Encode(ViewOf(Frames()[t])));
     ASSERT_FALSE(HasFailure());
     ASSERT_TRUE(t == 0 || e.keyframe == KeyframeReason::kNone) << "the test needs one view throughout";
-    const Image& rec = enc.value()->reconstruction();
+    const Image& rec = enc->reconstruction();
     if (t == 20) {
       one_frame = MeanAbsDiff(rec, previous);
-      dec.value()->DecodeLost();
+      dec->DecodeLost();
     } else {
-      errors += !dec.value()->Decode(e.packet.data(), e.packet.size()).ok();
+      errors += !dec->Decode(e.packet.data(), e.packet.size()).ok();
     }
-    if (t > 20) worst_after = std::max(worst_after, MeanAbsDiff(dec.value()->picture(), rec));
-    if (t > 20 && getenv("DEBUG_LOSS")) std::printf("frame %d: %.2f off, %zu bytes\n", t, MeanAbsDiff(dec.value()->picture(), rec), e.packet.size());
+    if (t > 20) worst_after = std::max(worst_after, MeanAbsDiff(dec->picture(), rec));
+    if (t > 20 && getenv("DEBUG_LOSS")) std::printf("frame %d: %.2f off, %zu bytes\n", t, MeanAbsDiff(dec->picture(), rec), e.packet.size());
     previous = rec;
   }
   std::printf("loss at frame 20: one frame of motion changes the picture by %.2f; afterwards the decoder is up to "
@@ -396,43 +412,37 @@ TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
   // With a knot refresh every second, a lost knot packet leaves the decoder
   // off (and saying so) only until the next refresh; from there it shows
   // exactly the encoder's picture again.
-  const SyntheticClip clip;
-  GroundTruthKnots truth(&clip);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  ec.knot_refresh_s = 1.0;
-  auto enc = Encoder::Create(ec, &truth);
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  TruthPair pair(1, [](EncoderConfig* c) { c->knot_refresh_s = 1.0; });
+  ASSERT_TRUE(pair.ok());
+  auto& enc = pair.enc;
+  auto& dec = pair.dec;
   std::string kinds;
   int lost_at = -1, resynced_at = -1;
   double worst_while_off = 0;
   for (int t = 0; t < kFrames; ++t) {
-    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(Frames()[t])));
+    const EncodedFrame e = Single(enc->Encode(ViewOf(Frames()[t])));
     ASSERT_FALSE(HasFailure());
     kinds += RecordKind(e.packet);
     if (lost_at < 0 && t >= 35 && kinds.back() == 'p') {
       lost_at = t;
-      dec.value()->DecodeLost();
-      EXPECT_FALSE(dec.value()->knots_in_sync());
+      dec->DecodeLost();
+      EXPECT_FALSE(dec->knots_in_sync());
     } else {
-      ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+      ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
     }
-    const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
+    const bool same = dec->picture().pixels == enc->reconstruction().pixels;
     if (lost_at >= 0 && resynced_at < 0) {
       if (kinds.back() == 'r') {
         resynced_at = t;
-        EXPECT_TRUE(dec.value()->knots_in_sync());
+        EXPECT_TRUE(dec->knots_in_sync());
         EXPECT_TRUE(same) << "frame " << t << ": the refresh must make the decoder exact";
       } else {
-        EXPECT_FALSE(dec.value()->knots_in_sync()) << "frame " << t;
-        worst_while_off = std::max(worst_while_off, MeanAbsDiff(dec.value()->picture(), enc.value()->reconstruction()));
+        EXPECT_FALSE(dec->knots_in_sync()) << "frame " << t;
+        worst_while_off = std::max(worst_while_off, MeanAbsDiff(dec->picture(), enc->reconstruction()));
       }
     } else {
       EXPECT_TRUE(same) << "frame " << t;
-      EXPECT_TRUE(dec.value()->knots_in_sync()) << "frame " << t;
+      EXPECT_TRUE(dec->knots_in_sync()) << "frame " << t;
     }
   }
   std::printf("records: %s\nlost at frame %d, exact again at frame %d (up to %.2f grey levels off before)\n",
@@ -446,26 +456,21 @@ TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
 }
 
 TEST(RoundTripTest, RequestedKnotRefreshComesNext) {
-  const SyntheticClip clip;
-  GroundTruthKnots truth(&clip);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 2;  // refresh_s 0: only on request
-  auto enc = Encoder::Create(ec, &truth);
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  TruthPair pair(2);  // knot_refresh_s 0: only on request
+  ASSERT_TRUE(pair.ok());
+  auto& enc = pair.enc;
+  auto& dec = pair.dec;
   std::string kinds;
   for (int t = 0; t < 40; ++t) {
-    if (t == 21) enc.value()->RequestKnotRefresh();
-    auto batch = enc.value()->Encode(ViewOf(Frames()[t]));
+    if (t == 21) enc->RequestKnotRefresh();
+    auto batch = enc->Encode(ViewOf(Frames()[t]));
     ASSERT_TRUE(batch.ok());
     for (const EncodedFrame& e : batch.value()) {
       kinds += RecordKind(e.packet);
-      ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+      ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok());
     }
     if (!batch->empty()) {
-      EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+      EXPECT_EQ(dec->picture().pixels, enc->reconstruction().pixels) << "frame " << t;
     }
   }
   std::printf("records: %s\n", kinds.c_str());
@@ -476,28 +481,23 @@ TEST(RoundTripTest, RequestedKnotRefreshComesNext) {
 }
 
 TEST(RoundTripTest, LostInBetweenRecordKeepsKnotsInSync) {
-  const SyntheticClip clip;
-  GroundTruthKnots truth(&clip);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 3;
-  auto enc = Encoder::Create(ec, &truth);
-  ASSERT_TRUE(enc.ok());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(dec.ok());
+  TruthPair pair(3);
+  ASSERT_TRUE(pair.ok());
+  auto& enc = pair.enc;
+  auto& dec = pair.dec;
   bool dropped = false;
   for (int t = 0; t < 30; ++t) {
-    auto batch = enc.value()->Encode(ViewOf(Frames()[t]));
+    auto batch = enc->Encode(ViewOf(Frames()[t]));
     ASSERT_TRUE(batch.ok());
     for (size_t j = 0; j < batch->size(); ++j) {
       const EncodedFrame& e = batch.value()[j];
       if (!dropped && t > 10 && j == 1 && e.packet.empty()) {
-        dec.value()->DecodeLost();  // the middle of a span: nothing is lost
+        dec->DecodeLost();  // the middle of a span: nothing is lost
         dropped = true;
       } else {
-        ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+        ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok());
       }
-      EXPECT_TRUE(dec.value()->knots_in_sync()) << "frame " << t;
+      EXPECT_TRUE(dec->knots_in_sync()) << "frame " << t;
     }
   }
   EXPECT_TRUE(dropped);
