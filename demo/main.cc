@@ -59,8 +59,9 @@ const char* kEncodeHelp =
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
     "                    frames of latency; default: about 5 per second below 6 kbit/s, 8 below 24 kbit/s, else 1)\n"
     "  --packet-rate R   send knots about R times a second (0.5..1000): --packet-interval fps/R\n"
-    "  --inbetween linear|rbf  how the decoder moves the knots between packets: on straight lines\n"
-    "                    (default) or along an RBF in time through the last packets; recorded in the stream\n"
+    "  --inbetween linear|rbf  how the decoder moves the knots between packets: on straight lines or\n"
+    "                    along an RBF in time through the last packets (default: rbf when packets are 4 or\n"
+    "                    more frames apart, else linear); recorded in the stream\n"
     "  --warp mesh|tps   how the decoder warps a view: triangle mesh (default) or thin-plate spline,\n"
     "                    smooth across the mesh's seams; recorded in the stream\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"
@@ -80,7 +81,7 @@ const char* kDemoHelp =
     "  --knots N         tracked knots (default 48)\n"
     "  --packet-interval N  knots every N frames (default: automatic, see encode --help)\n"
     "  --packet-rate R   knots about R times a second\n"
-    "  --inbetween linear|rbf  the decoder's in-betweening (default linear)\n"
+    "  --inbetween linear|rbf  the decoder's in-betweening (default: rbf from 4 frames apart)\n"
     "  --warp mesh|tps   the decoder's warp (default mesh)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
@@ -171,6 +172,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
     }
   }
   if (const auto it = a.options.find("--inbetween"); it != a.options.end()) {
+    o->inbetween_given = true;
     if (it->second == "linear") {
       o->inbetween = knotcast::InbetweenKind::kLinear;
     } else if (it->second == "rbf") {

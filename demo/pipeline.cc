@@ -92,7 +92,6 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   info.fps_num = src.fps_num();
   info.fps_den = src.fps_den();
   info.warp = opt.warp;
-  info.inbetween = opt.inbetween;
 
   TrackerConfig tc;
   tc.max_knots = opt.knots;
@@ -107,6 +106,8 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.packet_interval = opt.packet_interval;
   if (opt.packet_rate > 0)
     ec.packet_interval = std::clamp(static_cast<int>(std::lround(info.fps() / opt.packet_rate)), 1, 16);
+  info.inbetween = opt.inbetween_given ? opt.inbetween : DefaultInbetween(PacketInterval(ec));
+  ec.stream = info;
   auto encoder = Encoder::Create(ec, tracker->get());
   if (!encoder.ok()) return encoder.status();
   auto writer = ContainerWriter::Create(output, info);

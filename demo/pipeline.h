@@ -19,6 +19,7 @@ struct EncodeOptions {
   int quant_step = 0;     // 1/8 pixel; 0 automatic
   int packet_interval = 0;  // knots every N frames; 0 automatic
   WarpKind warp = WarpKind::kMesh;
+  bool inbetween_given = false;  // false: DefaultInbetween() of the packet interval
   InbetweenKind inbetween = InbetweenKind::kLinear;
   double packet_rate = 0;   // knot packets a second; 0: packet_interval decides
   bool quiet = false;

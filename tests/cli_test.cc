@@ -300,6 +300,27 @@ TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--warp", "spline"}), P("bad.kc"), "bad warp");
 }
 
+TEST_F(CliTest, InbetweeningFollowsThePacketIntervalUnlessGiven) {
+  WriteClip("clip.y4m", 20);  // 30 fps: knots every 4th frame at 8 kbit/s
+  auto inbetween_of = [&](const std::vector<std::string>& extra) {
+    std::vector<std::string> args = {"encode", "clip.y4m", "-o", "i.kc"};
+    args.insert(args.end(), extra.begin(), extra.end());
+    const RunResult r = Knotcast(args);
+    EXPECT_EQ(r.code, 0) << Describe(r);
+    auto reader = ContainerReader::Open(P("i.kc").string());
+    EXPECT_TRUE(reader.ok());
+    return reader.ok() ? reader.value()->stream().inbetween : InbetweenKind::kLinear;
+  };
+  EXPECT_EQ(inbetween_of({}), InbetweenKind::kRbfTime);
+  EXPECT_EQ(inbetween_of({"--packet-interval", "2"}), InbetweenKind::kLinear);
+  EXPECT_EQ(inbetween_of({"--packet-rate", "5"}), InbetweenKind::kRbfTime);
+  EXPECT_EQ(inbetween_of({"--inbetween", "linear"}), InbetweenKind::kLinear);
+  EXPECT_EQ(inbetween_of({"--packet-interval", "2", "--inbetween", "rbf"}), InbetweenKind::kRbfTime);
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--inbetween", "cubic"}), P("bad.kc"), "bad kind");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--packet-rate", "5", "--packet-interval", "2"}),
+                     P("bad.kc"), "both");
+}
+
 TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   WriteClip("clip.y4m", 45);
   const RunResult r = Knotcast({"bench", "--suite", "params", "clip.y4m", "--knots", "40", "--json"});

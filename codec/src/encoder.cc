@@ -86,7 +86,7 @@ class EncoderImpl final : public Encoder {
                                   : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
                                                int(kMaxQuantStep));
     quant_step_ = base_step_;
-    packet_interval_ = c.packet_interval > 0 ? c.packet_interval : AutoPacketInterval(c);
+    packet_interval_ = PacketInterval(c);
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
   }
@@ -508,6 +508,14 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Flush() {
 }
 
 }  // namespace
+
+int PacketInterval(const EncoderConfig& config) {
+  return config.packet_interval > 0 ? config.packet_interval : AutoPacketInterval(config);
+}
+
+InbetweenKind DefaultInbetween(int packet_interval) {
+  return packet_interval >= 4 ? InbetweenKind::kRbfTime : InbetweenKind::kLinear;
+}
 
 Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, KnotSource* source) {
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(config.stream));

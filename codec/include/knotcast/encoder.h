@@ -61,6 +61,15 @@ struct EncodedFrame {
   size_t knots = 0;             // knots in the view, border knots included
 };
 
+// The packet interval an encoder with this config uses: config.packet_interval,
+// or when that is 0 the automatic one.
+int PacketInterval(const EncoderConfig& config);
+
+// The in-betweening a stream should ask for when the caller has no
+// preference: the RBF in time once knot packets are 4 or more frames apart
+// (where it measured better than straight lines), linear below.
+InbetweenKind DefaultInbetween(int packet_interval);
+
 class Encoder {
  public:
   // `source` is borrowed and must outlive the encoder.
