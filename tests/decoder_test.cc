@@ -10,11 +10,13 @@
 #include <algorithm>
 #include <chrono>
 #include <functional>
+#include <limits>
 #include <random>
 
 #include "big_webp.inc"
 #include "knot_coding.h"
 #include "knotcast.pb.h"
+#include "receiver_state.h"
 #include "still_image.h"
 
 namespace knotcast {
@@ -77,10 +79,14 @@ std::vector<uint8_t> Keyframe(const KeyframeSpec& k) {
   return Serialize(p);
 }
 
-std::vector<uint8_t> MotionPacket(const Motion& m) {
+std::vector<uint8_t> MotionPacket(const Motion& m, bool refresh = false) {
   wire::Packet p;
   const auto bytes = EncodeMotion(m);
-  p.set_params(bytes.data(), bytes.size());
+  if (refresh) {
+    p.set_knot_refresh(bytes.data(), bytes.size());
+  } else {
+    p.set_params(bytes.data(), bytes.size());
+  }
   return Serialize(p);
 }
 
@@ -289,6 +295,102 @@ TEST(DecoderTest, FoldedMeshCostIsBounded) {
     return;  // refusing such a packet is a fine answer too
   }
   EXPECT_LT(folded, 1.0) << "one " << folding.size() << "-byte packet costs " << folded << " s to show";
+}
+
+// A packet moving every knot by `global` steps over `span` frames.
+std::vector<uint8_t> Shift(uint32_t frame, IntPoint global, uint32_t span, size_t knots, bool refresh = false) {
+  Motion m;
+  m.sequence = frame & 15;
+  m.span = span;
+  m.global = global;
+  m.steps.assign(knots, IntPoint{});
+  return MotionPacket(m, refresh);
+}
+
+int32_t MaxKnotX(const ReceiverState& rs) {
+  int32_t mx = std::numeric_limits<int32_t>::min();
+  for (const IntPoint& k : rs.knots()) mx = std::max(mx, k.x);
+  return mx;
+}
+
+TEST(DecoderTest, RbfInTimeStaysWithinTheBoundsOnUnevenSpans) {
+  // Four knots, a 300-pixel move in one frame, then sixteen still frames:
+  // the spline through those packets would swing far past both; the knots
+  // must stay within the bounds every packet is held to (found in review:
+  // x reached 1296 px on a 240-pixel picture).
+  StreamInfo s = Stream();
+  s.inbetween = InbetweenKind::kRbfTime;
+  ReceiverState rs(s, DecoderConfig{});
+  KeyframeSpec spec = GoodSpec();
+  spec.quant_step = 1;
+  spec.border = 2;
+  spec.knots = {{900, 700}, {980, 700}, {940, 740}, {1020, 740}};
+  const auto key = Keyframe(spec);
+  ASSERT_TRUE(rs.Apply(key.data(), key.size()).ok());
+  const size_t n = spec.knots.size();
+  uint32_t frame = 1;
+  auto send = [&](IntPoint g, uint32_t span) {
+    for (uint32_t j = 0; j < span; ++j, ++frame) {
+      const auto p = j == 0 ? Shift(frame, g, span, n) : std::vector<uint8_t>();
+      const Status st = rs.Apply(p.data(), p.size());
+      EXPECT_TRUE(st.ok()) << "frame " << frame << ": " << st.message();
+      EXPECT_LE(MaxKnotX(rs), 2 * 240 * kSubpixel) << "frame " << frame;
+    }
+  };
+  send({0, 0}, 4);
+  send({2400, 0}, 1);
+  send({0, 0}, 16);
+}
+
+TEST(DecoderTest, KnotRefreshWithRbfInTimeIsExactFromItsSpanOn) {
+  // Two receivers, one losing a packet: from the end of the next refresh's
+  // span on, both show the same knots on every frame (the spline restarts
+  // from the refresh), and the lossy one says it is out of sync until then.
+  StreamInfo s = Stream();
+  s.inbetween = InbetweenKind::kRbfTime;
+  ReceiverState sender(s, DecoderConfig{}), lossy(s, DecoderConfig{});
+  const KeyframeSpec spec = GoodSpec(3);
+  const auto key = Keyframe(spec);
+  ASSERT_TRUE(sender.Apply(key.data(), key.size()).ok());
+  ASSERT_TRUE(lossy.Apply(key.data(), key.size()).ok());
+  const size_t n = spec.knots.size();
+  const std::vector<IntPoint> moves = {{1, 0}, {2, 1}, {1, 1}, {3, -1}, {2, 0}, {1, 2}, {-1, 1}, {2, 2}, {0, 1}, {1, -2}};
+  uint32_t frame = 1;
+  int refreshes_seen = 0;
+  bool lost = false;
+  for (size_t k = 0; k < moves.size(); ++k) {
+    const bool refresh = k == 5;  // a refresh carries the whole motion from the view
+    IntPoint g = moves[k];
+    if (refresh) {
+      g = IntPoint{0, 0};
+      for (size_t j = 0; j <= k; ++j) g.x += moves[j].x, g.y += moves[j].y;
+    }
+    const auto p = Shift(frame, g, 4, n, refresh);
+    refreshes_seen += refresh;
+    for (uint32_t j = 0; j < 4; ++j, ++frame) {
+      const std::vector<uint8_t> rec = j == 0 ? p : std::vector<uint8_t>();
+      ASSERT_TRUE(sender.Apply(rec.data(), rec.size()).ok());
+      if (k == 2 && j == 0) {
+        lossy.Hold();  // this packet is lost
+        lost = true;
+      } else {
+        ASSERT_TRUE(lossy.Apply(rec.data(), rec.size()).ok());
+      }
+      const bool refresh_done = refreshes_seen > 0 && (k > 5 || j == 3);
+      if (lost && !refresh_done) {
+        EXPECT_FALSE(lossy.knots_in_sync()) << "frame " << frame;
+      } else {
+        EXPECT_TRUE(lossy.knots_in_sync()) << "frame " << frame;
+      }
+      if (refresh_done) {
+        ASSERT_EQ(lossy.knots().size(), sender.knots().size());
+        for (size_t i = 0; i < lossy.knots().size(); ++i) {
+          EXPECT_EQ(lossy.knots()[i].x, sender.knots()[i].x) << "frame " << frame << " knot " << i;
+          EXPECT_EQ(lossy.knots()[i].y, sender.knots()[i].y) << "frame " << frame << " knot " << i;
+        }
+      }
+    }
+  }
 }
 
 }  // namespace

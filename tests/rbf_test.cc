@@ -301,6 +301,32 @@ TEST(Rbf, GridEvaluationIsExactOrWithinItsBound) {
   EXPECT_FALSE(EvaluateOnGrid(WarpField(RbfKernel::kThinPlateSpline, 1), 0, 10, 1).ok());
 }
 
+TEST(Rbf, GridBoundHoldsForOneRowAndOneColumn) {
+  // A single lattice line is still interpolated along it (found in review:
+  // the bound came out 0 there).
+  const RbfModel model = WarpField(RbfKernel::kGaussian, 3.0);
+  for (auto [w, h] : {std::pair<int, int>{160, 1}, std::pair<int, int>{1, 120}}) {
+    auto exact = EvaluateOnGrid(model, w, h, 1);
+    auto lattice = EvaluateOnGrid(model, w, h, 16);
+    ASSERT_TRUE(exact.ok() && lattice.ok());
+    double worst = 0;
+    for (size_t i = 0; i < exact->values.size(); ++i)
+      worst = std::max(worst, double(std::abs(lattice->values[i] - exact->values[i])));
+    EXPECT_GT(worst, 0.0);
+    EXPECT_LE(worst, lattice->error_bound + 2e-3) << w << "x" << h;
+  }
+}
+
+TEST(Rbf, EmptyModelsEvaluateToNothing) {
+  const RbfModel rbf;
+  const HyperBfModel hyper;
+  double x[2] = {1, 2}, out[2] = {7, 7};
+  rbf.Evaluate(x, out);
+  hyper.Evaluate(x, out);
+  EXPECT_EQ(out[0], 7);
+  EXPECT_TRUE(std::isnan(hyper.ErrorAndGradient(FrankeSamples(5), nullptr)));
+}
+
 // Anisotropic target: fast along x1, slow along x2. HyperBF should learn it.
 RbfSamples Anisotropic(int n, uint64_t seed) {
   std::mt19937_64 rng(seed);

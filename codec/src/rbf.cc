@@ -218,6 +218,7 @@ Result<RbfModel> RbfModel::Fit(const RbfSamples& samples, const RbfSettings& set
 
 void RbfModel::Evaluate(const double* x, double* out) const {
   const int d = dims_, m = outputs_;
+  if (m == 0 || d == 0) return;  // a default-constructed model has nothing to say
   double xs[kMaxRbfDims];
   for (int k = 0; k < d; ++k) xs[k] = (x[k] - offset_[k]) * scale_;
   for (int o = 0; o < m; ++o) out[o] = 0;
@@ -449,11 +450,14 @@ Result<RbfGrid> EvaluateOnGrid(const RbfModel& model, int width, int height, int
   const size_t n = model.centre_count();
   std::vector<double> per_output(m);
   double bound = 0;
-  for (size_t j = 0; j + 1 < ys.size(); ++j)
-    for (size_t i = 0; i + 1 < xs.size(); ++i) {
-      const double hx = xs[i + 1] - xs[i], hy = ys[j + 1] - ys[j];
-      const double ux0 = (xs[i] - model.offset()[0]) * k, ux1 = (xs[i + 1] - model.offset()[0]) * k;
-      const double uy0 = (ys[j] - model.offset()[1]) * k, uy1 = (ys[j + 1] - model.offset()[1]) * k;
+  // A single lattice row (or column) is a row of cells of no height.
+  const size_t cell_rows = std::max<size_t>(1, ys.size() - 1), cell_cols = std::max<size_t>(1, xs.size() - 1);
+  for (size_t j = 0; j < cell_rows; ++j)
+    for (size_t i = 0; i < cell_cols; ++i) {
+      const size_t jn = std::min(j + 1, ys.size() - 1), in = std::min(i + 1, xs.size() - 1);
+      const double hx = xs[in] - xs[i], hy = ys[jn] - ys[j];
+      const double ux0 = (xs[i] - model.offset()[0]) * k, ux1 = (xs[in] - model.offset()[0]) * k;
+      const double uy0 = (ys[j] - model.offset()[1]) * k, uy1 = (ys[jn] - model.offset()[1]) * k;
       std::fill(per_output.begin(), per_output.end(), 0.0);
       for (size_t a = 0; a < n; ++a) {
         const double cx = centres[a * 2], cy = centres[a * 2 + 1];
@@ -650,6 +654,7 @@ Result<HyperBfModel> HyperBfModel::Train(const RbfSamples& samples, const HyperB
 }
 
 void HyperBfModel::Evaluate(const double* x, double* out) const {
+  if (outputs_ == 0 || dims_ == 0) return;  // default-constructed
   double xs[kMaxRbfDims];
   HyperBfTrainer::ScaledInput(*this, x, xs);
   const int m = outputs_;
@@ -707,6 +712,10 @@ void HyperBfModel::SetParameters(const std::vector<double>& p) {
 
 double HyperBfModel::ErrorAndGradient(const RbfSamples& samples, std::vector<double>* gradient) const {
   const int d = dims_, m = outputs_;
+  if (m == 0 || samples.dims != d || samples.outputs != m || samples.count() == 0) {
+    if (gradient) gradient->clear();
+    return std::numeric_limits<double>::quiet_NaN();
+  }
   const int nc = int(coef_.size() / size_t(m)), q = int(poly_.size() / size_t(m));
   const size_t n = samples.count();
   std::vector<double> g_coef(coef_.size(), 0.0), g_poly(poly_.size(), 0.0), g_centre(centres_.size(), 0.0),

@@ -78,6 +78,7 @@ int64_t RoundDiv(int64_t a, int64_t b) { return a >= 0 ? (a + b / 2) / b : -((-a
 
 void ReceiverState::StepSpan() {
   ++span_done_;
+  if (span_done_ >= span_total_ && refresh_span_) knots_in_sync_ = true, refresh_span_ = false;
   const size_t n = span_to_.size();
   if (!span_weights_.empty() && span_done_ < span_total_ && anchors_.size() == 3) {
     // RBF in time: a fixed blend of the three anchors' knots for this frame.
@@ -87,8 +88,10 @@ void ReceiverState::StepSpan() {
       const IntPoint& a = anchors_[0].knots[i];
       const IntPoint& b = anchors_[1].knots[i];
       const IntPoint& c = anchors_[2].knots[i];
-      k.x = static_cast<int32_t>(std::llround(w[0] * a.x + w[1] * b.x + w[2] * c.x));
-      k.y = static_cast<int32_t>(std::llround(w[0] * a.y + w[1] * b.y + w[2] * c.y));
+      // Within the bounds every packet is held to, like the knots at the ends.
+      const double lx = double(stream_.width) * kSubpixel, ly = double(stream_.height) * kSubpixel;
+      k.x = static_cast<int32_t>(std::llround(std::clamp(w[0] * a.x + w[1] * b.x + w[2] * c.x, -lx, 2 * lx)));
+      k.y = static_cast<int32_t>(std::llround(std::clamp(w[0] * a.y + w[1] * b.y + w[2] * c.y, -ly, 2 * ly)));
       current_px_[border_count_ + i] = Knot{k.x / float(kSubpixel), k.y / float(kSubpixel)};
     }
     Invalidate();
@@ -137,6 +140,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   current_px_ = view_.knots_px;
   span_total_ = span_done_ = 0;
   knots_in_sync_ = true;
+  refresh_span_ = false;
   anchors_.clear();
   picture_ = view_.image;
   picture_valid_ = true;
@@ -177,9 +181,12 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   span_to_.assign(next.begin() + border_count_, next.end());
   span_total_ = motion->span;
   span_done_ = 0;
-  PlanInbetween(interrupted);
+  // A refresh's span starts from wherever this receiver is, which after a
+  // loss is not where the sender is: its frames are linear, the spline
+  // starts again from its target, and the knots are exact from its end.
+  refresh_span_ = refresh;
+  PlanInbetween(interrupted || refresh);
   StepSpan();
-  if (refresh) knots_in_sync_ = true;
   return Status::Ok();
 }
 
@@ -189,7 +196,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
 // and the first span after that is linear). The blend weights of each frame
 // of the span are the cardinal functions of a 1-D polyharmonic (r^3) spline
 // with a linear term through the anchors' times.
-void ReceiverState::PlanInbetween(bool interrupted) {
+void ReceiverState::PlanInbetween(bool restart) {
   span_weights_.clear();
   if (stream_.inbetween != InbetweenKind::kRbfTime) return;
   const int64_t from_time = int64_t(frame_number_) - 1, to_time = from_time + span_total_;
@@ -197,7 +204,11 @@ void ReceiverState::PlanInbetween(bool interrupted) {
     return a.size() == b.size() && std::equal(a.begin(), a.end(), b.begin(),
                                               [](const IntPoint& p, const IntPoint& q) { return p.x == q.x && p.y == q.y; });
   };
-  if (interrupted || anchors_.empty() || anchors_.back().time != from_time || !same(anchors_.back().knots, span_from_))
+  if (restart) {
+    anchors_.assign(1, Anchor{span_to_, to_time});
+    return;
+  }
+  if (anchors_.empty() || anchors_.back().time != from_time || !same(anchors_.back().knots, span_from_))
     anchors_.assign(1, Anchor{span_from_, from_time});
   if (anchors_.size() == 3) anchors_.erase(anchors_.begin());
   anchors_.push_back(Anchor{span_to_, to_time});
@@ -217,7 +228,16 @@ void ReceiverState::PlanInbetween(bool interrupted) {
   span_weights_.resize(3 * size_t(span_total_ - 1));
   for (uint32_t j = 1; j < span_total_; ++j) {
     const double t = double(j);
-    spline->Evaluate(&t, &span_weights_[3 * (j - 1)]);
+    double* w = &span_weights_[3 * (j - 1)];
+    spline->Evaluate(&t, w);
+    // Very uneven spans (one frame, then sixteen) make the spline swing far
+    // beyond the knots it passes through: those spans go linear, so the
+    // frames in between stay near the boxes the fold check measured.
+    for (int k = 0; k < 3; ++k)
+      if (!(w[k] >= -kMaxInbetweenOvershoot && w[k] <= 1 + kMaxInbetweenOvershoot)) {
+        span_weights_.clear();
+        return;
+      }
   }
 }
 

@@ -20,6 +20,10 @@ namespace knotcast {
 // (bounding boxes): an ordinary mesh covers it about twice.
 constexpr double kMaxMeshCover = 6.0;
 
+// RBF in time: a span whose blend weights leave [-0.25, 1.25] is in-betweened
+// linearly instead (equal spans give -0.09..0.69).
+constexpr double kMaxInbetweenOvershoot = 0.25;
+
 struct View {
   Image image;
   std::vector<IntPoint> knots;  // 1/8 pixel: border knots first, then tracked ones
@@ -42,7 +46,8 @@ class ReceiverState {
   // are; unless the frame was in the middle of a span, they may now be wrong.
   void Hold();
   // False from a record that may have moved the knots and was lost or
-  // refused, until the next keyframe or knot refresh puts them right.
+  // refused, until the next keyframe, or the last frame of the next knot
+  // refresh's span, puts them right.
   bool knots_in_sync() const { return knots_in_sync_; }
 
   // The picture, rendered on first use after a change.
@@ -65,7 +70,7 @@ class ReceiverState {
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size, bool refresh);
   void StepSpan();  // shows the next frame of the span under way
-  void PlanInbetween(bool interrupted);  // anchors and weights of the span just begun
+  void PlanInbetween(bool restart);  // anchors and weights of the span just begun
   Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
   void Render(Image* out, int grid) const;  // the view through the stream's warp at the current knots
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
@@ -90,6 +95,7 @@ class ReceiverState {
   };
   std::vector<Anchor> anchors_;
   std::vector<double> span_weights_;  // 3 per in-between frame
+  bool refresh_span_ = false;         // the span under way is a knot refresh's
   std::vector<Knot> current_px_;
   Image picture_;
   bool picture_valid_ = true;

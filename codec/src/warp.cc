@@ -120,10 +120,13 @@ namespace {
 // the widest row; the sampler uses the top 16 fractional bits.
 constexpr double kFixedOne = 4294967296.0;
 
-// v in 32.32 fixed point, rounded half away from zero; |v| < 2^30. Inline
-// (std::llround is a library call, and the TPS warp makes one per 4..16 pixels).
+// v in 32.32 fixed point, rounded half away from zero, v clamped to
+// +-2^16 (positions are within a few pictures of the frame; a steeper
+// per-pixel step than that, from a sliver of a triangle, would overflow the
+// products the spans make). Inline: std::llround is a library call, and the
+// TPS warp makes one per 4..16 pixels.
 inline int64_t ToFixed(double v) {
-  const double t = v * kFixedOne;
+  const double t = std::clamp(v, -65536.0, 65536.0) * kFixedOne;
   return static_cast<int64_t>(t >= 0 ? t + 0.5 : t - 0.5);
 }
 

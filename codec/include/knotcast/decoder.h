@@ -34,7 +34,8 @@ class Decoder {
   virtual const Image& picture() const = 0;
   virtual bool has_view() const = 0;
   // False from a lost or refused record that may have moved the knots until
-  // the next keyframe or knot refresh makes them exact again (meanwhile the
+  // the next keyframe, or the last frame of the next knot refresh's span,
+  // makes them exact again (meanwhile the
   // knots follow later packets from where they were: close, not exact). A
   // streaming receiver asks the sender for a refresh while this is false.
   virtual bool knots_in_sync() const = 0;
