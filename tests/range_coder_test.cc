@@ -1,11 +1,14 @@
 // The adaptive binary range coder: round trips of random and adversarial
-// streams, and its size against the ideal code length -sum log2 p computed
-// here with the same adaptive models (an arithmetic coder can only lose a
-// little to rounding and to its flush).
+// streams, its bytes against a slow reference model of the same coder (one
+// unbounded integer instead of the cache-and-carry register), and its size
+// against the ideal code length -sum log2 p computed here with the same
+// adaptive models (an arithmetic coder can only lose a little to rounding
+// and to its flush).
 #include "range_coder.h"
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 #include <vector>
@@ -272,6 +275,137 @@ TEST(RangeCoderTest, RandomMixedMessages) {
       return;
     }
   }
+}
+
+// The same coder written the obvious way: the code value is one unbounded
+// integer (little-endian bytes), renormalisation multiplies it by 256, and
+// the output is its bytes at the end. No cache, no carry tricks, no 64-bit
+// window: if the fast encoder's bookkeeping were wrong anywhere (a carry
+// through a run of 0xFF bytes, the short flush), the bytes would differ.
+class ReferenceEncoder {
+ public:
+  void Bit(BitModel& m, int bit) {
+    const uint32_t bound = (range_ >> kProbBits) * m.p0;
+    if (bit) {
+      Add(bound);
+      range_ -= bound;
+    } else {
+      range_ = bound;
+    }
+    m.Update(bit);
+    Normalise();
+  }
+  void Raw(uint32_t value, int count) {
+    for (int i = count - 1; i >= 0; --i) {
+      range_ >>= 1;
+      if ((value >> i) & 1) Add(range_);
+      Normalise();
+    }
+  }
+  void Golomb(BitModel* models, uint32_t value) {  // the format's definition of the code
+    const uint64_t v = uint64_t(value) + 1;
+    int k = 0;
+    while ((v >> (k + 1)) != 0) ++k;
+    for (int i = 0; i < k; ++i) Bit(models[std::min(i, kGolombClasses - 1)], 1);
+    Bit(models[std::min(k, kGolombClasses - 1)], 0);
+    for (int i = k - 1; i >= 0; --i) {
+      if (i == k - 1) Bit(models[kGolombClasses + std::min(k, kGolombClasses - 1)], (v >> i) & 1);
+      else Raw((v >> i) & 1, 1);
+    }
+  }
+  // The value in [low, low + range) with the most trailing zero bits (up to
+  // 32), as shifts + 4 big-endian bytes, without its trailing zero bytes.
+  std::vector<uint8_t> Finish() {
+    for (int k = 32; k >= 0; --k) {
+      const uint64_t mod = k == 0 ? 0 : LowBits() & ((uint64_t{1} << k) - 1);
+      const uint64_t delta = mod == 0 ? 0 : (uint64_t{1} << k) - mod;
+      if (delta < range_) {
+        Add(delta);
+        break;
+      }
+    }
+    std::vector<uint8_t> out(shifts_ + 4, 0);
+    EXPECT_LE(low_.size(), out.size() + 0) << "the code value outgrew its bytes";
+    for (size_t i = 0; i < low_.size() && i < out.size(); ++i) out[out.size() - 1 - i] = low_[i];
+    while (!out.empty() && out.back() == 0) out.pop_back();
+    return out;
+  }
+
+ private:
+  void Add(uint64_t v) {
+    for (size_t i = 0; v != 0 || i < 1; ++i) {
+      if (i == low_.size()) low_.push_back(0);
+      const uint64_t sum = uint64_t(low_[i]) + (v & 0xFF);
+      low_[i] = static_cast<uint8_t>(sum);
+      v = (v >> 8) + (sum >> 8);
+    }
+  }
+  void Normalise() {
+    while (range_ < (1u << 24)) {
+      range_ <<= 8;
+      low_.insert(low_.begin(), 0);
+      ++shifts_;
+    }
+  }
+  uint64_t LowBits() const {  // the low 40 bits of the code value
+    uint64_t v = 0;
+    for (size_t i = 0; i < 5 && i < low_.size(); ++i) v |= uint64_t(low_[i]) << (8 * i);
+    return v;
+  }
+  std::vector<uint8_t> low_;  // little-endian
+  uint32_t range_ = 0xFFFFFFFFu;
+  size_t shifts_ = 0;
+};
+
+std::vector<uint8_t> ReferenceEncode(const Message& msg) {
+  std::vector<BitModel> models = msg.models;
+  std::vector<std::vector<BitModel>> golomb = msg.golomb;
+  ReferenceEncoder enc;
+  for (const Op& op : msg.ops) {
+    switch (op.kind) {
+      case Op::kBit: enc.Bit(models[op.model], static_cast<int>(op.value)); break;
+      case Op::kRaw: enc.Raw(op.value, op.count); break;
+      case Op::kGolomb: enc.Golomb(golomb[op.model].data(), op.value); break;
+    }
+  }
+  return enc.Finish();
+}
+
+TEST(RangeCoderTest, SameBytesAsTheReferenceModel) {
+  std::mt19937 rng(11);
+  int carries = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    Message msg;
+    const int n_models = 1 + rng() % 6;
+    for (int i = 0; i < n_models; ++i)
+      msg.models.push_back(BitModel(std::uniform_real_distribution<double>(0, 1)(rng), 1 + rng() % 7));
+    msg.golomb.assign(2, std::vector<BitModel>(kGolombModels, BitModel(0.7)));
+    // Adversarial mixes: biased bits that drive the models to their extreme
+    // probabilities, runs of ones (carries through 0xFF bytes), raw bits.
+    const int style = trial % 4;
+    const int n = style == 0 ? 3000 : static_cast<int>(rng() % 600);
+    for (int i = 0; i < n; ++i) {
+      const int kind = style == 3 ? int(rng() % 3) : int(rng() % 5 == 0);
+      if (kind == 0) {
+        const int m = rng() % n_models;
+        const double p1 = style == 1 ? 0.999 : style == 2 ? 0.001 : 0.5;
+        msg.ops.push_back({Op::kBit, m, uint32_t(std::bernoulli_distribution(p1)(rng)), 0});
+      } else if (kind == 1) {
+        const int count = 1 + rng() % 24;
+        const uint32_t all = (1u << count) - 1;
+        msg.ops.push_back({Op::kRaw, 0, style == 1 ? all : uint32_t(rng() & all), count});
+      } else {
+        const uint32_t v = static_cast<uint32_t>(rng() >> (rng() % 32));
+        msg.ops.push_back({Op::kGolomb, int(rng() % 2), v == 0xFFFFFFFFu ? v - 1 : v, 0});
+      }
+    }
+    const std::vector<uint8_t> fast = Encode(msg), slow = ReferenceEncode(msg);
+    ASSERT_EQ(fast, slow) << "trial " << trial << " (" << msg.ops.size() << " symbols)";
+    carries += std::count(fast.begin(), fast.end(), 0xFF) > 2;
+    ExpectDecodes(msg, fast);
+    if (HasFatalFailure()) return;
+  }
+  EXPECT_GT(carries, 10) << "the trials should include runs of 0xFF bytes";
 }
 
 TEST(RangeCoderTest, TruncatedMessageNeverReadsOutOfBounds) {
