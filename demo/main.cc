@@ -159,29 +159,31 @@ bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out,
   return true;
 }
 
+// Reads option `name` into *out when given (and sets *given); false (with
+// *err set) when it is none of the two `choices`.
+template <typename T>
+bool ChoiceOption(const Args& a, const char* name, const std::pair<const char*, T> (&choices)[2], T* out,
+                  std::string* err, bool* given = nullptr) {
+  const auto it = a.options.find(name);
+  if (it == a.options.end()) return true;
+  for (const auto& [word, value] : choices)
+    if (it->second == word) {
+      *out = value;
+      if (given) *given = true;
+      return true;
+    }
+  *err = std::string(name) + " must be " + choices[0].first + " or " + choices[1].first;
+  return false;
+}
+
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->face = !a.flags.count("--no-face");
-  if (const auto it = a.options.find("--warp"); it != a.options.end()) {
-    if (it->second == "mesh") {
-      o->warp = knotcast::WarpKind::kMesh;
-    } else if (it->second == "tps") {
-      o->warp = knotcast::WarpKind::kThinPlateSpline;
-    } else {
-      *err = "--warp must be mesh or tps";
-      return false;
-    }
-  }
-  if (const auto it = a.options.find("--inbetween"); it != a.options.end()) {
-    o->inbetween_given = true;
-    if (it->second == "linear") {
-      o->inbetween = knotcast::InbetweenKind::kLinear;
-    } else if (it->second == "rbf") {
-      o->inbetween = knotcast::InbetweenKind::kRbfTime;
-    } else {
-      *err = "--inbetween must be linear or rbf";
-      return false;
-    }
-  }
+  using knotcast::InbetweenKind;
+  using knotcast::WarpKind;
+  if (!ChoiceOption(a, "--warp", {{"mesh", WarpKind::kMesh}, {"tps", WarpKind::kThinPlateSpline}}, &o->warp, err) ||
+      !ChoiceOption(a, "--inbetween", {{"linear", InbetweenKind::kLinear}, {"rbf", InbetweenKind::kRbfTime}},
+                    &o->inbetween, err, &o->inbetween_given))
+    return false;
   if (a.options.count("--packet-rate") && a.options.count("--packet-interval")) {
     *err = "give --packet-rate or --packet-interval, not both";
     return false;

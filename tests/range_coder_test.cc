@@ -30,10 +30,12 @@ struct Message {
   std::vector<std::vector<BitModel>> golomb;    // initial states of the Golomb model sets
 };
 
+// `msg` through a coder with RangeEncoder's interface.
+template <typename Coder = RangeEncoder>
 std::vector<uint8_t> Encode(const Message& msg) {
   std::vector<BitModel> models = msg.models;
   std::vector<std::vector<BitModel>> golomb = msg.golomb;
-  RangeEncoder enc;
+  Coder enc;
   for (const Op& op : msg.ops) {
     switch (op.kind) {
       case Op::kBit: enc.EncodeBit(models[op.model], static_cast<int>(op.value)); break;
@@ -284,7 +286,7 @@ TEST(RangeCoderTest, RandomMixedMessages) {
 // through a run of 0xFF bytes, the short flush), the bytes would differ.
 class ReferenceEncoder {
  public:
-  void Bit(BitModel& m, int bit) {
+  void EncodeBit(BitModel& m, int bit) {
     const uint32_t bound = (range_ >> kProbBits) * m.p0;
     if (bit) {
       Add(bound);
@@ -295,24 +297,14 @@ class ReferenceEncoder {
     m.Update(bit);
     Normalise();
   }
-  void Raw(uint32_t value, int count) {
+  void EncodeRaw(uint32_t value, int count) {
     for (int i = count - 1; i >= 0; --i) {
       range_ >>= 1;
       if ((value >> i) & 1) Add(range_);
       Normalise();
     }
   }
-  void Golomb(BitModel* models, uint32_t value) {  // the format's definition of the code
-    const uint64_t v = uint64_t(value) + 1;
-    int k = 0;
-    while ((v >> (k + 1)) != 0) ++k;
-    for (int i = 0; i < k; ++i) Bit(models[std::min(i, kGolombClasses - 1)], 1);
-    Bit(models[std::min(k, kGolombClasses - 1)], 0);
-    for (int i = k - 1; i >= 0; --i) {
-      if (i == k - 1) Bit(models[kGolombClasses + std::min(k, kGolombClasses - 1)], (v >> i) & 1);
-      else Raw((v >> i) & 1, 1);
-    }
-  }
+  void EncodeGolomb(BitModel* models, uint32_t value) { EncodeGolombWith(*this, models, value); }
   // The value in [low, low + range) with the most trailing zero bits (up to
   // 32), as shifts + 4 big-endian bytes, without its trailing zero bytes.
   std::vector<uint8_t> Finish() {
@@ -357,20 +349,6 @@ class ReferenceEncoder {
   size_t shifts_ = 0;
 };
 
-std::vector<uint8_t> ReferenceEncode(const Message& msg) {
-  std::vector<BitModel> models = msg.models;
-  std::vector<std::vector<BitModel>> golomb = msg.golomb;
-  ReferenceEncoder enc;
-  for (const Op& op : msg.ops) {
-    switch (op.kind) {
-      case Op::kBit: enc.Bit(models[op.model], static_cast<int>(op.value)); break;
-      case Op::kRaw: enc.Raw(op.value, op.count); break;
-      case Op::kGolomb: enc.Golomb(golomb[op.model].data(), op.value); break;
-    }
-  }
-  return enc.Finish();
-}
-
 TEST(RangeCoderTest, SameBytesAsTheReferenceModel) {
   std::mt19937 rng(11);
   int carries = 0;
@@ -399,7 +377,7 @@ TEST(RangeCoderTest, SameBytesAsTheReferenceModel) {
         msg.ops.push_back({Op::kGolomb, int(rng() % 2), v == 0xFFFFFFFFu ? v - 1 : v, 0});
       }
     }
-    const std::vector<uint8_t> fast = Encode(msg), slow = ReferenceEncode(msg);
+    const std::vector<uint8_t> fast = Encode(msg), slow = Encode<ReferenceEncoder>(msg);
     ASSERT_EQ(fast, slow) << "trial " << trial << " (" << msg.ops.size() << " symbols)";
     carries += std::count(fast.begin(), fast.end(), 0xFF) > 2;
     ExpectDecodes(msg, fast);

@@ -371,7 +371,7 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
   bool changed = false;
   for (size_t i = 0; i < n; ++i) {
     const size_t k = border + i;
-    if (moved[k].x == held[k].x && moved[k].y == held[k].y) continue;
+    if (moved[k] == held[k]) continue;
     const WarpError go = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
     std::swap(moved[k], held[k]);  // every other knot moves; this one stays
     const WarpError stay = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);

@@ -13,6 +13,8 @@ struct IntPoint {
   int32_t x = 0;
   int32_t y = 0;
 };
+inline bool operator==(const IntPoint& a, const IntPoint& b) { return a.x == b.x && a.y == b.y; }
+inline bool operator!=(const IntPoint& a, const IntPoint& b) { return !(a == b); }
 
 struct Triangle {
   uint16_t a = 0, b = 0, c = 0;  // knot indices, counter-clockwise on screen (positive orient())

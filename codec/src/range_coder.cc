@@ -55,19 +55,7 @@ void RangeEncoder::EncodeRaw(uint32_t value, int count) {
   }
 }
 
-void RangeEncoder::EncodeGolomb(BitModel* models, uint32_t value) {
-  // value + 1 = 1xxxx (k suffix bits): k ones-prefix in unary, then the suffix.
-  const uint64_t v = static_cast<uint64_t>(value) + 1;
-  int k = 0;
-  while ((v >> (k + 1)) != 0) ++k;
-  for (int i = 0; i < k; ++i) EncodeBit(models[std::min(i, kGolombClasses - 1)], 1);
-  EncodeBit(models[std::min(k, kGolombClasses - 1)], 0);
-  for (int i = k - 1; i >= 0; --i) {
-    // Only the top suffix bit is modelled per class; the rest are near uniform.
-    if (i == k - 1) EncodeBit(models[kGolombClasses + std::min(k, kGolombClasses - 1)], (v >> i) & 1);
-    else EncodeRaw((v >> i) & 1, 1);
-  }
-}
+void RangeEncoder::EncodeGolomb(BitModel* models, uint32_t value) { EncodeGolombWith(*this, models, value); }
 
 std::vector<uint8_t> RangeEncoder::Finish() {
   // Any value in [low, low + range) decodes the same; take the one with the

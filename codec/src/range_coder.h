@@ -5,6 +5,7 @@
 #ifndef KNOTCAST_CODEC_RANGE_CODER_H_
 #define KNOTCAST_CODEC_RANGE_CODER_H_
 
+#include <algorithm>
 #include <cstddef>
 #include <cstdint>
 #include <vector>
@@ -71,6 +72,23 @@ class RangeDecoder {
 // Models used by one Exp-Golomb coded quantity: 20 prefix + 20 suffix slots.
 constexpr int kGolombClasses = 20;
 constexpr int kGolombModels = 2 * kGolombClasses;
+
+// The Exp-Golomb code as bits: value + 1 = 1xxxx (k suffix bits) is k ones
+// and a zero, each modelled by its class, then the suffix, the top bit
+// modelled per class and the rest near uniform. Any coder with EncodeBit
+// and EncodeRaw: RangeEncoder, and its tests' reference model.
+template <typename Coder>
+void EncodeGolombWith(Coder& coder, BitModel* models, uint32_t value) {
+  const uint64_t v = static_cast<uint64_t>(value) + 1;
+  int k = 0;
+  while ((v >> (k + 1)) != 0) ++k;
+  for (int i = 0; i < k; ++i) coder.EncodeBit(models[std::min(i, kGolombClasses - 1)], 1);
+  coder.EncodeBit(models[std::min(k, kGolombClasses - 1)], 0);
+  for (int i = k - 1; i >= 0; --i) {
+    if (i == k - 1) coder.EncodeBit(models[kGolombClasses + std::min(k, kGolombClasses - 1)], (v >> i) & 1);
+    else coder.EncodeRaw((v >> i) & 1, 1);
+  }
+}
 
 }  // namespace knotcast
 

@@ -79,29 +79,23 @@ int64_t RoundDiv(int64_t a, int64_t b) { return a >= 0 ? (a + b / 2) / b : -((-a
 void ReceiverState::StepSpan() {
   ++span_done_;
   if (span_done_ >= span_total_ && refresh_span_) knots_in_sync_ = true, refresh_span_ = false;
-  const size_t n = span_to_.size();
-  if (!span_weights_.empty() && span_done_ < span_total_ && anchors_.size() == 3) {
-    // RBF in time: a fixed blend of the three anchors' knots for this frame.
-    const double* w = &span_weights_[3 * (span_done_ - 1)];
-    for (size_t i = 0; i < n; ++i) {
-      IntPoint& k = current_[border_count_ + i];
-      const IntPoint& a = anchors_[0].knots[i];
-      const IntPoint& b = anchors_[1].knots[i];
-      const IntPoint& c = anchors_[2].knots[i];
-      // Within the bounds every packet is held to, like the knots at the ends.
-      const double lx = double(stream_.width) * kSubpixel, ly = double(stream_.height) * kSubpixel;
+  // RBF in time: a fixed blend of the three anchors' knots for this frame,
+  // within the bounds every packet is held to; otherwise on straight lines.
+  const double* w = !span_weights_.empty() && span_done_ < span_total_ && anchors_.size() == 3
+                        ? &span_weights_[3 * (span_done_ - 1)]
+                        : nullptr;
+  const double lx = double(stream_.width) * kSubpixel, ly = double(stream_.height) * kSubpixel;
+  for (size_t i = 0; i < span_to_.size(); ++i) {
+    IntPoint& k = current_[border_count_ + i];
+    if (w) {
+      const IntPoint &a = anchors_[0].knots[i], &b = anchors_[1].knots[i], &c = anchors_[2].knots[i];
       k.x = static_cast<int32_t>(std::llround(std::clamp(w[0] * a.x + w[1] * b.x + w[2] * c.x, -lx, 2 * lx)));
       k.y = static_cast<int32_t>(std::llround(std::clamp(w[0] * a.y + w[1] * b.y + w[2] * c.y, -ly, 2 * ly)));
-      current_px_[border_count_ + i] = Knot{k.x / float(kSubpixel), k.y / float(kSubpixel)};
+    } else {
+      const int64_t dx = int64_t(span_to_[i].x) - span_from_[i].x, dy = int64_t(span_to_[i].y) - span_from_[i].y;
+      k.x = static_cast<int32_t>(span_from_[i].x + RoundDiv(dx * span_done_, span_total_));
+      k.y = static_cast<int32_t>(span_from_[i].y + RoundDiv(dy * span_done_, span_total_));
     }
-    Invalidate();
-    return;
-  }
-  for (size_t i = 0; i < n; ++i) {
-    IntPoint& k = current_[border_count_ + i];
-    const int64_t dx = int64_t(span_to_[i].x) - span_from_[i].x, dy = int64_t(span_to_[i].y) - span_from_[i].y;
-    k.x = static_cast<int32_t>(span_from_[i].x + RoundDiv(dx * span_done_, span_total_));
-    k.y = static_cast<int32_t>(span_from_[i].y + RoundDiv(dy * span_done_, span_total_));
     current_px_[border_count_ + i] = Knot{k.x / float(kSubpixel), k.y / float(kSubpixel)};
   }
   Invalidate();
@@ -200,15 +194,11 @@ void ReceiverState::PlanInbetween(bool restart) {
   span_weights_.clear();
   if (stream_.inbetween != InbetweenKind::kRbfTime) return;
   const int64_t from_time = int64_t(frame_number_) - 1, to_time = from_time + span_total_;
-  const auto same = [](const std::vector<IntPoint>& a, const std::vector<IntPoint>& b) {
-    return a.size() == b.size() && std::equal(a.begin(), a.end(), b.begin(),
-                                              [](const IntPoint& p, const IntPoint& q) { return p.x == q.x && p.y == q.y; });
-  };
   if (restart) {
     anchors_.assign(1, Anchor{span_to_, to_time});
     return;
   }
-  if (anchors_.empty() || anchors_.back().time != from_time || !same(anchors_.back().knots, span_from_))
+  if (anchors_.empty() || anchors_.back().time != from_time || anchors_.back().knots != span_from_)
     anchors_.assign(1, Anchor{span_from_, from_time});
   if (anchors_.size() == 3) anchors_.erase(anchors_.begin());
   anchors_.push_back(Anchor{span_to_, to_time});

@@ -321,9 +321,8 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
     // A triangle none of whose knots moved shows the view as it is: copied,
     // not sampled (the background of a call, most of the time).
-    const bool still = src_knots[tri.a].x == dst_knots[tri.a].x && src_knots[tri.a].y == dst_knots[tri.a].y &&
-                       src_knots[tri.b].x == dst_knots[tri.b].x && src_knots[tri.b].y == dst_knots[tri.b].y &&
-                       src_knots[tri.c].x == dst_knots[tri.c].x && src_knots[tri.c].y == dst_knots[tri.c].y;
+    const bool still = src_knots[tri.a] == dst_knots[tri.a] && src_knots[tri.b] == dst_knots[tri.b] &&
+                       src_knots[tri.c] == dst_knots[tri.c];
     const int64_t dsx = ToFixed(t.m[0]);
     const int64_t dsy = ToFixed(t.m[3]);
     for (int y = t.ymin + (grid - t.ymin % grid) % grid; y <= t.ymax; y += grid) {
@@ -500,9 +499,7 @@ bool ComputeTpsField(const std::vector<Knot>& src_knots, const std::vector<Knot>
   const size_t cols = f.xs.size(), rows = f.ys.size();
   f.sx.resize(cols * rows);
   f.sy.resize(cols * rows);
-  f.identity = true;
-  for (size_t i = 0; i < src_knots.size() && f.identity; ++i)
-    f.identity = src_knots[i].x == dst_knots[i].x && src_knots[i].y == dst_knots[i].y;
+  f.identity = src_knots == dst_knots;
   if (f.identity) {
     for (size_t j = 0; j < rows; ++j)
       for (size_t i = 0; i < cols; ++i) f.sx[j * cols + i] = float(f.xs[i]), f.sy[j * cols + i] = float(f.ys[j]);

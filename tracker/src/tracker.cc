@@ -53,6 +53,7 @@ class TrackerImpl final : public Tracker {
   // from points_ to where the good knots' motion says; `width` is the
   // tracked picture's.
   void RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next) const;
+  std::vector<std::pair<float, size_t>> NearestGood(size_t i, const std::vector<uint8_t>& excluded) const;
   bool RepairRbf(std::vector<uint8_t>* lost, std::vector<cv::Point2f>* next, int width) const;
 
   TrackerConfig config_;
@@ -237,22 +238,28 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
   return Report();
 }
 
+// The kNeighbours knots nearest to knot i (distance, index) among those
+// not `excluded`, nearest first.
+std::vector<std::pair<float, size_t>> TrackerImpl::NearestGood(size_t i, const std::vector<uint8_t>& excluded) const {
+  std::vector<std::pair<float, size_t>> near;
+  for (size_t j = 0; j < points_.size(); ++j)
+    if (!excluded[j]) near.emplace_back(std::hypot(points_[j].x - points_[i].x, points_[j].y - points_[i].y), j);
+  const size_t k = std::min<size_t>(kNeighbours, near.size());
+  std::partial_sort(near.begin(), near.begin() + k, near.end());
+  near.resize(k);
+  return near;
+}
+
 // Inverse-distance weighted motion of the nearest good neighbours.
 void TrackerImpl::RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next_out) const {
   std::vector<cv::Point2f>& next = *next_out;
-  const size_t n = points_.size();
-  for (size_t i = 0; i < n; ++i) {
+  for (size_t i = 0; i < points_.size(); ++i) {
     if (!lost[i]) continue;
-    std::vector<std::pair<float, size_t>> near;
-    for (size_t j = 0; j < n; ++j)
-      if (!lost[j]) near.emplace_back(std::hypot(points_[j].x - points_[i].x, points_[j].y - points_[i].y), j);
-    const size_t k = std::min<size_t>(kNeighbours, near.size());
-    std::partial_sort(near.begin(), near.begin() + k, near.end());
     double wsum = 0, dx = 0, dy = 0;
-    for (size_t m = 0; m < k; ++m) {
-      const double wgt = 1.0 / (near[m].first + 1.0);
-      dx += wgt * (next[near[m].second].x - points_[near[m].second].x);
-      dy += wgt * (next[near[m].second].y - points_[near[m].second].y);
+    for (const auto& [distance, j] : NearestGood(i, lost)) {
+      const double wgt = 1.0 / (distance + 1.0);
+      dx += wgt * (next[j].x - points_[j].x);
+      dy += wgt * (next[j].y - points_[j].y);
       wsum += wgt;
     }
     next[i] = points_[i];
@@ -311,22 +318,15 @@ bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point
     const double p[2] = {points_[i].x, points_[i].y};
     double d[2];
     field->Evaluate(p, d);
-    {
-      // Never beyond what its nearest good neighbours do: across a face's
-      // edge the smooth field mixes the face's motion with the background's.
-      std::vector<std::pair<float, size_t>> near;
-      for (size_t j = 0; j < points_.size(); ++j)
-        if (!excluded[j]) near.emplace_back(std::hypot(points_[j].x - points_[i].x, points_[j].y - points_[i].y), j);
-      const size_t k = std::min<size_t>(kNeighbours, near.size());
-      std::partial_sort(near.begin(), near.begin() + k, near.end());
-      double lo[2] = {1e9, 1e9}, hi[2] = {-1e9, -1e9};
-      for (size_t m = 0; m < k; ++m) {
-        const size_t j = near[m].second;
-        const double dj[2] = {next[j].x - points_[j].x, next[j].y - points_[j].y};
-        for (int c = 0; c < 2; ++c) lo[c] = std::min(lo[c], dj[c]), hi[c] = std::max(hi[c], dj[c]);
-      }
-      for (int c = 0; c < 2; ++c) d[c] = std::clamp(d[c], lo[c], hi[c]);
+    // Never beyond what its nearest good neighbours do: across a face's
+    // edge the smooth field mixes the face's motion with the background's.
+    double lo[2] = {1e9, 1e9}, hi[2] = {-1e9, -1e9};
+    for (const auto& near : NearestGood(i, excluded)) {
+      const size_t j = near.second;
+      const double dj[2] = {next[j].x - points_[j].x, next[j].y - points_[j].y};
+      for (int c = 0; c < 2; ++c) lo[c] = std::min(lo[c], dj[c]), hi[c] = std::max(hi[c], dj[c]);
     }
+    for (int c = 0; c < 2; ++c) d[c] = std::clamp(d[c], lo[c], hi[c]);
     next[i] = points_[i] + cv::Point2f(float(d[0]), float(d[1]));
   }
   lost = std::move(excluded);

@@ -35,6 +35,9 @@ struct Knot {
   float x = 0.f;
   float y = 0.f;
 };
+// Exactly the same position (knots a receiver got are exact fractions).
+inline bool operator==(const Knot& a, const Knot& b) { return a.x == b.x && a.y == b.y; }
+inline bool operator!=(const Knot& a, const Knot& b) { return !(a == b); }
 
 }  // namespace knotcast
 
