@@ -368,24 +368,26 @@ int Bench(int argc, char** argv) {
     const double packets = double(std::count_if(st->per_frame.begin(), st->per_frame.end(), [](const kd::FrameStat& f) {
       return f.keyframe == knotcast::KeyframeReason::kNone && f.bytes > 1;
     }));
+    const double seconds = st->duration_s, param_bits = st->param_bytes * 8.0;
+    const double per_frame = param_frames ? param_bits / param_frames : 0.0;
+    const double per_packet = packets > 0 ? param_bits / packets : 0.0;
+    const double packet_rate = seconds > 0 ? packets / seconds : 0.0;
+    const double param_kbps = seconds > 0 ? param_bits / seconds / 1000.0 : 0.0;
     kd::JsonObject r;
     r.Add("input", input)
         .Add("frames", double(st->frames))
-        .Add("fps", st->duration_s > 0 ? st->frames / st->duration_s : 0.0)
+        .Add("fps", seconds > 0 ? st->frames / seconds : 0.0)
         .Add("knots", double(st->knots))
-        .Add("param_bits_per_frame", param_frames ? st->param_bytes * 8.0 / param_frames : 0.0)
-        .Add("param_bits_per_packet", packets > 0 ? st->param_bytes * 8.0 / packets : 0.0)
-        .Add("packets_per_second", st->duration_s > 0 ? packets / st->duration_s : 0.0)
-        .Add("param_kbps", st->duration_s > 0 ? st->param_bytes * 8.0 / st->duration_s / 1000.0 : 0.0)
+        .Add("param_bits_per_frame", per_frame)
+        .Add("param_bits_per_packet", per_packet)
+        .Add("packets_per_second", packet_rate)
+        .Add("param_kbps", param_kbps)
         .Add("kbps", st->kbps())
         .Add("keyframes", double(st->keyframes));
     if (!a.flags.count("--json"))
       std::printf("%s: %zu frames, %zu knots (border included), %.1f parameter bits/frame (%.1f a packet, %.1f "
                   "packets/s), %.2f kbit/s of %.2f\n",
-                  input.c_str(), st->frames, st->knots, param_frames ? st->param_bytes * 8.0 / param_frames : 0.0,
-                  packets > 0 ? st->param_bytes * 8.0 / packets : 0.0,
-                  st->duration_s > 0 ? packets / st->duration_s : 0.0,
-                  st->duration_s > 0 ? st->param_bytes * 8.0 / st->duration_s / 1000.0 : 0.0, st->kbps());
+                  input.c_str(), st->frames, st->knots, per_frame, per_packet, packet_rate, param_kbps, st->kbps());
     rows.push_back(r);
   }
   rmdir(dir_template);
