@@ -720,34 +720,45 @@ double HyperBfModel::ErrorAndGradient(const RbfSamples& samples, std::vector<dou
   const size_t n = samples.count();
   std::vector<double> g_coef(coef_.size(), 0.0), g_poly(poly_.size(), 0.0), g_centre(centres_.size(), 0.0),
       g_metric(metric_.size(), 0.0);
-  std::vector<double> xs(d), out(m), e(m), z(d), v(d), s(nc), slope(nc);
+  std::vector<double> xs(d), out(m), e(m), z(size_t(nc) * d), v(size_t(nc) * d), sq(nc), g(nc);
   double ss = 0;
   for (size_t i = 0; i < n; ++i) {
     HyperBfTrainer::ScaledInput(*this, &samples.x[i * d], xs.data());
-    Evaluate(&samples.x[i * d], out.data());
+    // f(x) as Evaluate() computes it, keeping each centre's z = x - t,
+    // v = W z and s = |v|^2 for the derivatives.
+    std::fill(out.begin(), out.end(), 0.0);
+    for (int a = 0; a < nc; ++a) {
+      double* za = &z[size_t(a) * d];
+      double* va = &v[size_t(a) * d];
+      for (int c = 0; c < d; ++c) za[c] = xs[c] - centres_[a * d + c];
+      sq[a] = 0;
+      for (int r = 0; r < d; ++r) {
+        va[r] = 0;
+        for (int c = 0; c < d; ++c) va[r] += metric_[r * d + c] * za[c];
+        sq[a] += va[r] * va[r];
+      }
+      g[a] = RbfKernelValue(settings_.kernel, 1.0, sq[a]);
+      for (int o = 0; o < m; ++o) out[o] += g[a] * coef_[a * m + o];
+    }
+    for (int k = 0; k < q; ++k)
+      for (int o = 0; o < m; ++o) out[o] += (k == 0 ? 1.0 : xs[k - 1]) * poly_[k * m + o];
     for (int o = 0; o < m; ++o) e[o] = samples.y[i * m + o] - out[o], ss += e[o] * e[o];
     for (int k = 0; k < q; ++k)
       for (int o = 0; o < m; ++o) g_poly[k * m + o] -= 2 * e[o] * (k == 0 ? 1.0 : xs[k - 1]);
     for (int a = 0; a < nc; ++a) {
-      for (int c = 0; c < d; ++c) z[c] = xs[c] - centres_[a * d + c];
-      double sa = 0;
-      for (int r = 0; r < d; ++r) {
-        v[r] = 0;
-        for (int c = 0; c < d; ++c) v[r] += metric_[r * d + c] * z[c];
-        sa += v[r] * v[r];
-      }
-      const double g = RbfKernelValue(settings_.kernel, 1.0, sa);
+      const double* za = &z[size_t(a) * d];
+      const double* va = &v[size_t(a) * d];
       double ga = 0;  // sum_o e_o c_ao
-      for (int o = 0; o < m; ++o) g_coef[a * m + o] -= 2 * e[o] * g, ga += e[o] * coef_[a * m + o];
+      for (int o = 0; o < m; ++o) g_coef[a * m + o] -= 2 * e[o] * g[a], ga += e[o] * coef_[a * m + o];
       // dH/ds = -2 ga G'(s); ds/dt = -2 W^T v; ds/dW = 2 v z^T.
-      const double dh_ds = -2 * ga * KernelSlope(settings_.kernel, 1.0, sa);
+      const double dh_ds = -2 * ga * KernelSlope(settings_.kernel, 1.0, sq[a]);
       for (int c = 0; c < d; ++c) {
         double wtv = 0;
-        for (int r = 0; r < d; ++r) wtv += metric_[r * d + c] * v[r];
+        for (int r = 0; r < d; ++r) wtv += metric_[r * d + c] * va[r];
         g_centre[a * d + c] += dh_ds * -2 * wtv;
       }
       for (int r = 0; r < d; ++r)
-        for (int c = 0; c < d; ++c) g_metric[r * d + c] += dh_ds * 2 * v[r] * z[c];
+        for (int c = 0; c < d; ++c) g_metric[r * d + c] += dh_ds * 2 * va[r] * za[c];
     }
   }
   if (gradient) {
