@@ -31,8 +31,7 @@ const char* kUsage =
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
-    "  demo [INPUT] [--kbps N] [--knots N] [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps]\n"
-    "       [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "  demo [INPUT] [encode's options] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench --suite params [INPUT...] [--knots N] [--step S] [--kbps N] [--packet-rate R] [--json]\n"
     "Run `knotcast COMMAND --help` for details.\n";
 
@@ -78,11 +77,8 @@ const char* kDemoHelp =
     "(source | rebuilt) and prints a report: bitrate, SSIM and PSNR against the source (FFmpeg's filters,\n"
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
-    "  --knots N         tracked knots (default 48)\n"
-    "  --packet-interval N  knots every N frames (default: automatic, see encode --help)\n"
-    "  --packet-rate R   knots about R times a second\n"
-    "  --inbetween linear|rbf  the decoder's in-betweening (default: rbf from 4 frames apart)\n"
-    "  --warp mesh|tps   the decoder's warp (default mesh)\n"
+    "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
+    "  --warp mesh|tps, --no-face   as for encode (see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -260,7 +256,10 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--out", "--roi", "--json"}, {"--no-face"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
+                                  "--out", "--roi", "--json"},
+             {"--no-face"}, &a, &err))
+    return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];

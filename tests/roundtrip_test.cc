@@ -67,7 +67,7 @@ double Mse(const cv::Mat& a, const cv::Mat& b) {
 
 struct RunResult {
   size_t frames = 0, keyframes = 0;
-  uint64_t bytes = 0;
+  uint64_t bytes = 0, param_bytes = 0;  // all records; those that are not keyframes
   double ssim = 0, psnr = 0;                // decoded vs source, mean over frames
   double frozen_ssim = 0, frozen_psnr = 0;  // source frame 0 held, vs source
   std::vector<std::vector<uint8_t>> packets;
@@ -103,6 +103,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       }
       out.keyframes += e.keyframe != KeyframeReason::kNone;
       out.bytes += FramedPacketSize(e.packet.size());
+      if (e.keyframe == KeyframeReason::kNone) out.param_bytes += FramedPacketSize(e.packet.size());
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
@@ -215,6 +216,32 @@ TEST(RoundTripTest, EveryFrameMatchesWithPacketInterval1) {
   EXPECT_EQ(r.compared, size_t(kFrames));
   Report("interval-1", r);
   EXPECT_GT(r.ssim, r.frozen_ssim + 0.1);
+}
+
+TEST(RoundTripTest, KnotChoiceSavesBitsWithoutLosingPicture) {
+  // Choosing each knot's step by its triangles' error (within the tolerance
+  // of the best candidate, the cheapest) against coding the tracker's knots
+  // as they are: fewer parameter bytes, no worse a picture. Fixed-quality
+  // keyframes, so only the knots differ.
+  auto run = [](double tolerance) {
+    const std::unique_ptr<Tracker> tracker = PlainTracker();
+    EXPECT_TRUE(tracker);
+    EncoderConfig ec;
+    ec.target_kbps = 0;
+    ec.keyframe_quality = 60;
+    ec.packet_interval = 2;
+    ec.knot_error_tolerance = tolerance;
+    return tracker ? EncodeAndDecode(Frames(), tracker.get(), ec) : RunResult{};
+  };
+  const RunResult plain = run(0), chosen = run(0.02);
+  ASSERT_FALSE(HasFailure());
+  Report("knots-as-tracked", plain);
+  Report("knots-chosen", chosen);
+  EXPECT_EQ(plain.keyframes, chosen.keyframes);
+  std::printf("parameter bytes: %llu as tracked, %llu chosen\n", (unsigned long long)plain.param_bytes,
+              (unsigned long long)chosen.param_bytes);
+  EXPECT_LT(chosen.param_bytes, plain.param_bytes);
+  EXPECT_GE(chosen.ssim, plain.ssim - 0.002);
 }
 
 TEST(RoundTripTest, LongPacketInterval) {

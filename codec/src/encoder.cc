@@ -1,6 +1,7 @@
 #include "knotcast/encoder.h"
 
 #include <algorithm>
+#include <iterator>
 #include <cmath>
 #include <cstring>
 #include <numeric>
@@ -333,10 +334,27 @@ std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
 
-// Analysis by synthesis, knot by knot: a knot whose move makes its own
-// triangles look less like the frame than holding it still does (it slid off
-// a moving hand onto the wall, or followed a small figure and drags the
-// background with it) is held. Returns whether any knot was.
+// Rough bits of one knot's step under the motion coder (knot_coding.cc):
+// the moved flag, then per axis a zero flag, a sign and an Exp-Golomb magnitude.
+double StepBits(IntPoint s) {
+  if (s.x == 0 && s.y == 0) return 0.4;
+  auto axis = [](int32_t v) {
+    if (v == 0) return 0.6;
+    int lg = 0;
+    for (uint32_t m = uint32_t(std::abs(v)); m > 1; m >>= 1) ++lg;
+    return 1.0 + 2.0 * lg + 1.0;
+  };
+  return 1.5 + axis(s.x) + axis(s.y);
+}
+
+// Analysis by synthesis, knot by knot: each knot's step is chosen among its
+// target, holding it where the receiver has it, the prediction alone (step
+// 0), half-way, and one step shorter on either axis or both, by the error of
+// its own triangles against the frame: holding when that is clearly better,
+// then the cheapest whose error is within the tolerance of the best (which
+// also picks a better place than the tracker's when there is one). A knot that slid
+// off a moving hand onto the wall is held; one on a flat cheek follows the
+// prediction for free. Returns whether any step changed.
 // A refresh codes the knots from the view's own; holding a knot still means
 // coding where the receiver has it now.
 bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
@@ -353,38 +371,62 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
   }
   const IntPoint centre = receiver_.centre();
   const int step = quant_step_;
-  std::vector<Knot> moved(cur.size()), held(cur.size());
+  std::vector<Knot> moved(cur.size());
   std::vector<IntPoint> base(n);
-  for (size_t i = 0; i < cur.size(); ++i) moved[i] = Knot{cur[i].x / float(kSubpixel), cur[i].y / float(kSubpixel)};
-  held = moved;
-  bool any_motion = false;
-  for (size_t i = 0; i < n; ++i) {
-    const IntPoint& c = cur[border + i];
+  auto place = [&](size_t i, IntPoint s) {
     const IntPoint& f = from[border + i];
-    base[i] = PredictDisplacement(*m, f, centre, step);
-    const IntPoint to{f.x + base[i].x + m->steps[i].x * step, f.y + base[i].y + m->steps[i].y * step};
-    moved[border + i] = Knot{to.x / float(kSubpixel), to.y / float(kSubpixel)};
-    any_motion |= to.x != c.x || to.y != c.y;
+    return Knot{(f.x + base[i].x + s.x * step) / float(kSubpixel), (f.y + base[i].y + s.y * step) / float(kSubpixel)};
+  };
+  for (size_t i = 0; i < cur.size(); ++i) moved[i] = Knot{cur[i].x / float(kSubpixel), cur[i].y / float(kSubpixel)};
+  for (size_t i = 0; i < n; ++i) {
+    base[i] = PredictDisplacement(*m, from[border + i], centre, step);
+    moved[border + i] = place(i, m->steps[i]);
   }
-  if (!any_motion) return false;
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
+  const double tolerance = config_.knot_error_tolerance;
   bool changed = false;
   for (size_t i = 0; i < n; ++i) {
     const size_t k = border + i;
-    if (moved[k] == held[k]) continue;
-    const WarpError go = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
-    std::swap(moved[k], held[k]);  // every other knot moves; this one stays
-    const WarpError stay = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
-    if (stay.samples > 0 && go.samples > 0 && stay.mean() < kGateMargin * go.mean()) {
-      const IntPoint& c = cur[k];
-      const IntPoint& f = from[k];
-      m->steps[i] = IntPoint{QuantiseMotion(c.x - f.x - base[i].x, step), QuantiseMotion(c.y - f.y - base[i].y, step)};
-      moved[k] = Knot{(f.x + base[i].x + m->steps[i].x * step) / float(kSubpixel),
-                      (f.y + base[i].y + m->steps[i].y * step) / float(kSubpixel)};
-      changed = true;
-    } else {
-      std::swap(moved[k], held[k]);
+    const IntPoint& c = cur[k];
+    const IntPoint& f = from[k];
+    const IntPoint go = m->steps[i];
+    const IntPoint hold{QuantiseMotion(c.x - f.x - base[i].x, step), QuantiseMotion(c.y - f.y - base[i].y, step)};
+    auto toward = [](int32_t v) { return v > 0 ? v - 1 : v < 0 ? v + 1 : 0; };
+    const IntPoint all[] = {go,
+                            hold,
+                            IntPoint{0, 0},
+                            IntPoint{go.x / 2, go.y / 2},
+                            IntPoint{toward(go.x), toward(go.y)},
+                            IntPoint{toward(go.x), go.y},
+                            IntPoint{go.x, toward(go.y)},
+                            IntPoint{0, go.y},
+                            IntPoint{go.x, 0}};
+    const int count = tolerance > 0 ? int(std::size(all)) : 2;
+    IntPoint candidates[std::size(all)];
+    double error[std::size(all)];
+    int tried = 0;
+    for (int j = 0; j < count; ++j) {
+      if (std::find(candidates, candidates + tried, all[j]) != candidates + tried) continue;
+      moved[k] = place(i, all[j]);
+      const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
+      if (e.samples == 0) {
+        if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
+        continue;
+      }
+      candidates[tried] = all[j];
+      error[tried++] = e.mean();
     }
+    int choice = 0;
+    if (tried > 1) {
+      if (candidates[1] == hold && error[1] < kGateMargin * error[0]) choice = 1;  // holding is clearly better
+      const double best = *std::min_element(error, error + tried);
+      const double limit = std::min(error[choice], best * (1.0 + tolerance));
+      for (int j = 0; j < tried; ++j)
+        if (error[j] <= limit && StepBits(candidates[j]) < StepBits(candidates[choice])) choice = j;
+    }
+    if (tried == 0) candidates[0] = go;
+    moved[k] = place(i, candidates[choice]);
+    if (choice != 0) m->steps[i] = candidates[choice], changed = true;
   }
   return changed;
 }

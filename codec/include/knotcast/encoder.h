@@ -44,6 +44,8 @@ struct EncoderConfig {
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
+  double knot_error_tolerance = 0.02;    // a knot's step may be made cheaper while its triangles' error against
+                                         // the frame stays within this fraction of the best candidate's; 0: off
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
                                          // exact again; 0: only on request (RequestKnotRefresh). A file
