@@ -104,6 +104,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.keyframe_quality = opt.quality;
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;
+  ec.expected_duration_s = src.expected_frames() / info.fps();
   if (opt.packet_rate > 0)
     ec.packet_interval = std::clamp(static_cast<int>(std::lround(info.fps() / opt.packet_rate)), 1, 16);
   info.inbetween = opt.inbetween_given ? opt.inbetween : DefaultInbetween(PacketInterval(ec));

@@ -52,6 +52,8 @@ Result<std::unique_ptr<VideoSource>> VideoSource::Open(const std::string& path) 
   }
   if (s->first_.type() != CV_8UC3) return Unsupported("video " + path + " is not 8-bit colour");
   RationalFps(s->cap_.get(cv::CAP_PROP_FPS), &s->fps_num_, &s->fps_den_);
+  const double count = s->cap_.get(cv::CAP_PROP_FRAME_COUNT);
+  s->expected_frames_ = std::isfinite(count) && count >= 1 && count < 1e9 ? static_cast<uint32_t>(count) : 0;
   return s;
 }
 

@@ -26,12 +26,15 @@ class VideoSource {
   int height() const { return first_.rows; }
   uint32_t fps_num() const { return fps_num_; }
   uint32_t fps_den() const { return fps_den_; }
+  // Frames the file says it holds (an estimate for some containers); 0 when unknown.
+  uint32_t expected_frames() const { return expected_frames_; }
 
  private:
   cv::VideoCapture cap_;
   cv::Mat first_;
   bool first_pending_ = true;
   uint32_t fps_num_ = 30, fps_den_ = 1;
+  uint32_t expected_frames_ = 0;
 };
 
 class VideoSink {

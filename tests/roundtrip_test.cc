@@ -24,6 +24,7 @@
 namespace knotcast {
 namespace {
 
+using testing::ClipConfig;
 using testing::GroundTruthKnots;
 using testing::MatOf;
 using testing::SyntheticClip;
@@ -242,6 +243,42 @@ TEST(RoundTripTest, KnotChoiceSavesBitsWithoutLosingPicture) {
               (unsigned long long)chosen.param_bytes);
   EXPECT_LT(chosen.param_bytes, plain.param_bytes);
   EXPECT_GE(chosen.ssim, plain.ssim - 0.002);
+}
+
+TEST(RoundTripTest, RateControlMeetsTheTargetOverTenSeconds) {
+  // A 10-second clip of known length: the whole stream, keyframes and
+  // framing included, within 10 % of the target at a low and a high rate.
+  // (Without the length, 16 kbit/s ends 13 % short: the bits saved for the
+  // next refresh are never spent.)
+  ClipConfig cc;
+  cc.frames = 300;
+  cc.shift_x = 12;
+  cc.bump_amplitude = 5;
+  const SyntheticClip clip(cc);
+  std::vector<cv::Mat> frames;
+  for (int t = 0; t < cc.frames; ++t) frames.push_back(clip.Frame(t));
+  for (double kbps : {4.0, 16.0}) {
+    GroundTruthKnots truth(&clip);
+    EncoderConfig ec;
+    ec.stream = Stream();
+    ec.target_kbps = kbps;
+    ec.expected_duration_s = cc.frames / 30.0;
+    auto enc = Encoder::Create(ec, &truth);
+    ASSERT_TRUE(enc.ok()) << enc.status().message();
+    uint64_t bytes = 4 + FramedPacketSize(EncodeStreamHeader(ec.stream).size());
+    size_t records = 0, keyframes = 0;
+    auto add = [&](const Result<std::vector<EncodedFrame>>& batch) {
+      ASSERT_TRUE(batch.ok()) << batch.status().message();
+      for (const EncodedFrame& e : batch.value())
+        bytes += FramedPacketSize(e.packet.size()), ++records, keyframes += e.keyframe != KeyframeReason::kNone;
+    };
+    for (const cv::Mat& f : frames) add(enc.value()->Encode(ViewOf(f)));
+    add(enc.value()->Flush());
+    ASSERT_EQ(records, frames.size());
+    const double achieved = bytes * 8.0 / ec.expected_duration_s / 1000.0;
+    std::printf("target %.0f kbit/s: %.2f kbit/s, %zu keyframes\n", kbps, achieved, keyframes);
+    EXPECT_NEAR(achieved / kbps, 1.0, 0.10) << "at " << kbps << " kbit/s";
+  }
 }
 
 TEST(RoundTripTest, LongPacketInterval) {
@@ -935,6 +972,11 @@ TEST(RoundTripTest, EncoderRefusesBadConfigAndFrames) {
   c = ec;
   c.keyframe_quality = 0;
   EXPECT_FALSE(Encoder::Create(c, &truth).ok());
+  for (double d : {-1.0, std::numeric_limits<double>::quiet_NaN(), 1e8}) {
+    c = ec;
+    c.expected_duration_s = d;
+    EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << d;
+  }
   c = ec;
   c.stream.width = 8;
   EXPECT_FALSE(Encoder::Create(c, &truth).ok());

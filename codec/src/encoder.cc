@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <iterator>
+#include <limits>
 #include <cmath>
 #include <cstring>
 #include <numeric>
@@ -113,6 +114,13 @@ class EncoderImpl final : public Encoder {
     KnotSet knots;
   };
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+  // Seconds of the stream after `now` by its expected duration (0 at the
+  // last frame); infinite when that is unknown (live) or passed by more than
+  // a second (the guess was wrong).
+  double SecondsLeft(double now) const {
+    const double left = config_.expected_duration_s - now;
+    return config_.expected_duration_s > 0 && left > -1.0 ? std::max(left, 0.0) : std::numeric_limits<double>::infinity();
+  }
   void AdaptStep();
 
   EncoderConfig config_;
@@ -207,14 +215,17 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   } else {
     // The picture may take what the budget holds one refresh interval ahead
     // (the first one borrows a few seconds), less what the knots will need.
+    // It never borrows beyond the end of a stream of known length.
     const double now = (frame_index_ + 1) / fps_;
-    const double ahead = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
+    const double left = SecondsLeft(now);
+    const double ahead = std::min(first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s, left);
     const double motion_reserve = motion_share_ * Budget(ahead);
     const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
     // However overspent the stream is, a new view gets at least a fair share
-    // of one interval's budget: the frames after it repay the debt, because
-    // refreshes wait until the budget is positive again.
-    const double floor_bits = 0.5 * Budget(config_.min_keyframe_interval_s);
+    // of one interval's budget (of what is left, near the end): the frames
+    // after it repay the debt, because refreshes wait until the budget is
+    // positive again.
+    const double floor_bits = 0.5 * Budget(std::min(config_.min_keyframe_interval_s, std::max(left, 0.5)));
     const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
     image = EncodePicture(picture, target, &picture_hint_);
   }
@@ -503,11 +514,18 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
     // is worth a refresh (unspent bits buy nothing).
+    // In the last interval of a stream of known length, what is left of the
+    // whole budget is what a refresh may spend.
     const double picture_bits = 8.0 * last_keyframe_bytes_;
-    const double avail = Budget((frame_index_ + 1) / fps_ + 0.5) - bits_spent_;
+    const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
+    const bool last_interval = left <= config_.min_keyframe_interval_s;
+    const double avail = last_interval ? Budget(now + left) - bits_spent_ - motion_share_ * Budget(left)
+                                       : Budget(now + 0.5) - bits_spent_;
+    // A smaller picture than the last is worth it at the end (else the bits go unspent).
+    const double affordable = (last_interval ? 0.35 : 0.7) * picture_bits;
     const double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
     if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
-                                 : avail >= 0.7 * picture_bits && last_error_ - keyframe_error_ > wanted)
+                                 : avail >= affordable && last_error_ - keyframe_error_ > wanted)
       reason = KeyframeReason::kRefresh;
   }
 
@@ -567,6 +585,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (config.quant_step < 0 || config.quant_step > int(kMaxQuantStep)) return InvalidArgument("quant_step must be 0..64");
   if (config.keyframe_quality < 1 || config.keyframe_quality > 100) return InvalidArgument("keyframe_quality must be 1..100");
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
+  if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))
+    return InvalidArgument("expected_duration_s out of range");
   if (config.packet_interval < 0 || config.packet_interval > int(kMaxSpan))
     return InvalidArgument("packet_interval must be 0..16");
   if (!(config.knot_refresh_s >= 0 && config.knot_refresh_s <= 3600)) return InvalidArgument("knot_refresh_s must be 0..3600");

@@ -40,6 +40,9 @@ struct EncoderConfig {
   double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
                                          // levels, above which a refresh is wanted when the budget allows
+  double expected_duration_s = 0;        // length of the stream when known (a file), seconds: keyframes never
+                                         // borrow budget beyond it and the last interval spends what is left;
+                                         // 0: unknown (live). A wrong guess costs only rate accuracy.
   double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
