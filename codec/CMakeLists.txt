@@ -4,12 +4,17 @@ add_library(knotcast_codec
   src/encoder.cc
   src/knot_coding.cc
   src/mesh.cc
+  src/motion_history.cc
   src/rbf.cc
   src/range_coder.cc
   src/receiver_state.cc
   src/still_image.cc
   src/warp.cc)
 add_library(knotcast::codec ALIAS knotcast_codec)
+# Floating point that encoder and decoder must compute identically (the motion
+# subspace, the in-betweening weights): no fused multiply-add, whatever the
+# target allows.
+set_source_files_properties(src/motion_history.cc src/receiver_state.cc PROPERTIES COMPILE_OPTIONS -ffp-contract=off)
 target_include_directories(knotcast_codec
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)

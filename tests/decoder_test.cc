@@ -225,6 +225,49 @@ TEST(DecoderTest, MotionIsBounded) {
   EXPECT_EQ(dec->picture().pixels.size(), 240u * 176 * 3);
 }
 
+TEST(DecoderTest, PredictionFromAHistoryItLacksIsRefused) {
+  // Right after a keyframe there is no history: a packet that predicts from
+  // the previous motion or the subspace is refused (and concealed); after one
+  // motion there is a previous motion and one direction, not two; a knot
+  // refresh may never predict from the history.
+  const KeyframeSpec k = GoodSpec();
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  Motion velocity;
+  velocity.sequence = 1;
+  velocity.velocity = 4;
+  velocity.steps.assign(k.knots.size(), IntPoint{});
+  Motion subspace = velocity;
+  subspace.velocity = 0;
+  subspace.subspace = {3};
+  for (const Motion* m : {&velocity, &subspace}) {
+    const auto p = MotionPacket(*m);
+    EXPECT_EQ(dec->Decode(p.data(), p.size()).code(), StatusCode::kCorrupt);
+  }
+  Motion plain;
+  plain.sequence = 1;
+  plain.steps.assign(k.knots.size(), IntPoint{});
+  for (size_t i = 0; i < plain.steps.size(); i += 3) plain.steps[i] = IntPoint{2, 1};
+  const auto first = MotionPacket(plain);
+  ASSERT_TRUE(dec->Decode(first.data(), first.size()).ok());
+  const Image before = dec->picture();
+  subspace.sequence = velocity.sequence = 2;
+  const auto one = MotionPacket(subspace);
+  EXPECT_TRUE(dec->Decode(one.data(), one.size()).ok()) << "one motion: one direction";
+  subspace.sequence = 3;
+  subspace.subspace = {3, 1};
+  const auto two = MotionPacket(subspace);
+  EXPECT_EQ(dec->Decode(two.data(), two.size()).code(), StatusCode::kCorrupt);
+  velocity.sequence = 3;
+  const auto refresh = MotionPacket(velocity, true);
+  EXPECT_EQ(dec->Decode(refresh.data(), refresh.size()).code(), StatusCode::kCorrupt);
+  const auto again = MotionPacket(velocity);
+  EXPECT_TRUE(dec->Decode(again.data(), again.size()).ok());
+  EXPECT_NE(dec->picture().pixels, before.pixels) << "the previous motion, repeated";
+}
+
 TEST(DecoderTest, OversizedPictureIsRefusedBeforeDecoding) {
   // 2.6 kB of WebP that expand to 8192x8192 (200 MB of pixels), sent in a
   // keyframe of a 240x176 stream. The size is wrong, so it must be refused;

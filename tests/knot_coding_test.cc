@@ -120,6 +120,13 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
   if (m.affine)
     for (int32_t& l : m.linear)
       l = style == 3 ? ((rng() & 1) ? kMaxAffine : -kMaxAffine) : static_cast<int32_t>(rng() % 81) - 40;
+  if (rng() % 3 == 0)
+    m.velocity = style == 3 ? ((rng() & 1) ? kMaxVelocity : -kMaxVelocity) : static_cast<int32_t>(rng() % 9) - 2;
+  if (rng() % 3 == 0) {
+    m.subspace.resize(rng() % (kMaxSubspace + 1));
+    for (int32_t& c : m.subspace)
+      c = style == 3 ? ((rng() & 1) ? kMaxMotionSteps : -kMaxMotionSteps) : static_cast<int32_t>(rng() % 121) - 60;
+  }
   return m;
 }
 
@@ -131,6 +138,8 @@ void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.global.y, b.global.y);
   EXPECT_EQ(a.affine, b.affine);
   for (int k = 0; k < 4; ++k) EXPECT_EQ(a.linear[k], b.linear[k]) << "linear " << k;
+  EXPECT_EQ(a.velocity, b.velocity);
+  EXPECT_EQ(a.subspace, b.subspace);
   ExpectSame(a.steps, b.steps);
 }
 
@@ -147,6 +156,23 @@ TEST(KnotCodingTest, MotionRoundTrip) {
       ADD_FAILURE() << "trial " << trial << " style " << trial % 4 << " knots " << n;
       return;
     }
+  }
+}
+
+TEST(KnotCodingTest, VersionTwoPacketsHaveNoHistoryFields) {
+  // A version 2 stream's packets are read with version 2's syntax: the same
+  // motion without the history fields, and bytes a version 2 reader takes.
+  std::mt19937 rng(7);
+  for (int trial = 0; trial < 500; ++trial) {
+    Motion m = RandomMotion(rng, rng() % 80, 1 + trial % 3);
+    const auto v2 = EncodeMotion(m, 2);
+    auto back = DecodeMotion(v2.data(), v2.size(), m.steps.size(), 2);
+    ASSERT_TRUE(back.ok()) << back.status().message();
+    m.velocity = 0;
+    m.subspace.clear();
+    ExpectSameMotion(m, back.value());
+    EXPECT_EQ(EncodeMotion(m, 2), v2);
+    if (HasFailure()) return;
   }
 }
 
@@ -205,6 +231,9 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     ASSERT_LE(std::abs(m.global.x), kMaxMotionSteps);
     ASSERT_LE(std::abs(m.global.y), kMaxMotionSteps);
     for (int32_t l : m.linear) ASSERT_LE(std::abs(l), kMaxAffine);
+    ASSERT_LE(std::abs(m.velocity), kMaxVelocity);
+    ASSERT_LE(m.subspace.size(), kMaxSubspace);
+    for (int32_t c : m.subspace) ASSERT_LE(std::abs(c), kMaxMotionSteps);
     if (!m.affine) {
       for (int32_t l : m.linear) ASSERT_EQ(l, 0);
     }
@@ -233,11 +262,11 @@ TEST(KnotCodingTest, TruncatedMotionDecodesOrFails) {
 TEST(KnotCodingTest, PredictDisplacement) {
   const IntPoint centre{960, 704};
   Motion m;
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).x, 0);
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).y, 0);
+  EXPECT_EQ(PredictDisplacement(m, {}, 0, {100, 100}, centre, 3).x, 0);
+  EXPECT_EQ(PredictDisplacement(m, {}, 0, {100, 100}, centre, 3).y, 0);
   m.global = IntPoint{2, -1};
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).x, 6);
-  EXPECT_EQ(PredictDisplacement(m, {100, 100}, centre, 3).y, -3);
+  EXPECT_EQ(PredictDisplacement(m, {}, 0, {100, 100}, centre, 3).x, 6);
+  EXPECT_EQ(PredictDisplacement(m, {}, 0, {100, 100}, centre, 3).y, -3);
   // A small rotation about the centre: the integer prediction follows the
   // real one to within rounding.
   Motion r;
@@ -247,10 +276,112 @@ TEST(KnotCodingTest, PredictDisplacement) {
   r.linear[0] = c, r.linear[1] = -s, r.linear[2] = s, r.linear[3] = c;
   for (const IntPoint p : {IntPoint{0, 0}, IntPoint{1912, 1400}, IntPoint{500, 1200}, IntPoint{960, 704}}) {
     const double rx = p.x - centre.x, ry = p.y - centre.y;
-    const IntPoint d = PredictDisplacement(r, p, centre, 3);
+    const IntPoint d = PredictDisplacement(r, {}, 0, p, centre, 3);
     EXPECT_NEAR(d.x, (r.linear[0] * rx + r.linear[1] * ry) / 4096.0, 1.0);
     EXPECT_NEAR(d.y, (r.linear[2] * rx + r.linear[3] * ry) / 4096.0, 1.0);
   }
+}
+
+TEST(KnotCodingTest, HistoryPredictionFollowsItsDefinition) {
+  // The velocity and subspace terms against the same prediction in double
+  // precision: previous motion x velocity/4 x span/last_span, plus the sum of
+  // coefficient x kSubspaceUnit x step x basis / 2^kBasisBits, each rounded
+  // once; and CheckReference refuses a reference that lacks what is used.
+  std::mt19937 rng(8);
+  const IntPoint centre{960, 704};
+  for (int trial = 0; trial < 2000; ++trial) {
+    const size_t n = 1 + rng() % 40;
+    std::vector<IntPoint> last(n);
+    for (IntPoint& p : last) p = IntPoint{int32_t(rng() % 2001) - 1000, int32_t(rng() % 2001) - 1000};
+    MotionReference ref;
+    ref.last = &last;
+    ref.last_span = 1 + rng() % kMaxSpan;
+    ref.basis.resize(rng() % (kMaxSubspace + 1));
+    for (auto& b : ref.basis) {
+      b.resize(2 * n);
+      for (int32_t& v : b) v = int32_t(rng() % 8193) - 4096;
+    }
+    Motion m;
+    m.span = 1 + rng() % kMaxSpan;
+    m.velocity = int32_t(rng() % (2 * kMaxVelocity + 1)) - kMaxVelocity;
+    m.subspace.resize(ref.basis.size());
+    for (int32_t& c : m.subspace) c = int32_t(rng() % 201) - 100;
+    const int step = 1 + rng() % 8;
+    ASSERT_TRUE(CheckReference(m, ref, n));
+    for (size_t i = 0; i < n; ++i) {
+      const IntPoint d = PredictDisplacement(m, ref, i, IntPoint{100, 100}, centre, step);
+      const double v = double(m.velocity) / 4.0 * m.span / ref.last_span;
+      double sx = 0, sy = 0;
+      for (size_t k = 0; k < m.subspace.size(); ++k) {
+        sx += double(m.subspace[k]) * kSubspaceUnit * step * ref.basis[k][2 * i] / (1 << kBasisBits);
+        sy += double(m.subspace[k]) * kSubspaceUnit * step * ref.basis[k][2 * i + 1] / (1 << kBasisBits);
+      }
+      // Two roundings of at most half a unit each.
+      ASSERT_NEAR(d.x, v * last[i].x + sx, 1.0) << "trial " << trial << " knot " << i;
+      ASSERT_NEAR(d.y, v * last[i].y + sy, 1.0) << "trial " << trial << " knot " << i;
+    }
+    Motion more = m;
+    more.subspace.push_back(1);
+    EXPECT_FALSE(CheckReference(more, ref, n));
+    EXPECT_EQ(CheckReference(m, ref, n + 1), m.velocity == 0 && m.subspace.empty());
+    MotionReference none;
+    EXPECT_EQ(CheckReference(m, none, n), m.velocity == 0 && m.subspace.empty());
+  }
+}
+
+TEST(MotionHistoryTest, BasisIsOrthonormalAndSpansThePlantedMotions) {
+  // Motions that are random mixtures of three directions plus a little
+  // noise: the first three basis vectors are unit vectors, orthogonal, and
+  // span the three directions; the fourth, if any, is weak noise.
+  std::mt19937 rng(9);
+  std::normal_distribution<double> gauss;
+  const size_t n = 64;
+  std::vector<std::vector<double>> planted(3, std::vector<double>(2 * n));
+  for (auto& d : planted)
+    for (double& v : d) v = gauss(rng) * 20;
+  MotionHistory h;
+  for (int t = 0; t < 30; ++t) {
+    std::vector<IntPoint> m(n);
+    const double a = gauss(rng), b = gauss(rng), c = gauss(rng) * 0.5;
+    for (size_t i = 0; i < n; ++i)
+      m[i] = IntPoint{int32_t(std::lround(a * planted[0][2 * i] + b * planted[1][2 * i] + c * planted[2][2 * i] + gauss(rng) * 0.3)),
+                      int32_t(std::lround(a * planted[0][2 * i + 1] + b * planted[1][2 * i + 1] + c * planted[2][2 * i + 1] +
+                                          gauss(rng) * 0.3))};
+    h.Add(m, 3);
+  }
+  EXPECT_EQ(h.size(), kMaxMotionHistory) << "the history keeps the latest only";
+  const auto basis = h.Basis(4);
+  ASSERT_GE(basis.size(), 3u);
+  const double one = double(1 << kBasisBits) * (1 << kBasisBits);
+  for (size_t a = 0; a < basis.size(); ++a)
+    for (size_t b = 0; b < basis.size(); ++b) {
+      double dot = 0;
+      for (size_t i = 0; i < 2 * n; ++i) dot += double(basis[a][i]) * basis[b][i];
+      EXPECT_NEAR(dot / one, a == b ? 1.0 : 0.0, 2e-3) << a << "," << b;
+    }
+  // Each planted direction lies in the span of the first three.
+  for (const auto& d : planted) {
+    double norm = 0, in_span = 0;
+    for (double v : d) norm += v * v;
+    for (size_t k = 0; k < 3; ++k) {
+      double dot = 0;
+      for (size_t i = 0; i < 2 * n; ++i) dot += d[i] * basis[k][i] / (1 << kBasisBits);
+      in_span += dot * dot;
+    }
+    EXPECT_GT(in_span / norm, 0.999);
+  }
+  // The same history gives the same integers; another knot count starts afresh.
+  EXPECT_EQ(h.Basis(4), basis);
+  EXPECT_EQ(h.Basis(2), std::vector<std::vector<int32_t>>(basis.begin(), basis.begin() + 2));
+  h.Add(std::vector<IntPoint>(n + 1, IntPoint{3, 4}), 1);
+  EXPECT_EQ(h.size(), 1u);
+  EXPECT_EQ(h.Basis(4).size(), 1u);
+  h.Add(std::vector<IntPoint>(n + 1, IntPoint{6, 8}), 1);
+  EXPECT_EQ(h.Basis(4).size(), 1u) << "two parallel motions span one direction";
+  h.Clear();
+  EXPECT_TRUE(h.Basis(4).empty());
+  h.Add(std::vector<IntPoint>(n + 1, IntPoint{}), 1);
+  EXPECT_TRUE(h.Basis(4).empty()) << "no motion, no direction";
 }
 
 }  // namespace

@@ -431,37 +431,51 @@ struct TruthPair {
   bool ok() const { return enc && dec; }
 };
 
-TEST(RoundTripTest, LossCostsAboutOneFrameOfMotion) {
-  // After one lost parameter packet the decoder is a frame's motion behind
-  // the encoder: the knots are sent relative to where they were, so it
-  // stays about that far off until the next keyframe, but the packets that
-  // follow must still decode to the same motion (no desynchronised coder).
-  TruthPair pair(1);
+// Loses the knot packet of frame 20 and returns how far the decoder is off
+// afterwards at worst, and what one frame of motion changes.
+void LoseOnePacket(bool history, double* one_frame, double* worst_after, bool* in_sync_after) {
+  TruthPair pair(1, [&](EncoderConfig* c) { c->predict_from_history = history; });
   ASSERT_TRUE(pair.ok());
   auto& enc = pair.enc;
   auto& dec = pair.dec;
   Image previous;
-  double one_frame = 0, worst_after = 0;
   int errors = 0;
+  *worst_after = 0;
   for (int t = 0; t < kFrames; ++t) {
     const EncodedFrame e = Single(enc->Encode(ViewOf(Frames()[t])));
-    ASSERT_FALSE(HasFailure());
+    ASSERT_FALSE(::testing::Test::HasFailure());
     ASSERT_TRUE(t == 0 || e.keyframe == KeyframeReason::kNone) << "the test needs one view throughout";
     const Image& rec = enc->reconstruction();
     if (t == 20) {
-      one_frame = MeanAbsDiff(rec, previous);
+      *one_frame = MeanAbsDiff(rec, previous);
       dec->DecodeLost();
     } else {
       errors += !dec->Decode(e.packet.data(), e.packet.size()).ok();
     }
-    if (t > 20) worst_after = std::max(worst_after, MeanAbsDiff(dec->picture(), rec));
-    if (t > 20 && getenv("DEBUG_LOSS")) std::printf("frame %d: %.2f off, %zu bytes\n", t, MeanAbsDiff(dec->picture(), rec), e.packet.size());
+    if (t > 20) *worst_after = std::max(*worst_after, MeanAbsDiff(dec->picture(), rec));
     previous = rec;
   }
+  *in_sync_after = dec->knots_in_sync();
+  EXPECT_EQ(errors, 0) << "the packets after a loss must still decode";
+}
+
+TEST(RoundTripTest, LossCostsOneFrameOfMotionWithoutHistoryPrediction) {
+  // Without prediction from the history, after one lost parameter packet
+  // the decoder is a frame's motion behind the encoder: the knots are sent
+  // relative to where they were, so it stays about that far off until the
+  // next keyframe, but the packets that follow must still decode to the same
+  // motion (no desynchronised coder). With the history, the loss also
+  // changes what later packets predict from: further off, until a refresh.
+  double one_frame = 0, plain = 0, predicted = 0;
+  bool plain_sync = true, predicted_sync = true;
+  LoseOnePacket(false, &one_frame, &plain, &plain_sync);
+  LoseOnePacket(true, &one_frame, &predicted, &predicted_sync);
+  ASSERT_FALSE(HasFailure());
   std::printf("loss at frame 20: one frame of motion changes the picture by %.2f; afterwards the decoder is up to "
-              "%.2f off, %d packets refused\n", one_frame, worst_after, errors);
-  EXPECT_EQ(errors, 0);
-  EXPECT_LT(worst_after, 2 * one_frame + 1.0);
+              "%.2f off without prediction from the history, %.2f with it\n", one_frame, plain, predicted);
+  EXPECT_LT(plain, 2 * one_frame + 1.0);
+  EXPECT_FALSE(plain_sync);
+  EXPECT_FALSE(predicted_sync) << "the decoder knows it may be off";
 }
 
 // The kind of a record: 'k' keyframe, 'p' knot packet, 'r' knot refresh, '-' empty.

@@ -54,12 +54,13 @@ Status ValidateStreamInfo(const StreamInfo& s) {
   if (s.warp != WarpKind::kMesh && s.warp != WarpKind::kThinPlateSpline) return Unsupported("unknown warp kind");
   if (s.inbetween != InbetweenKind::kLinear && s.inbetween != InbetweenKind::kRbfTime)
     return Unsupported("unknown in-betweening kind");
+  if (s.version < 1 || s.version > kBitstreamVersion) return Unsupported("unknown bitstream version");
   return Status::Ok();
 }
 
 std::vector<uint8_t> EncodeStreamHeader(const StreamInfo& s) {
   wire::StreamHeader h;
-  h.set_version(kBitstreamVersion);
+  h.set_version(s.version);
   h.set_width(s.width);
   h.set_height(s.height);
   h.set_fps_num(s.fps_num);
@@ -88,6 +89,7 @@ Result<StreamInfo> DecodeStreamHeader(const uint8_t* data, size_t size) {
   s.frame_count = h.frame_count();
   s.warp = static_cast<WarpKind>(h.warp());
   s.inbetween = static_cast<InbetweenKind>(h.inbetween());
+  s.version = h.version();
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(s));
   return s;
 }

@@ -148,6 +148,7 @@ class EncoderImpl final : public Encoder {
   bool refresh_requested_ = false;
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
+  MotionReference reference_;  // what the knot packet being made predicts from
 };
 
 // At each new view, the knot step follows what the knots cost since the last
@@ -292,10 +293,25 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     const Knot& k = set.knots[order_[i]];
     want[i] = IntPoint{QuantiseCoordinate(k.x, lx) - cur[i].x, QuantiseCoordinate(k.y, ly) - cur[i].y};
   }
-  // Try each predictor and keep the shortest packet: every
-  // candidate puts each knot within 3/4 step of its target.
+  // Try each predictor and keep the shortest packet: every candidate puts
+  // each knot within 3/4 step of its target. A refresh predicts from nothing
+  // the receiver might have lost: no history.
+  reference_ = refresh || !config_.predict_from_history ? MotionReference{} : receiver_.Reference(kMaxSubspace);
+  const MotionReference& ref = reference_;
   std::vector<uint8_t> best;
   bool have_best = false;
+  std::vector<IntPoint> base(n);
+  auto predict = [&](const Motion& m) {
+    for (size_t i = 0; i < n; ++i) base[i] = PredictDisplacement(m, ref, i, cur[i], centre, step);
+  };
+  auto finish = [&](Motion& m) {
+    predict(m);
+    for (size_t i = 0; i < n; ++i)
+      m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base[i].x, step), QuantiseMotion(want[i].y - base[i].y, step)};
+    std::vector<uint8_t> coded = EncodeMotion(m);
+    if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
+    have_best = true;
+  };
   std::vector<int32_t> xs(n), ys(n);
   for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
     Motion m;
@@ -319,13 +335,42 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
       for (int k = 0; k < 4; ++k)
         m.linear[k] = static_cast<int32_t>(std::clamp(std::lround(l[k] * scale), long(-kMaxAffine + 1), long(kMaxAffine - 1)));
     }
-    for (size_t i = 0; i < n; ++i) {
-      const IntPoint base = PredictDisplacement(m, cur[i], centre, step);
-      m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base.x, step), QuantiseMotion(want[i].y - base.y, step)};
+    finish(m);
+    if (!ref.last) continue;
+    // From the history: the previous motion scaled by a least-squares factor,
+    // then the subspace's coefficients of what is left (its basis is
+    // orthonormal), each prefix of the basis a candidate.
+    for (int velocity = 0; velocity < 2; ++velocity) {
+      Motion h = m;
+      predict(h);
+      if (velocity) {
+        double num = 0, den = 0;
+        const double scale = double(span) / ref.last_span;
+        for (size_t i = 0; i < n; ++i) {
+          const double lx = (*ref.last)[i].x * scale, ly = (*ref.last)[i].y * scale;
+          num += lx * (want[i].x - base[i].x) + ly * (want[i].y - base[i].y);
+          den += lx * lx + ly * ly;
+        }
+        if (!(den > 0)) continue;
+        h.velocity = static_cast<int32_t>(std::clamp(std::lround(4.0 * num / den), -long(kMaxVelocity), long(kMaxVelocity)));
+        if (h.velocity == 0) continue;
+        finish(h);
+        predict(h);
+      }
+      std::vector<double> coefficients(ref.basis.size());
+      for (size_t k = 0; k < ref.basis.size(); ++k) {
+        double c = 0;
+        for (size_t i = 0; i < n; ++i)
+          c += double(ref.basis[k][2 * i]) * (want[i].x - base[i].x) + double(ref.basis[k][2 * i + 1]) * (want[i].y - base[i].y);
+        coefficients[k] = c / (1 << kBasisBits) / (kSubspaceUnit * step);
+      }
+      for (size_t k = 0; k < ref.basis.size(); ++k) {
+        h.subspace.push_back(static_cast<int32_t>(
+            std::clamp(std::lround(coefficients[k]), -long(kMaxMotionSteps) + 1, long(kMaxMotionSteps) - 1)));
+        Motion t = h;
+        finish(t);
+      }
     }
-    std::vector<uint8_t> coded = EncodeMotion(m);
-    if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
-    have_best = true;
   }
   return MotionRecord(best, refresh);
 }
@@ -390,7 +435,7 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
   };
   for (size_t i = 0; i < cur.size(); ++i) moved[i] = Knot{cur[i].x / float(kSubpixel), cur[i].y / float(kSubpixel)};
   for (size_t i = 0; i < n; ++i) {
-    base[i] = PredictDisplacement(*m, from[border + i], centre, step);
+    base[i] = PredictDisplacement(*m, reference_, i, from[border + i], centre, step);
     moved[border + i] = place(i, m->steps[i]);
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
@@ -579,6 +624,7 @@ InbetweenKind DefaultInbetween(int packet_interval) {
 
 Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, KnotSource* source) {
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(config.stream));
+  if (config.stream.version != kBitstreamVersion) return InvalidArgument("an encoder writes only the current bitstream version");
   if (!source) return InvalidArgument("encoder needs a knot source");
   if (config.border_per_edge < 2 || config.border_per_edge > kMaxBorderPerEdge)
     return InvalidArgument("border_per_edge must be 2..64");

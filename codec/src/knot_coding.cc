@@ -31,6 +31,14 @@ struct MotionModels {
   BitModel linear_zero{0.4};
   BitModel linear_sign{0.5};
   BitModel linear_magnitude[kGolombModels];
+  BitModel history{0.5};  // version 3: prediction from the decoded history
+  BitModel velocity_zero{0.5};
+  BitModel velocity_sign{0.8};
+  BitModel velocity_magnitude[kGolombModels];
+  BitModel subspace_count[kGolombModels];
+  BitModel subspace_zero{0.8};  // coefficients are seldom zero
+  BitModel subspace_sign{0.5};
+  BitModel subspace_magnitude[kGolombModels];
   // Context: did the previous knot (a spatial neighbour: knots are sorted by row) move.
   BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};
   BitModel zero_x{0.5};
@@ -45,8 +53,14 @@ struct MotionModels {
     for (auto& m : linear_magnitude) m = BitModel(0.8);
     for (auto& m : span) m = BitModel(0.5);
     for (auto& m : view) m = BitModel(0.9);  // usually the first view
+    for (auto& m : velocity_magnitude) m = BitModel(0.6);
+    for (auto& m : subspace_count) m = BitModel(0.5);
+    for (auto& m : subspace_magnitude) m = BitModel(0.85);  // coefficients are tens of steps
   }
 };
+
+// a / b rounded down; b > 0.
+int64_t FloorDiv(int64_t a, int64_t b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
 
 int SignContext(int32_t previous) { return previous == 0 ? 0 : (previous > 0 ? 1 : 2); }
 
@@ -84,13 +98,40 @@ bool DecodeSignedOrZero(RangeDecoder& rc, BitModel& zero, BitModel& sign, BitMod
 
 }  // namespace
 
-IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint centre, int step) {
+bool CheckReference(const Motion& m, const MotionReference& ref, size_t count) {
+  if (m.velocity != 0 && (!ref.last || ref.last->size() != count || ref.last_span == 0)) return false;
+  if (m.subspace.size() > ref.basis.size()) return false;
+  for (size_t k = 0; k < m.subspace.size(); ++k)
+    if (ref.basis[k].size() != 2 * count) return false;
+  return true;
+}
+
+IntPoint PredictDisplacement(const Motion& m, const MotionReference& ref, size_t index, IntPoint position,
+                             IntPoint centre, int step) {
   int64_t dx = int64_t(m.global.x) * step, dy = int64_t(m.global.y) * step;
   if (m.affine) {
     const int64_t rx = int64_t(position.x) - centre.x, ry = int64_t(position.y) - centre.y;
     constexpr int64_t half = int64_t{1} << (kAffineBits - 1);
     dx += (m.linear[0] * rx + m.linear[1] * ry + half) >> kAffineBits;  // floor division, the same everywhere
     dy += (m.linear[2] * rx + m.linear[3] * ry + half) >> kAffineBits;
+  }
+  if (m.velocity != 0) {
+    const IntPoint& last = (*ref.last)[index];
+    const int64_t den = 4 * int64_t(ref.last_span);
+    const int64_t num = int64_t(m.velocity) * m.span;
+    dx += FloorDiv(2 * num * last.x + den, 2 * den);  // num * last / den, rounded
+    dy += FloorDiv(2 * num * last.y + den, 2 * den);
+  }
+  if (!m.subspace.empty()) {
+    int64_t sx = 0, sy = 0;
+    for (size_t k = 0; k < m.subspace.size(); ++k) {
+      const int64_t c = int64_t(m.subspace[k]) * kSubspaceUnit * step;
+      sx += c * ref.basis[k][2 * index];
+      sy += c * ref.basis[k][2 * index + 1];
+    }
+    constexpr int64_t half = int64_t{1} << (kBasisBits - 1);
+    dx += (sx + half) >> kBasisBits;
+    dy += (sy + half) >> kBasisBits;
   }
   return IntPoint{static_cast<int32_t>(std::clamp<int64_t>(dx, -(1 << 24), 1 << 24)),
                   static_cast<int32_t>(std::clamp<int64_t>(dy, -(1 << 24), 1 << 24))};
@@ -131,13 +172,14 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
   return knots;
 }
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion) {
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
   rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
-  bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine;
+  const bool predicted = version >= 3 && (motion.velocity != 0 || !motion.subspace.empty());
+  bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine || predicted;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
   if (any) {
@@ -150,6 +192,15 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
     rc.EncodeBit(m.affine, motion.affine);
     if (motion.affine)
       for (int32_t l : motion.linear) EncodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, l);
+    if (version >= 3) {
+      rc.EncodeBit(m.history, predicted);
+      if (predicted) {
+        EncodeSignedOrZero(rc, m.velocity_zero, m.velocity_sign, m.velocity_magnitude, motion.velocity);
+        rc.EncodeGolomb(m.subspace_count, static_cast<uint32_t>(std::min(motion.subspace.size(), kMaxSubspace)));
+        for (size_t k = 0; k < std::min(motion.subspace.size(), kMaxSubspace); ++k)
+          EncodeSignedOrZero(rc, m.subspace_zero, m.subspace_sign, m.subspace_magnitude, motion.subspace[k]);
+      }
+    }
     int prev_moved = 0;
     IntPoint prev{};  // the last non-zero step on each axis
     for (const IntPoint& s : motion.steps) {
@@ -166,7 +217,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion) {
   return rc.Finish();
 }
 
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version) {
   RangeDecoder rc(data, size);
   MotionModels m;
   Motion motion;
@@ -188,6 +239,17 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count) {
       for (int32_t& l : motion.linear)
         if (!DecodeSignedOrZero(rc, m.linear_zero, m.linear_sign, m.linear_magnitude, kMaxAffine, &l))
           return Corrupt("motion packet: bad code");
+    if (version >= 3 && rc.DecodeBit(m.history)) {
+      uint32_t k;
+      if (!DecodeSignedOrZero(rc, m.velocity_zero, m.velocity_sign, m.velocity_magnitude, kMaxVelocity,
+                              &motion.velocity) ||
+          !rc.DecodeGolomb(m.subspace_count, &k) || k > kMaxSubspace)
+        return Corrupt("motion packet: bad prediction fields");
+      motion.subspace.resize(k);
+      for (int32_t& c : motion.subspace)
+        if (!DecodeSignedOrZero(rc, m.subspace_zero, m.subspace_sign, m.subspace_magnitude, kMaxMotionSteps, &c))
+          return Corrupt("motion packet: bad code");
+    }
     int prev_moved = 0;
     IntPoint prev{};
     for (IntPoint& s : motion.steps) {

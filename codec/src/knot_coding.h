@@ -8,6 +8,8 @@
 #include <vector>
 
 #include "knotcast/status.h"
+#include "knotcast/stream.h"
+#include "motion_history.h"
 #include "mesh.h"
 
 namespace knotcast {
@@ -30,6 +32,14 @@ constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
 // (zoom, rotation, shear: a head turning or leaning). It depends on nothing
 // but the packet and the knots' positions, so a lost packet costs one frame's
 // motion and never desynchronises the packets after it.
+// What a packet's prediction may draw on besides the knots' positions: what
+// both sides decoded before (motion_history.h). Empty when there is none.
+struct MotionReference {
+  const std::vector<IntPoint>* last = nullptr;  // the previous packet's displacement of each knot
+  uint32_t last_span = 1;                       // and the frames it spanned
+  std::vector<std::vector<int32_t>> basis;      // principal directions, 2 per knot, in 1/2^kBasisBits
+};
+
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
   uint32_t view_id = 0;           // the view whose knots move, < kMaxViews
@@ -39,15 +49,27 @@ struct Motion {
   IntPoint global{};
   bool affine = false;
   int32_t linear[4] = {0, 0, 0, 0};  // dx = (l0 rx + l1 ry) / 4096, dy = (l2 rx + l3 ry) / 4096
+  // Bitstream version 3 on: the previous motion, scaled to this span, times
+  // velocity / 4; and subspace[k] x kSubspaceUnit steps along basis vector k.
+  int32_t velocity = 0;
+  std::vector<int32_t> subspace;
 };
+constexpr int32_t kMaxVelocity = 16;  // quarters: at most 4 times the previous motion
+constexpr int32_t kSubspaceUnit = 2;  // a coefficient step moves a knot by about step x 2 / sqrt(2 x knots)
 constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move further than 4x its radius
 
-// The predicted displacement (1/8 pixel) of a knot at `position`; `centre`
-// is the picture centre. Integer arithmetic, so encoder and decoder agree exactly.
-IntPoint PredictDisplacement(const Motion& m, IntPoint position, IntPoint centre, int step);
+// The predicted displacement (1/8 pixel) of knot `index` at `position`;
+// `centre` is the picture centre. Integer arithmetic, so encoder and decoder
+// agree exactly. `ref` must hold what the motion uses (CheckReference).
+IntPoint PredictDisplacement(const Motion& m, const MotionReference& ref, size_t index, IntPoint position,
+                             IntPoint centre, int step);
+// Whether `ref` holds what `m` predicts from, for `count` knots.
+bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion);
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count);
+// `version` is the stream's bitstream version: before 3 a packet has no
+// velocity or subspace fields.
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion);
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion);
 
 }  // namespace knotcast
 

@@ -58,6 +58,15 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
   return Status::Ok();
 }
 
+MotionReference ReceiverState::Reference(size_t basis_count) const {
+  MotionReference ref;
+  if (history_.empty()) return ref;
+  ref.last = &history_.last();
+  ref.last_span = history_.last_span();
+  ref.basis = history_.Basis(std::min(basis_count, kMaxSubspace));
+  return ref;
+}
+
 // A lost record: an in-between frame moves on as if it had come; otherwise
 // hold. Records in the middle of a span are empty, so losing one costs
 // nothing; any other lost record may have moved the knots.
@@ -136,6 +145,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   knots_in_sync_ = true;
   refresh_span_ = false;
   anchors_.clear();
+  history_.Clear();
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;
@@ -145,9 +155,14 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
 Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
   const size_t tracked = current_.size() - border_count_;
-  auto motion = DecodeMotion(data, size, tracked);
+  auto motion = DecodeMotion(data, size, tracked, stream_.version);
   if (!motion.ok()) return motion.status();
   if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
+  // A refresh must not depend on the history: after a loss that is what differs.
+  const bool uses_history = motion->velocity != 0 || !motion->subspace.empty();
+  if (refresh && uses_history) return Corrupt("knot refresh predicts from the history");
+  const MotionReference ref = Reference(motion->subspace.size());
+  if (!CheckReference(*motion, ref, tracked)) return Corrupt("parameter packet predicts from a history the receiver lacks");
   // A packet that interrupts a span (its last records were lost) starts from
   // where that span was going.
   const bool interrupted = span_pending();
@@ -163,7 +178,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   std::vector<IntPoint> next = refresh ? view_.knots : current_;
   for (size_t i = 0; i < tracked; ++i) {
     IntPoint& k = next[border_count_ + i];
-    const IntPoint pred = PredictDisplacement(*motion, k, centre(), quant_step_);
+    const IntPoint pred = PredictDisplacement(*motion, ref, i, k, centre(), quant_step_);
     const int64_t dx = pred.x + int64_t(motion->steps[i].x) * quant_step_;
     const int64_t dy = pred.y + int64_t(motion->steps[i].y) * quant_step_;
     const int64_t x = k.x + dx, y = k.y + dy;
@@ -173,6 +188,14 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   KNOTCAST_RETURN_IF_ERROR(CheckFolding(current_, next));
   span_from_.assign(current_.begin() + border_count_, current_.end());
   span_to_.assign(next.begin() + border_count_, next.end());
+  if (refresh) {
+    history_.Clear();
+  } else {
+    std::vector<IntPoint> moved(tracked);
+    for (size_t i = 0; i < tracked; ++i)
+      moved[i] = IntPoint{span_to_[i].x - span_from_[i].x, span_to_[i].y - span_from_[i].y};
+    history_.Add(moved, motion->span);
+  }
   span_total_ = motion->span;
   span_done_ = 0;
   // A refresh's span starts from wherever this receiver is, which after a

@@ -12,7 +12,9 @@
 #include "knotcast/image.h"
 #include "knotcast/status.h"
 #include "knotcast/stream.h"
+#include "knot_coding.h"
 #include "mesh.h"
+#include "motion_history.h"
 
 namespace knotcast {
 
@@ -65,6 +67,9 @@ class ReceiverState {
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
+  // What the next knot packet may predict from: the previous motion and up
+  // to `basis_count` directions of the motion subspace.
+  MotionReference Reference(size_t basis_count) const;
 
  private:
   Status ApplyKeyframe(const void* keyframe);
@@ -104,6 +109,7 @@ class ReceiverState {
   uint32_t frame_number_ = 0;  // frames seen, packets and losses
   uint32_t sequence_gaps_ = 0;
   bool knots_in_sync_ = true;
+  MotionHistory history_;  // the knots' motion of each knot packet since the view or the last refresh
 };
 
 }  // namespace knotcast

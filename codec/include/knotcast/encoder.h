@@ -49,6 +49,10 @@ struct EncoderConfig {
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
   double knot_error_tolerance = 0.02;    // a knot's step may be made cheaper while its triangles' error against
                                          // the frame stays within this fraction of the best candidate's; 0: off
+  bool predict_from_history = true;      // knot packets may predict from the motions decoded before (the
+                                         // previous one, the motion subspace): 10-20 % fewer bits, but a lost
+                                         // packet then puts the receiver off until the next knot refresh
+                                         // or keyframe instead of by one frame's motion
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
                                          // exact again; 0: only on request (RequestKnotRefresh). A file

@@ -7,8 +7,9 @@
 namespace knotcast {
 
 // Version of the bitstream this build writes; it reads this and older ones.
-// Version 2 added knot refresh packets.
-constexpr uint32_t kBitstreamVersion = 2;
+// Version 2 added knot refresh packets; version 3 motion predicted from the
+// decoded history (the previous motion and the motion subspace).
+constexpr uint32_t kBitstreamVersion = 3;
 
 // Hard limits: anything beyond them in a file or packet is corrupt.
 constexpr int kMaxDimension = 8192;        // width and height, pixels
@@ -37,6 +38,7 @@ struct StreamInfo {
   uint32_t frame_count = 0;  // 0 when unknown (live)
   WarpKind warp = WarpKind::kMesh;
   InbetweenKind inbetween = InbetweenKind::kLinear;
+  uint32_t version = kBitstreamVersion;  // of the bitstream; an encoder writes only the current one
 
   double fps() const { return fps_den ? double(fps_num) / fps_den : 0.0; }
 };
