@@ -220,21 +220,20 @@ TEST(RoundTripTest, EveryFrameMatchesWithPacketInterval1) {
 }
 
 TEST(RoundTripTest, KnotChoiceSavesBitsWithoutLosingPicture) {
-  // Choosing each knot's step by its triangles' error (within the tolerance
-  // of the best candidate, the cheapest) against coding the tracker's knots
-  // as they are: fewer parameter bytes, no worse a picture. Fixed-quality
-  // keyframes, so only the knots differ.
-  auto run = [](double tolerance) {
+  // Choosing each knot's step by its triangles' error plus lambda x bits
+  // against coding the tracker's knots as they are: fewer parameter bytes,
+  // no worse a picture. Fixed-quality keyframes, so only the knots differ.
+  auto run = [](double lambda) {
     const std::unique_ptr<Tracker> tracker = PlainTracker();
     EXPECT_TRUE(tracker);
     EncoderConfig ec;
     ec.target_kbps = 0;
     ec.keyframe_quality = 60;
     ec.packet_interval = 2;
-    ec.knot_error_tolerance = tolerance;
+    ec.knot_rd_lambda = lambda;
     return tracker ? EncodeAndDecode(Frames(), tracker.get(), ec) : RunResult{};
   };
-  const RunResult plain = run(0), chosen = run(0.02);
+  const RunResult plain = run(0), chosen = run(100);
   ASSERT_FALSE(HasFailure());
   Report("knots-as-tracked", plain);
   Report("knots-chosen", chosen);

@@ -406,11 +406,11 @@ double StepBits(IntPoint s) {
 // Analysis by synthesis, knot by knot: each knot's step is chosen among its
 // target, holding it where the receiver has it, the prediction alone (step
 // 0), half-way, and one step shorter on either axis or both, by the error of
-// its own triangles against the frame: holding when that is clearly better,
-// then the cheapest whose error is within the tolerance of the best (which
-// also picks a better place than the tracker's when there is one). A knot that slid
-// off a moving hand onto the wall is held; one on a flat cheek follows the
-// prediction for free. Returns whether any step changed.
+// its own triangles against the frame plus lambda times its bits. A knot that
+// slid off a moving hand onto the wall is held; one on a flat cheek follows
+// the prediction for free; where the tracker is off, a cheaper place is often
+// also a better one. With lambda 0 only holding is considered, when it is
+// clearly better. Returns whether any step changed.
 // A refresh codes the knots from the view's own; holding a knot still means
 // coding where the receiver has it now.
 bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
@@ -439,7 +439,7 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
     moved[border + i] = place(i, m->steps[i]);
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
-  const double tolerance = config_.knot_error_tolerance;
+  const double lambda = config_.knot_rd_lambda;
   bool changed = false;
   for (size_t i = 0; i < n; ++i) {
     const size_t k = border + i;
@@ -457,10 +457,11 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
                             IntPoint{go.x, toward(go.y)},
                             IntPoint{0, go.y},
                             IntPoint{go.x, 0}};
-    const int count = tolerance > 0 ? int(std::size(all)) : 2;
+    const int count = lambda > 0 ? int(std::size(all)) : 2;
     IntPoint candidates[std::size(all)];
     double error[std::size(all)];
     int tried = 0;
+    double go_samples = 0;
     for (int j = 0; j < count; ++j) {
       if (std::find(candidates, candidates + tried, all[j]) != candidates + tried) continue;
       moved[k] = place(i, all[j]);
@@ -470,15 +471,20 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
         continue;
       }
       candidates[tried] = all[j];
+      if (tried == 0) go_samples = double(e.samples);
       error[tried++] = e.mean();
     }
     int choice = 0;
-    if (tried > 1) {
-      if (candidates[1] == hold && error[1] < kGateMargin * error[0]) choice = 1;  // holding is clearly better
-      const double best = *std::min_element(error, error + tried);
-      const double limit = std::min(error[choice], best * (1.0 + tolerance));
-      for (int j = 0; j < tried; ++j)
-        if (error[j] <= limit && StepBits(candidates[j]) < StepBits(candidates[choice])) choice = j;
+    if (tried > 1 && lambda > 0) {
+      // Rate-distortion: the error summed over the knot's triangles plus
+      // lambda per (estimated) bit.
+      double cost = 0;
+      for (int j = 0; j < tried; ++j) {
+        const double c = error[j] * go_samples + lambda * StepBits(candidates[j]);
+        if (j == 0 || c < cost) cost = c, choice = j;
+      }
+    } else if (tried > 1 && error[1] < kGateMargin * error[0]) {
+      choice = 1;  // holding is clearly better
     }
     if (tried == 0) candidates[0] = go;
     moved[k] = place(i, candidates[choice]);

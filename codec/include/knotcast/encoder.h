@@ -47,8 +47,10 @@ struct EncoderConfig {
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
-  double knot_error_tolerance = 0.02;    // a knot's step may be made cheaper while its triangles' error against
-                                         // the frame stays within this fraction of the best candidate's; 0: off
+  double knot_rd_lambda = 100;           // each knot's step minimises its triangles' error against the frame
+                                         // (mean absolute error x samples, about 2-8 thousand samples a knot)
+                                         // plus this times its bits; 0: the tracker's knots as they are,
+                                         // except those clearly better held still
   bool predict_from_history = true;      // knot packets may predict from the motions decoded before (the
                                          // previous one, the motion subspace): 10-20 % fewer bits, but a lost
                                          // packet then puts the receiver off until the next knot refresh
