@@ -120,10 +120,11 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.fps_num = info.fps_num;
   st.fps_den = info.fps_den;
   st.warning = tracker.value()->warning();
+  RecordFraming framing(info.version);
   auto store = [&](const std::vector<EncodedFrame>& records) -> Status {
     for (const EncodedFrame& e : records) {
       KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
-      const size_t framed = FramedPacketSize(e.packet.size());
+      const size_t framed = framing.Add(e.packet);
       st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error});
       if (e.keyframe != KeyframeReason::kNone) {
         ++st.keyframes;

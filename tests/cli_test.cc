@@ -468,7 +468,8 @@ TEST_F(CliTest, DirectoryAsInput) {
   ExpectCleanFailure(Knotcast({"decode", "dir.kc", "-o", "out.y4m"}), P("out.y4m"), "decode directory");
 }
 
-// Offsets of each packet's payload in a .kc file: [begin, end).
+// Offsets of each record's payload in a (version 3) .kc file: [begin, end);
+// an empty record of a run is an empty span where the run's record ends.
 std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d, size_t* header_end) {
   auto varint = [&](size_t* pos) {
     uint64_t v = 0;
@@ -484,7 +485,11 @@ std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d
   *header_end = pos;
   std::vector<std::pair<size_t, size_t>> spans;
   while (pos < d.size()) {
-    const uint64_t len = varint(&pos);
+    const uint64_t head = varint(&pos), kind = head & 3, len = head >> 2;
+    if (kind == 3) {
+      spans.insert(spans.end(), len, {pos, pos});
+      continue;
+    }
     spans.push_back({pos, pos + len});
     pos += len;
   }

@@ -58,9 +58,11 @@ std::vector<uint8_t> FileWithHeader(const wire::StreamHeader& h) {
   return out;
 }
 
+// Hand-built files use version 2's framing (a varint length per packet)
+// unless a test sets version 3.
 wire::StreamHeader GoodHeader() {
   wire::StreamHeader h;
-  h.set_version(kBitstreamVersion);
+  h.set_version(2);
   h.set_width(240);
   h.set_height(176);
   h.set_fps_num(30);
@@ -102,21 +104,63 @@ std::vector<std::vector<uint8_t>> SomePackets(std::mt19937& rng) {
   return packets;
 }
 
-TEST_F(ContainerTest, RoundTrip) {
+// What the writer must keep byte for byte in version 3: knot packets and
+// refreshes (stored bare), packets that only look like them, and runs of
+// empty records longer than one run record holds.
+std::vector<std::vector<uint8_t>> VersionThreePackets(std::mt19937& rng) {
+  auto wrapped = [](uint8_t tag, std::vector<uint8_t> payload) {
+    std::vector<uint8_t> p = {tag};
+    for (size_t v = payload.size(); ; v >>= 7) {
+      p.push_back(static_cast<uint8_t>((v & 0x7F) | (v >= 0x80 ? 0x80 : 0)));
+      if (v < 0x80) break;
+    }
+    p.insert(p.end(), payload.begin(), payload.end());
+    return p;
+  };
+  std::vector<std::vector<uint8_t>> packets = SomePackets(rng);
+  for (size_t size : {0, 1, 30, 127, 128, 300}) {
+    std::vector<uint8_t> payload(size);
+    for (uint8_t& b : payload) b = static_cast<uint8_t>(rng());
+    packets.push_back(wrapped(0x12, payload));
+    packets.insert(packets.end(), 2, {});
+    packets.push_back(wrapped(0x1A, payload));
+  }
+  packets.push_back({0x12, 0x05, 1, 2});           // a length that does not match
+  packets.push_back({0x12, 0x80, 0x00});           // a length in a longer varint than needed
+  packets.push_back({0x1A});                       // a tag alone
+  packets.insert(packets.end(), 70, {});           // more than two run records
+  packets.push_back({0x0A, 0x01, 0x08});
+  packets.insert(packets.end(), 31, {});           // exactly one
+  return packets;
+}
+
+class ContainerVersionTest : public ContainerTest, public ::testing::WithParamInterface<uint32_t> {};
+
+TEST_P(ContainerVersionTest, RoundTrip) {
   std::mt19937 rng(1);
-  const auto packets = SomePackets(rng);
+  const auto packets = GetParam() >= 3 ? VersionThreePackets(rng) : SomePackets(rng);
   const std::string path = Path("a.kc");
-  auto w = ContainerWriter::Create(path, Info());
+  StreamInfo info = Info();
+  info.version = GetParam();
+  auto w = ContainerWriter::Create(path, info);
   ASSERT_TRUE(w.ok()) << w.status().message();
-  uint64_t body = 0;
+  uint64_t body = 0, plain = 0;
+  RecordFraming framing(GetParam());
   for (const auto& p : packets) {
     ASSERT_TRUE(w.value()->Append(p).ok());
-    body += FramedPacketSize(p.size());
+    body += framing.Add(p);
+    plain += FramedPacketSize(p.size());
   }
   EXPECT_FALSE(fs::exists(path)) << "nothing is written before Finish()";
   ASSERT_TRUE(w.value()->Finish().ok());
   EXPECT_EQ(fs::file_size(path), w.value()->bytes());
-  EXPECT_GE(w.value()->bytes(), body + 4);
+  StreamInfo header = info;
+  header.frame_count = static_cast<uint32_t>(packets.size());
+  EXPECT_EQ(w.value()->bytes(), 4 + FramedPacketSize(EncodeStreamHeader(header).size()) + body)
+      << "RecordFraming counts what the writer writes";
+  if (GetParam() >= 3) {
+    EXPECT_LT(body, plain - 100) << "bare knot packets and runs save bytes";
+  }
   EXPECT_FALSE(fs::exists(path + ".part"));
 
   auto r = ContainerReader::Open(path);
@@ -138,6 +182,35 @@ TEST_F(ContainerTest, RoundTrip) {
   auto end = r.value()->Next(&p);
   ASSERT_TRUE(end.ok());
   EXPECT_FALSE(end.value());
+}
+
+INSTANTIATE_TEST_SUITE_P(Versions, ContainerVersionTest, ::testing::Values(2u, 3u));
+
+TEST_F(ContainerTest, VersionThreeRecordsAreChecked) {
+  // Hand-built version 3 records: a run of 0 or more than 31 empty records,
+  // an empty whole packet, and runs beyond the header's frame count are
+  // refused; a bare knot packet comes back wrapped.
+  auto file_with = [&](uint32_t frames, std::vector<uint64_t> heads, std::vector<uint8_t> tail = {}) {
+    wire::StreamHeader h = GoodHeader();
+    h.set_version(3);
+    h.set_frame_count(frames);
+    std::vector<uint8_t> file = FileWithHeader(h);
+    for (uint64_t v : heads) PutVarint(&file, v);
+    file.insert(file.end(), tail.begin(), tail.end());
+    return file;
+  };
+  std::vector<std::vector<uint8_t>> packets;
+  WriteAll(Path("v3.kc"), file_with(4, {3 << 2 | 3, 2 << 2 | 1}, {7, 9}));
+  ASSERT_TRUE(ReadAllPackets(Path("v3.kc"), &packets).ok());
+  ASSERT_EQ(packets.size(), 4u);
+  EXPECT_TRUE(packets[0].empty() && packets[1].empty() && packets[2].empty());
+  EXPECT_EQ(packets[3], (std::vector<uint8_t>{0x12, 2, 7, 9}));
+  for (const auto& bad : {file_with(0, {0 << 2 | 3}), file_with(0, {32 << 2 | 3}), file_with(0, {0 << 2 | 0}),
+                          file_with(5, {4 << 2 | 3, 2 << 2 | 3}), file_with(2, {3 << 2 | 3})}) {
+    WriteAll(Path("bad.kc"), bad);
+    packets.clear();
+    EXPECT_EQ(ReadAllPackets(Path("bad.kc"), &packets).code(), StatusCode::kCorrupt) << packets.size() << " read";
+  }
 }
 
 TEST_F(ContainerTest, FramedPacketSize) {
@@ -346,8 +419,9 @@ TEST_F(ContainerTest, RandomGarbageAfterMagicNeverCrashes) {
   for (int trial = 0; trial < 2000; ++trial) {
     std::vector<uint8_t> file = {'K', 'N', 'C', 'T'};
     if (trial % 2) {
-      const auto head = FileWithHeader(GoodHeader());
-      file = head;
+      wire::StreamHeader h = GoodHeader();
+      h.set_version(trial % 4 == 1 ? 2 : 3);
+      file = FileWithHeader(h);
     }
     const size_t n = rng() % 200;
     for (size_t i = 0; i < n; ++i) file.push_back(static_cast<uint8_t>(rng()));
@@ -356,7 +430,10 @@ TEST_F(ContainerTest, RandomGarbageAfterMagicNeverCrashes) {
     (void)ReadAllPackets(Path("r.kc"), &packets);
     size_t total = 0;
     for (const auto& p : packets) total += p.size();
-    ASSERT_LE(total, file.size());
+    // Version 3 puts two bytes of wrapper back on a bare packet of one byte
+    // or more, and a byte holds at most 31 empty records.
+    ASSERT_LE(total, 3 * file.size());
+    ASSERT_LE(packets.size(), 31 * file.size());
   }
 }
 

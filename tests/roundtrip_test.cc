@@ -92,6 +92,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
   EXPECT_TRUE(dec.ok()) << dec.status().message();
   if (!dec.ok()) return out;
   EXPECT_FALSE(dec.value()->has_view());
+  RecordFraming framing;
   auto take = [&](const Result<std::vector<EncodedFrame>>& batch) {
     EXPECT_TRUE(batch.ok()) << "after frame " << out.frames << ": " << batch.status().message();
     if (!batch.ok()) return false;
@@ -103,8 +104,9 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
         EXPECT_EQ(e.keyframe, KeyframeReason::kFirst);
       }
       out.keyframes += e.keyframe != KeyframeReason::kNone;
-      out.bytes += FramedPacketSize(e.packet.size());
-      if (e.keyframe == KeyframeReason::kNone) out.param_bytes += FramedPacketSize(e.packet.size());
+      const size_t framed = framing.Add(e.packet);
+      out.bytes += framed;
+      if (e.keyframe == KeyframeReason::kNone) out.param_bytes += framed;
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
@@ -266,10 +268,11 @@ TEST(RoundTripTest, RateControlMeetsTheTargetOverTenSeconds) {
     ASSERT_TRUE(enc.ok()) << enc.status().message();
     uint64_t bytes = 4 + FramedPacketSize(EncodeStreamHeader(ec.stream).size());
     size_t records = 0, keyframes = 0;
+    RecordFraming framing;
     auto add = [&](const Result<std::vector<EncodedFrame>>& batch) {
       ASSERT_TRUE(batch.ok()) << batch.status().message();
       for (const EncodedFrame& e : batch.value())
-        bytes += FramedPacketSize(e.packet.size()), ++records, keyframes += e.keyframe != KeyframeReason::kNone;
+        bytes += framing.Add(e.packet), ++records, keyframes += e.keyframe != KeyframeReason::kNone;
     };
     for (const cv::Mat& f : frames) add(enc.value()->Encode(ViewOf(f)));
     add(enc.value()->Flush());

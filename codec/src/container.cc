@@ -37,12 +37,45 @@ bool GetVarint(const std::vector<uint8_t>& in, size_t* pos, uint32_t* value) {
   return false;
 }
 
+size_t VarintSize(uint64_t v) {
+  size_t n = 1;
+  for (; v >= 0x80; v >>= 7) ++n;
+  return n;
+}
+
+// Version 3 record kinds.
+enum RecordKind : uint32_t { kWholePacket = 0, kBareParams = 1, kBareRefresh = 2, kEmptyRun = 3 };
+// A run record holds at most this many empty records (one byte): a reader
+// never makes more frames of a byte than that.
+constexpr uint32_t kMaxEmptyRun = 31;
+constexpr uint8_t kParamsTag = 0x12, kRefreshTag = 0x1A;  // Packet fields 2 and 3, length-delimited
+
+// A packet that is exactly Packet{params} or Packet{knot_refresh}: its kind
+// and where its payload starts; otherwise kWholePacket.
+RecordKind BareKind(const std::vector<uint8_t>& packet, size_t* payload) {
+  if (packet.size() < 2 || (packet[0] != kParamsTag && packet[0] != kRefreshTag)) return kWholePacket;
+  size_t pos = 1;
+  uint32_t len;
+  if (!GetVarint(packet, &pos, &len) || len != packet.size() - pos || VarintSize(len) != pos - 1) return kWholePacket;
+  *payload = pos;
+  return packet[0] == kParamsTag ? kBareParams : kBareRefresh;
+}
+
 }  // namespace
 
-size_t FramedPacketSize(size_t size) {
-  size_t n = 1;
-  for (size_t v = size; v >= 0x80; v >>= 7) ++n;
-  return n + size;
+size_t FramedPacketSize(size_t size) { return VarintSize(size) + size; }
+
+size_t RecordFraming::Add(const std::vector<uint8_t>& packet) {
+  if (version_ < 3) return FramedPacketSize(packet.size());
+  if (packet.empty()) {
+    if (run_ == kMaxEmptyRun) run_ = 0;
+    return ++run_ == 1 ? 1 : 0;
+  }
+  run_ = 0;
+  size_t payload = 0;
+  const RecordKind kind = BareKind(packet, &payload);
+  const size_t len = packet.size() - payload;
+  return VarintSize(uint64_t(len) << 2 | kind) + len;
 }
 
 Status ValidateStreamInfo(const StreamInfo& s) {
@@ -106,19 +139,40 @@ ContainerWriter::~ContainerWriter() = default;
 
 Status ContainerWriter::Append(const std::vector<uint8_t>& packet) {
   if (packet.size() > kMaxPacketBytes) return InvalidArgument("packet larger than the limit");
-  PutVarint(&body_, packet.size());
-  body_.insert(body_.end(), packet.begin(), packet.end());
+  if (packets_ >= kMaxFrameCount) return InvalidArgument("more frames than a file may hold");
   ++packets_;
+  if (stream_.version < 3) {
+    PutVarint(&body_, packet.size());
+    body_.insert(body_.end(), packet.begin(), packet.end());
+    return Status::Ok();
+  }
+  if (packet.empty()) {
+    if (run_ == kMaxEmptyRun) FlushRun();
+    ++run_;
+    return Status::Ok();
+  }
+  FlushRun();
+  size_t payload = 0;
+  const RecordKind kind = BareKind(packet, &payload);
+  PutVarint(&body_, uint64_t(packet.size() - payload) << 2 | kind);
+  body_.insert(body_.end(), packet.begin() + static_cast<std::ptrdiff_t>(payload), packet.end());
   return Status::Ok();
+}
+
+void ContainerWriter::FlushRun() {
+  if (run_ > 0) PutVarint(&body_, uint64_t(run_) << 2 | kEmptyRun);
+  run_ = 0;
 }
 
 uint64_t ContainerWriter::bytes() const {
   StreamInfo s = stream_;
   s.frame_count = packets_;
-  return sizeof(kMagic) + FramedPacketSize(EncodeStreamHeader(s).size()) + body_.size();
+  return sizeof(kMagic) + FramedPacketSize(EncodeStreamHeader(s).size()) + body_.size() +
+         (run_ > 0 ? VarintSize(uint64_t(run_) << 2 | kEmptyRun) : 0);
 }
 
 Status ContainerWriter::Finish() {
+  FlushRun();
   StreamInfo s = stream_;
   s.frame_count = packets_;
   std::vector<uint8_t> head(kMagic, kMagic + sizeof(kMagic));
@@ -169,19 +223,44 @@ Result<std::unique_ptr<ContainerReader>> ContainerReader::Open(const std::string
 }
 
 Result<bool> ContainerReader::Next(std::vector<uint8_t>* packet) {
+  if (run_left_ > 0) {
+    --run_left_;
+    ++packets_read_;
+    packet->clear();
+    return true;
+  }
   if (pos_ == data_.size()) {
     if (stream_.frame_count != 0 && packets_read_ != stream_.frame_count)
       return Corrupt("file is truncated: " + std::to_string(packets_read_) + " of " +
                      std::to_string(stream_.frame_count) + " frames");
     return false;
   }
-  uint32_t len;
-  if (!GetVarint(data_, &pos_, &len)) return Corrupt("file is truncated inside a packet length");
-  if (len > kMaxPacketBytes) return Corrupt("packet length " + std::to_string(len) + " exceeds the limit");
-  if (len > data_.size() - pos_) return Corrupt("file is truncated inside a packet");
   if (stream_.frame_count != 0 && packets_read_ >= stream_.frame_count)
     return Corrupt("file holds more packets than its header says");
-  packet->assign(data_.begin() + pos_, data_.begin() + pos_ + len);
+  uint32_t head;
+  if (!GetVarint(data_, &pos_, &head)) return Corrupt("file is truncated inside a packet length");
+  uint32_t kind = kWholePacket, len = head;
+  if (stream_.version >= 3) kind = head & 3, len = head >> 2;
+  if (kind == kEmptyRun) {
+    if (len == 0 || len > kMaxEmptyRun) return Corrupt("run of empty records of a length out of range");
+    if (len > kMaxFrameCount - packets_read_ ||
+        (stream_.frame_count != 0 && len > stream_.frame_count - packets_read_))
+      return Corrupt("file holds more packets than its header says");
+    packet->clear();
+    run_left_ = len - 1;
+    ++packets_read_;
+    return true;
+  }
+  if (len > kMaxPacketBytes) return Corrupt("packet length " + std::to_string(len) + " exceeds the limit");
+  if (len > data_.size() - pos_) return Corrupt("file is truncated inside a packet");
+  packet->clear();
+  if (kind == kBareParams || kind == kBareRefresh) {  // put the protobuf wrapper back
+    packet->push_back(kind == kBareParams ? kParamsTag : kRefreshTag);
+    PutVarint(packet, len);
+  } else if (len == 0 && stream_.version >= 3) {
+    return Corrupt("empty record outside a run");
+  }
+  packet->insert(packet->end(), data_.begin() + pos_, data_.begin() + pos_ + len);
   pos_ += len;
   ++packets_read_;
   return true;

@@ -138,6 +138,7 @@ class EncoderImpl final : public Encoder {
   cv::Mat prev_small_;
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
+  uint32_t views_ = 0;  // keyframes so far
   size_t last_keyframe_bytes_ = 0;
   double keyframe_error_ = 0;
   double last_error_ = 0;
@@ -149,6 +150,7 @@ class EncoderImpl final : public Encoder {
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
+  RecordFraming framing_;      // what each record costs in a .kc file
 };
 
 // At each new view, the knot step follows what the knots cost since the last
@@ -219,7 +221,12 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     // It never borrows beyond the end of a stream of known length.
     const double now = (frame_index_ + 1) / fps_;
     const double left = SecondsLeft(now);
-    const double ahead = std::min(first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s, left);
+    // A view that is likely the last (less left than one and a half times
+    // the views' spacing so far, or two intervals) may take all that is left.
+    const double interval = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
+    const double spacing = views_ > 0 ? now / views_ : 0.0;
+    const bool last_view = left < std::max(2 * config_.min_keyframe_interval_s, 1.5 * spacing);
+    const double ahead = last_view ? left : std::min(interval, left);
     const double motion_reserve = motion_share_ * Budget(ahead);
     const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
     // However overspent the stream is, a new view gets at least a fair share
@@ -496,7 +503,7 @@ bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
 Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
                           std::vector<EncodedFrame>* out) {
   KNOTCAST_RETURN_IF_ERROR(receiver_.Apply(packet.data(), packet.size()));
-  const double bits = 8.0 * FramedPacketSize(packet.size());
+  const double bits = 8.0 * framing_.Add(packet);
   bits_spent_ += bits;
   if (reason == KeyframeReason::kNone) motion_bits_ += bits, ++motion_frames_;
   EncodedFrame e;
@@ -597,6 +604,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     last_knot_refresh_ = frame_index_;
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
+    ++views_;
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
   } else {

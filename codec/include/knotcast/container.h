@@ -1,6 +1,11 @@
-// The .kc file: "KNCT", a varint-length StreamHeader, then varint-length
-// packets, one per frame. Readers check every length against the limits in
-// stream.h and the bytes actually present.
+// The .kc file: "KNCT", a varint-length StreamHeader, then one record per
+// frame. Up to bitstream version 2 a record is a varint-length packet. From
+// version 3 it starts with varint(length << 2 | kind): kind 0 a packet of
+// `length` bytes; 1 and 2 the payload of a knot packet or knot refresh
+// without the protobuf wrapper (the reader puts it back, byte for byte); 3 a
+// run of `length` empty records (in-between frames), no bytes following.
+// Readers check every length against the limits in stream.h and the bytes
+// actually present.
 #ifndef KNOTCAST_CONTAINER_H_
 #define KNOTCAST_CONTAINER_H_
 
@@ -14,8 +19,22 @@
 
 namespace knotcast {
 
-// Bytes a packet of `size` bytes takes in the file, framing included.
+// Bytes a varint-length record of `size` bytes takes (the stream header, and
+// every packet before version 3).
 size_t FramedPacketSize(size_t size);
+
+// Bytes the file grows by for each record appended in order, framing
+// included: what ContainerWriter writes, for callers that count as they go
+// (rate control, statistics).
+class RecordFraming {
+ public:
+  explicit RecordFraming(uint32_t version = kBitstreamVersion) : version_(version) {}
+  size_t Add(const std::vector<uint8_t>& packet);
+
+ private:
+  uint32_t version_;
+  uint32_t run_ = 0;  // empty records since the last packet
+};
 
 // Collects the packets in memory and writes the whole file on Finish(), to a
 // temporary name renamed into place, so no half-written file is ever left.
@@ -33,8 +52,10 @@ class ContainerWriter {
   ContainerWriter() = default;
   std::string path_;
   StreamInfo stream_;
+  void FlushRun();
   std::vector<uint8_t> body_;
   uint32_t packets_ = 0;
+  uint32_t run_ = 0;  // version 3: empty records not yet written
 };
 
 class ContainerReader {
@@ -51,6 +72,7 @@ class ContainerReader {
   std::vector<uint8_t> data_;
   size_t pos_ = 0;
   uint32_t packets_read_ = 0;
+  uint32_t run_left_ = 0;  // empty records still to return from a run
 };
 
 // Serialised StreamHeader of `stream`, and its parse with every field checked.
