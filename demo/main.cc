@@ -367,6 +367,11 @@ int Bench(int argc, char** argv) {
     const double packets = double(std::count_if(st->per_frame.begin(), st->per_frame.end(), [](const kd::FrameStat& f) {
       return f.keyframe == knotcast::KeyframeReason::kNone && f.bytes > 1;
     }));
+    // Knots of the view each parameter frame moves, border knots included.
+    double knot_sum = 0;
+    for (const kd::FrameStat& f : st->per_frame)
+      if (f.keyframe == knotcast::KeyframeReason::kNone) knot_sum += double(f.knots);
+    const double mean_knots = param_frames ? knot_sum / param_frames : 0.0;
     const double seconds = st->duration_s, param_bits = st->param_bytes * 8.0;
     const double per_frame = param_frames ? param_bits / param_frames : 0.0;
     const double per_packet = packets > 0 ? param_bits / packets : 0.0;
@@ -377,6 +382,7 @@ int Bench(int argc, char** argv) {
         .Add("frames", double(st->frames))
         .Add("fps", seconds > 0 ? st->frames / seconds : 0.0)
         .Add("knots", double(st->knots))
+        .Add("mean_knots", mean_knots)
         .Add("param_bits_per_frame", per_frame)
         .Add("param_bits_per_packet", per_packet)
         .Add("packets_per_second", packet_rate)
@@ -384,9 +390,10 @@ int Bench(int argc, char** argv) {
         .Add("kbps", st->kbps())
         .Add("keyframes", double(st->keyframes));
     if (!a.flags.count("--json"))
-      std::printf("%s: %zu frames, %zu knots (border included), %.1f parameter bits/frame (%.1f a packet, %.1f "
-                  "packets/s), %.2f kbit/s of %.2f\n",
-                  input.c_str(), st->frames, st->knots, per_frame, per_packet, packet_rate, param_kbps, st->kbps());
+      std::printf("%s: %zu frames, %zu knots at most, %.1f on average (border included), %.1f parameter bits/frame "
+                  "(%.1f a packet, %.1f packets/s), %.2f kbit/s of %.2f\n",
+                  input.c_str(), st->frames, st->knots, mean_knots, per_frame, per_packet, packet_rate, param_kbps,
+                  st->kbps());
     rows.push_back(r);
   }
   rmdir(dir_template);

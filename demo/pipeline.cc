@@ -65,7 +65,7 @@ JsonObject EncodeStats::Json() const {
   for (size_t i = 0; i < per_frame.size(); ++i) {
     JsonObject o;
     o.Add("frame", double(i)).Add("bytes", double(per_frame[i].bytes)).Add("keyframe", KeyframeReasonName(per_frame[i].keyframe));
-    o.Add("error", per_frame[i].error);
+    o.Add("error", per_frame[i].error).Add("knots", double(per_frame[i].knots));
     pf.push_back(o);
   }
   j.Add("per_frame", pf);
@@ -125,7 +125,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
     for (const EncodedFrame& e : records) {
       KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
       const size_t framed = framing.Add(e.packet);
-      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error});
+      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots});
       if (e.keyframe != KeyframeReason::kNone) {
         ++st.keyframes;
         st.keyframe_bytes += framed;

@@ -29,6 +29,7 @@ struct FrameStat {
   size_t bytes = 0;  // container bytes of this frame's packet
   KeyframeReason keyframe = KeyframeReason::kNone;
   double error = 0;
+  size_t knots = 0;  // knots of the view shown, border knots included
 };
 
 struct EncodeStats {

@@ -337,6 +337,26 @@ TEST(TrackerTest, ReseedOnCutChangesGeneration) {
   EXPECT_NE(r->generation, s1->generation);
 }
 
+TEST(TrackerTest, DarkPictureStillGetsTheKnotsAskedFor) {
+  // A dim, low-contrast picture with four bright corners: the strong corners
+  // alone are far fewer than asked for; weaker ones make up the rest.
+  testing::ClipConfig dim;
+  dim.noise_sigma = 0.3;
+  cv::Mat frame = SyntheticClip(dim).Frame(0);
+  frame = frame * 0.25;  // texture of about 11 grey levels against corners of 255
+  for (const cv::Point p : {cv::Point(40, 40), cv::Point(180, 40), cv::Point(40, 130), cv::Point(180, 130)})
+    cv::rectangle(frame, p, p + cv::Point(12, 12), cv::Scalar(255, 255, 255), -1);
+  for (int knots : {48, 64}) {
+    TrackerConfig c;
+    c.max_knots = knots;
+    auto tracker = MakeTracker(c);
+    ASSERT_TRUE(tracker);
+    auto s = tracker->Reseed(ViewOf(frame));
+    ASSERT_TRUE(s.ok());
+    EXPECT_EQ(s->knots.size(), size_t(knots));
+  }
+}
+
 TEST(TrackerTest, MissingCascadeWarnsAndStillWorks) {
   TrackerConfig config;
   config.detect_face = true;

@@ -148,6 +148,15 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   for (const auto& p : found) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
   if (n_rest > 0) cv::goodFeaturesToTrack(small, rest, n_rest, config_.quality_level, spacing, mask);
   found.insert(found.end(), rest.begin(), rest.end());
+  // A dark or flat picture has few strong corners: the rest of the knots go
+  // to weaker ones, closer together, so a view has the knots asked for.
+  if (found.size() < size_t(total)) {
+    for (const auto& p : rest) cv::circle(mask, p, int(spacing / 2), cv::Scalar(0), -1);
+    std::vector<cv::Point2f> weak;
+    cv::goodFeaturesToTrack(small, weak, total - static_cast<int>(found.size()), config_.quality_level / 10,
+                            std::max(2.0, spacing / 2), mask);
+    found.insert(found.end(), weak.begin(), weak.end());
+  }
   points_.clear();
   for (const auto& p : found) points_.emplace_back((p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f);
   repaired_.assign(points_.size(), 0);
