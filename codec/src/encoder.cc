@@ -84,8 +84,10 @@ class EncoderImpl final : public Encoder {
   EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
     const StreamInfo& st = c.stream;
     fps_ = st.fps();
+    // 1/320 of the picture's larger side (3/4 pixel at 240x176): finer costs
+    // knot bits that buy more picture as keyframe bytes (measured at 8 kbit/s).
     base_step_ = c.quant_step > 0 ? c.quant_step
-                                  : std::clamp(static_cast<int>(std::lround(3.0 * std::max(st.width, st.height) / 240.0)), 1,
+                                  : std::clamp(static_cast<int>(std::lround(6.0 * std::max(st.width, st.height) / 240.0)), 1,
                                                int(kMaxQuantStep));
     quant_step_ = base_step_;
     packet_interval_ = PacketInterval(c);
@@ -161,7 +163,7 @@ void EncoderImpl::AdaptStep() {
   if (config_.target_kbps > 0 && seconds >= 1.0) {
     motion_share_ = std::clamp(motion_bits_ / seconds / Budget(1.0), 0.05, 0.8);
     if (config_.quant_step == 0) {
-      constexpr double kHigh = 0.25, kLow = 0.12;
+      constexpr double kHigh = 0.35, kLow = 0.15;
       const int max_step = std::min(int(kMaxQuantStep), 4 * base_step_);
       if (motion_share_ > kHigh) quant_step_ = std::min(max_step, std::max(quant_step_ + 1, quant_step_ * 3 / 2));
       else if (motion_share_ < kLow) quant_step_ = std::max(base_step_, quant_step_ * 4 / 5);

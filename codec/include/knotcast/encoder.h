@@ -35,7 +35,8 @@ struct EncoderConfig {
   double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
   int keyframe_quality = 50;             // WebP quality 1..100, used when target_kbps <= 0
   int border_per_edge = 4;               // fixed knots on each frame edge, corners included, 2..64
-  int quant_step = 0;                    // knot motion step in 1/8 pixel, 1..64; 0: from the frame size
+  int quant_step = 0;                    // knot motion step in 1/8 pixel, 1..64; 0: 1/320 of the larger side,
+                                         // moved by rate control
   double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override
   double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
