@@ -29,7 +29,8 @@ constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Me
 const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
-    "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--stats FILE.json]\n"
+    "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
+    "         [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  demo [INPUT] [encode's options] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench --suite params [INPUT...] [--knots N] [--step S] [--kbps N] [--packet-rate R] [--json]\n"
@@ -44,7 +45,7 @@ const char* kBenchHelp =
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
-    "  --inbetween linear|rbf, --warp mesh|tps, --no-face as for encode\n"
+    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history as for encode\n"
     "  --json            print JSON instead of a table\n";
 
 const char* kEncodeHelp =
@@ -64,6 +65,10 @@ const char* kEncodeHelp =
     "  --warp mesh|tps   how the decoder warps a view: triangle mesh (default) or thin-plate spline,\n"
     "                    smooth across the mesh's seams; recorded in the stream\n"
     "  --no-face         do not look for a face; spread the knots over the frame\n"
+    "  --rd-lambda L     weight of a knot's bits against its triangles' error when its step is chosen\n"
+    "                    (default 100; 0: the tracker's knots as they are)\n"
+    "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
+    "                    motion until the next keyframe instead of putting the knots off until a refresh)\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
 const char* kDecodeHelp =
@@ -78,7 +83,7 @@ const char* kDemoHelp =
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face   as for encode (see encode --help)\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history   as for encode (see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -184,7 +189,9 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
     *err = "give --packet-rate or --packet-interval, not both";
     return false;
   }
+  o->history = !a.flags.count("--no-history");
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
+         NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
          NumberOption(a, "--packet-rate", 0.5, 1000, &o->packet_rate, err) &&
@@ -194,7 +201,9 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--stats"}, {"--no-face"}, &a, &err))
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
+              "--rd-lambda", "--stats"},
+             {"--no-face", "--no-history"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -257,8 +266,8 @@ int Demo(int argc, char** argv) {
   Args a;
   std::string err;
   if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-                                  "--out", "--roi", "--json"},
-             {"--no-face"}, &a, &err))
+                                  "--rd-lambda", "--out", "--roi", "--json"},
+             {"--no-face", "--no-history"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
@@ -339,8 +348,9 @@ int Demo(int argc, char** argv) {
 int Bench(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--packet-rate", "--inbetween", "--warp"},
-             {"--json", "--no-face"}, &a, &err))
+  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
+              "--rd-lambda"},
+             {"--json", "--no-face", "--no-history"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
   if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");

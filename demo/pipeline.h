@@ -22,6 +22,8 @@ struct EncodeOptions {
   bool inbetween_given = false;  // false: DefaultInbetween() of the packet interval
   InbetweenKind inbetween = InbetweenKind::kLinear;
   double packet_rate = 0;   // knot packets a second; 0: packet_interval decides
+  double rd_lambda = -1;    // EncoderConfig::knot_rd_lambda; < 0: its default
+  bool history = true;      // EncoderConfig::predict_from_history
   bool quiet = false;
 };
 
