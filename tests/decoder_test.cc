@@ -228,8 +228,8 @@ TEST(DecoderTest, MotionIsBounded) {
 TEST(DecoderTest, PredictionFromAHistoryItLacksIsRefused) {
   // Right after a keyframe there is no history: a packet that predicts from
   // the previous motion or the subspace is refused (and concealed); after one
-  // motion there is a previous motion and one direction, not two; a knot
-  // refresh may never predict from the history.
+  // motion there is a previous motion and one direction, not two, and no
+  // second-order term; a knot refresh may never predict from the history.
   const KeyframeSpec k = GoodSpec();
   auto dec = NewDecoder();
   ASSERT_TRUE(dec);
@@ -253,6 +253,12 @@ TEST(DecoderTest, PredictionFromAHistoryItLacksIsRefused) {
   const auto first = MotionPacket(plain);
   ASSERT_TRUE(dec->Decode(first.data(), first.size()).ok());
   const Image before = dec->picture();
+  Motion early = velocity;
+  early.sequence = 2;
+  early.acceleration = 2;
+  const auto one_motion = MotionPacket(early);
+  EXPECT_EQ(dec->Decode(one_motion.data(), one_motion.size()).code(), StatusCode::kCorrupt)
+      << "one motion is not enough for the second-order term";
   subspace.sequence = velocity.sequence = 2;
   const auto one = MotionPacket(subspace);
   EXPECT_TRUE(dec->Decode(one.data(), one.size()).ok()) << "one motion: one direction";
@@ -260,7 +266,12 @@ TEST(DecoderTest, PredictionFromAHistoryItLacksIsRefused) {
   subspace.subspace = {3, 1};
   const auto two = MotionPacket(subspace);
   EXPECT_EQ(dec->Decode(two.data(), two.size()).code(), StatusCode::kCorrupt);
-  velocity.sequence = 3;
+  Motion second = velocity;
+  second.sequence = 3;
+  second.acceleration = 2;
+  const auto order2 = MotionPacket(second);
+  EXPECT_TRUE(dec->Decode(order2.data(), order2.size()).ok()) << "two motions: the second-order term";
+  velocity.sequence = 4;
   const auto refresh = MotionPacket(velocity, true);
   EXPECT_EQ(dec->Decode(refresh.data(), refresh.size()).code(), StatusCode::kCorrupt);
   const auto again = MotionPacket(velocity);

@@ -122,6 +122,8 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
       l = style == 3 ? ((rng() & 1) ? kMaxAffine : -kMaxAffine) : static_cast<int32_t>(rng() % 81) - 40;
   if (rng() % 3 == 0)
     m.velocity = style == 3 ? ((rng() & 1) ? kMaxVelocity : -kMaxVelocity) : static_cast<int32_t>(rng() % 9) - 2;
+  if (rng() % 4 == 0)
+    m.acceleration = style == 3 ? ((rng() & 1) ? kMaxVelocity : -kMaxVelocity) : static_cast<int32_t>(rng() % 7) - 3;
   if (rng() % 3 == 0) {
     m.subspace.resize(rng() % (kMaxSubspace + 1));
     for (int32_t& c : m.subspace)
@@ -139,6 +141,7 @@ void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.affine, b.affine);
   for (int k = 0; k < 4; ++k) EXPECT_EQ(a.linear[k], b.linear[k]) << "linear " << k;
   EXPECT_EQ(a.velocity, b.velocity);
+  EXPECT_EQ(a.acceleration, b.acceleration);
   EXPECT_EQ(a.subspace, b.subspace);
   ExpectSame(a.steps, b.steps);
 }
@@ -168,7 +171,7 @@ TEST(KnotCodingTest, VersionTwoPacketsHaveNoHistoryFields) {
     const auto v2 = EncodeMotion(m, 2);
     auto back = DecodeMotion(v2.data(), v2.size(), m.steps.size(), 2);
     ASSERT_TRUE(back.ok()) << back.status().message();
-    m.velocity = 0;
+    m.velocity = m.acceleration = 0;
     m.subspace.clear();
     ExpectSameMotion(m, back.value());
     EXPECT_EQ(EncodeMotion(m, 2), v2);
@@ -232,6 +235,7 @@ TEST(KnotCodingTest, MotionGarbageStaysInRange) {
     ASSERT_LE(std::abs(m.global.y), kMaxMotionSteps);
     for (int32_t l : m.linear) ASSERT_LE(std::abs(l), kMaxAffine);
     ASSERT_LE(std::abs(m.velocity), kMaxVelocity);
+    ASSERT_LE(std::abs(m.acceleration), kMaxVelocity);
     ASSERT_LE(m.subspace.size(), kMaxSubspace);
     for (int32_t c : m.subspace) ASSERT_LE(std::abs(c), kMaxMotionSteps);
     if (!m.affine) {
@@ -283,19 +287,23 @@ TEST(KnotCodingTest, PredictDisplacement) {
 }
 
 TEST(KnotCodingTest, HistoryPredictionFollowsItsDefinition) {
-  // The velocity and subspace terms against the same prediction in double
-  // precision: previous motion x velocity/4 x span/last_span, plus the sum of
-  // coefficient x kSubspaceUnit x step x basis / 2^kBasisBits, each rounded
-  // once; and CheckReference refuses a reference that lacks what is used.
+  // The history terms against the same prediction in double precision:
+  // (velocity L + acceleration (L - B)) / 4 with L and B the last two motions
+  // scaled to the span, plus the sum of coefficient x kSubspaceUnit x step x
+  // basis / 2^kBasisBits, each rounded once; and CheckReference refuses a
+  // reference that lacks what is used.
   std::mt19937 rng(8);
   const IntPoint centre{960, 704};
   for (int trial = 0; trial < 2000; ++trial) {
     const size_t n = 1 + rng() % 40;
-    std::vector<IntPoint> last(n);
+    std::vector<IntPoint> last(n), before(n);
     for (IntPoint& p : last) p = IntPoint{int32_t(rng() % 2001) - 1000, int32_t(rng() % 2001) - 1000};
+    for (IntPoint& p : before) p = IntPoint{int32_t(rng() % 2001) - 1000, int32_t(rng() % 2001) - 1000};
     MotionReference ref;
     ref.last = &last;
     ref.last_span = 1 + rng() % kMaxSpan;
+    ref.before = &before;
+    ref.before_span = 1 + rng() % kMaxSpan;
     ref.basis.resize(rng() % (kMaxSubspace + 1));
     for (auto& b : ref.basis) {
       b.resize(2 * n);
@@ -304,28 +312,33 @@ TEST(KnotCodingTest, HistoryPredictionFollowsItsDefinition) {
     Motion m;
     m.span = 1 + rng() % kMaxSpan;
     m.velocity = int32_t(rng() % (2 * kMaxVelocity + 1)) - kMaxVelocity;
+    m.acceleration = trial % 2 ? int32_t(rng() % (2 * kMaxVelocity + 1)) - kMaxVelocity : 0;
     m.subspace.resize(ref.basis.size());
     for (int32_t& c : m.subspace) c = int32_t(rng() % 201) - 100;
     const int step = 1 + rng() % 8;
     ASSERT_TRUE(CheckReference(m, ref, n));
     for (size_t i = 0; i < n; ++i) {
       const IntPoint d = PredictDisplacement(m, ref, i, IntPoint{100, 100}, centre, step);
-      const double v = double(m.velocity) / 4.0 * m.span / ref.last_span;
+      const double l = double(m.span) / ref.last_span, b = double(m.span) / ref.before_span;
+      const double tx = (m.velocity * last[i].x * l + m.acceleration * (last[i].x * l - before[i].x * b)) / 4.0;
+      const double ty = (m.velocity * last[i].y * l + m.acceleration * (last[i].y * l - before[i].y * b)) / 4.0;
       double sx = 0, sy = 0;
       for (size_t k = 0; k < m.subspace.size(); ++k) {
         sx += double(m.subspace[k]) * kSubspaceUnit * step * ref.basis[k][2 * i] / (1 << kBasisBits);
         sy += double(m.subspace[k]) * kSubspaceUnit * step * ref.basis[k][2 * i + 1] / (1 << kBasisBits);
       }
       // Two roundings of at most half a unit each.
-      ASSERT_NEAR(d.x, v * last[i].x + sx, 1.0) << "trial " << trial << " knot " << i;
-      ASSERT_NEAR(d.y, v * last[i].y + sy, 1.0) << "trial " << trial << " knot " << i;
+      ASSERT_NEAR(d.x, tx + sx, 1.0) << "trial " << trial << " knot " << i;
+      ASSERT_NEAR(d.y, ty + sy, 1.0) << "trial " << trial << " knot " << i;
     }
     Motion more = m;
     more.subspace.push_back(1);
     EXPECT_FALSE(CheckReference(more, ref, n));
-    EXPECT_EQ(CheckReference(m, ref, n + 1), m.velocity == 0 && m.subspace.empty());
-    MotionReference none;
-    EXPECT_EQ(CheckReference(m, none, n), m.velocity == 0 && m.subspace.empty());
+    EXPECT_EQ(CheckReference(m, ref, n + 1), m.velocity == 0 && m.acceleration == 0 && m.subspace.empty());
+    MotionReference none, one = ref;
+    one.before = nullptr;
+    EXPECT_EQ(CheckReference(m, none, n), m.velocity == 0 && m.acceleration == 0 && m.subspace.empty());
+    EXPECT_EQ(CheckReference(m, one, n), m.acceleration == 0) << "the second-order term needs two motions";
   }
 }
 

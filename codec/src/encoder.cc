@@ -346,23 +346,43 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     }
     finish(m);
     if (!ref.last) continue;
-    // From the history: the previous motion scaled by a least-squares factor,
-    // then the subspace's coefficients of what is left (its basis is
-    // orthonormal), each prefix of the basis a candidate.
-    for (int velocity = 0; velocity < 2; ++velocity) {
+    // From the history: the previous motion (order 1) and its change since
+    // the one before (order 2) with least-squares factors, then the
+    // subspace's coefficients of what is left (its basis is orthonormal),
+    // each prefix of the basis a candidate.
+    for (int order = 0; order < 3; ++order) {
+      if (order == 2 && !ref.before) break;
       Motion h = m;
       predict(h);
-      if (velocity) {
-        double num = 0, den = 0;
-        const double scale = double(span) / ref.last_span;
+      if (order > 0) {
+        // Least squares over both axes of every knot: r ~ a L + b (L - B).
+        double a11 = 0, a12 = 0, a22 = 0, b1 = 0, b2 = 0;
+        const double sl = double(span) / ref.last_span, sb = ref.before ? double(span) / ref.before_span : 0.0;
         for (size_t i = 0; i < n; ++i) {
-          const double lx = (*ref.last)[i].x * scale, ly = (*ref.last)[i].y * scale;
-          num += lx * (want[i].x - base[i].x) + ly * (want[i].y - base[i].y);
-          den += lx * lx + ly * ly;
+          const double l[2] = {(*ref.last)[i].x * sl, (*ref.last)[i].y * sl};
+          const double b[2] = {ref.before ? (*ref.before)[i].x * sb : 0.0, ref.before ? (*ref.before)[i].y * sb : 0.0};
+          const double r[2] = {double(want[i].x - base[i].x), double(want[i].y - base[i].y)};
+          for (int c = 0; c < 2; ++c) {
+            const double d = l[c] - b[c];
+            a11 += l[c] * l[c], a12 += l[c] * d, a22 += d * d, b1 += l[c] * r[c], b2 += d * r[c];
+          }
         }
-        if (!(den > 0)) continue;
-        h.velocity = static_cast<int32_t>(std::clamp(std::lround(4.0 * num / den), -long(kMaxVelocity), long(kMaxVelocity)));
-        if (h.velocity == 0) continue;
+        double va = 0, vb = 0;
+        if (order == 1) {
+          if (!(a11 > 0)) continue;
+          va = b1 / a11;
+        } else {
+          const double det = a11 * a22 - a12 * a12;
+          if (!(det > 1e-9 * a11 * a22) || !(a22 > 0)) continue;
+          va = (b1 * a22 - b2 * a12) / det, vb = (a11 * b2 - a12 * b1) / det;
+        }
+        auto quarters = [](double v) {
+          return static_cast<int32_t>(std::clamp(std::lround(4.0 * v), -long(kMaxVelocity), long(kMaxVelocity)));
+        };
+        h.velocity = quarters(va);
+        h.acceleration = order == 2 ? quarters(vb) : 0;
+        if (h.velocity == 0 && h.acceleration == 0) continue;
+        if (order == 2 && h.acceleration == 0) continue;  // the same as order 1
         finish(h);
         predict(h);
       }

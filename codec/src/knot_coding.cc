@@ -35,6 +35,9 @@ struct MotionModels {
   BitModel velocity_zero{0.5};
   BitModel velocity_sign{0.8};
   BitModel velocity_magnitude[kGolombModels];
+  BitModel acceleration_zero{0.2};  // usually absent
+  BitModel acceleration_sign{0.5};
+  BitModel acceleration_magnitude[kGolombModels];
   BitModel subspace_count[kGolombModels];
   BitModel subspace_zero{0.8};  // coefficients are seldom zero
   BitModel subspace_sign{0.5};
@@ -54,6 +57,7 @@ struct MotionModels {
     for (auto& m : span) m = BitModel(0.5);
     for (auto& m : view) m = BitModel(0.9);  // usually the first view
     for (auto& m : velocity_magnitude) m = BitModel(0.6);
+    for (auto& m : acceleration_magnitude) m = BitModel(0.6);
     for (auto& m : subspace_count) m = BitModel(0.5);
     for (auto& m : subspace_magnitude) m = BitModel(0.85);  // coefficients are tens of steps
   }
@@ -99,7 +103,9 @@ bool DecodeSignedOrZero(RangeDecoder& rc, BitModel& zero, BitModel& sign, BitMod
 }  // namespace
 
 bool CheckReference(const Motion& m, const MotionReference& ref, size_t count) {
-  if (m.velocity != 0 && (!ref.last || ref.last->size() != count || ref.last_span == 0)) return false;
+  if ((m.velocity != 0 || m.acceleration != 0) && (!ref.last || ref.last->size() != count || ref.last_span == 0))
+    return false;
+  if (m.acceleration != 0 && (!ref.before || ref.before->size() != count || ref.before_span == 0)) return false;
   if (m.subspace.size() > ref.basis.size()) return false;
   for (size_t k = 0; k < m.subspace.size(); ++k)
     if (ref.basis[k].size() != 2 * count) return false;
@@ -115,12 +121,16 @@ IntPoint PredictDisplacement(const Motion& m, const MotionReference& ref, size_t
     dx += (m.linear[0] * rx + m.linear[1] * ry + half) >> kAffineBits;  // floor division, the same everywhere
     dy += (m.linear[2] * rx + m.linear[3] * ry + half) >> kAffineBits;
   }
-  if (m.velocity != 0) {
+  if (m.velocity != 0 || m.acceleration != 0) {
+    // (velocity L + acceleration (L - B)) / 4 with L and B the last two
+    // motions scaled to this span, rounded once.
     const IntPoint& last = (*ref.last)[index];
-    const int64_t den = 4 * int64_t(ref.last_span);
-    const int64_t num = int64_t(m.velocity) * m.span;
-    dx += FloorDiv(2 * num * last.x + den, 2 * den);  // num * last / den, rounded
-    dy += FloorDiv(2 * num * last.y + den, 2 * den);
+    const IntPoint before = m.acceleration != 0 ? (*ref.before)[index] : IntPoint{};
+    const int64_t ls = ref.last_span, bs = m.acceleration != 0 ? ref.before_span : 1;
+    const int64_t den = 4 * ls * bs;
+    const int64_t wl = int64_t(m.velocity + m.acceleration) * m.span * bs, wb = -int64_t(m.acceleration) * m.span * ls;
+    dx += FloorDiv(2 * (wl * last.x + wb * before.x) + den, 2 * den);
+    dy += FloorDiv(2 * (wl * last.y + wb * before.y) + den, 2 * den);
   }
   if (!m.subspace.empty()) {
     int64_t sx = 0, sy = 0;
@@ -178,7 +188,8 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
   rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
-  const bool predicted = version >= 3 && (motion.velocity != 0 || !motion.subspace.empty());
+  const bool predicted =
+      version >= 3 && (motion.velocity != 0 || motion.acceleration != 0 || !motion.subspace.empty());
   bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine || predicted;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);
@@ -196,6 +207,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
       rc.EncodeBit(m.history, predicted);
       if (predicted) {
         EncodeSignedOrZero(rc, m.velocity_zero, m.velocity_sign, m.velocity_magnitude, motion.velocity);
+        EncodeSignedOrZero(rc, m.acceleration_zero, m.acceleration_sign, m.acceleration_magnitude, motion.acceleration);
         rc.EncodeGolomb(m.subspace_count, static_cast<uint32_t>(std::min(motion.subspace.size(), kMaxSubspace)));
         for (size_t k = 0; k < std::min(motion.subspace.size(), kMaxSubspace); ++k)
           EncodeSignedOrZero(rc, m.subspace_zero, m.subspace_sign, m.subspace_magnitude, motion.subspace[k]);
@@ -243,6 +255,8 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint
       uint32_t k;
       if (!DecodeSignedOrZero(rc, m.velocity_zero, m.velocity_sign, m.velocity_magnitude, kMaxVelocity,
                               &motion.velocity) ||
+          !DecodeSignedOrZero(rc, m.acceleration_zero, m.acceleration_sign, m.acceleration_magnitude, kMaxVelocity,
+                              &motion.acceleration) ||
           !rc.DecodeGolomb(m.subspace_count, &k) || k > kMaxSubspace)
         return Corrupt("motion packet: bad prediction fields");
       motion.subspace.resize(k);

@@ -37,6 +37,8 @@ constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
 struct MotionReference {
   const std::vector<IntPoint>* last = nullptr;  // the previous packet's displacement of each knot
   uint32_t last_span = 1;                       // and the frames it spanned
+  const std::vector<IntPoint>* before = nullptr;  // the packet's before that, for the second-order term
+  uint32_t before_span = 1;
   std::vector<std::vector<int32_t>> basis;      // principal directions, 2 per knot, in 1/2^kBasisBits
 };
 
@@ -50,8 +52,11 @@ struct Motion {
   bool affine = false;
   int32_t linear[4] = {0, 0, 0, 0};  // dx = (l0 rx + l1 ry) / 4096, dy = (l2 rx + l3 ry) / 4096
   // Bitstream version 3 on: the previous motion, scaled to this span, times
-  // velocity / 4; and subspace[k] x kSubspaceUnit steps along basis vector k.
+  // velocity / 4; its change since the motion before (scaled alike) times
+  // acceleration / 4 (a second-order predictor); and subspace[k] x
+  // kSubspaceUnit steps along basis vector k.
   int32_t velocity = 0;
+  int32_t acceleration = 0;
   std::vector<int32_t> subspace;
 };
 constexpr int32_t kMaxVelocity = 16;  // quarters: at most 4 times the previous motion

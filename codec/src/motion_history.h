@@ -36,6 +36,9 @@ class MotionHistory {
   bool empty() const { return motions_.empty(); }
   const std::vector<IntPoint>& last() const { return motions_.back(); }
   uint32_t last_span() const { return spans_.back(); }
+  // The motion before the last; size() >= 2.
+  const std::vector<IntPoint>& before() const { return motions_[motions_.size() - 2]; }
+  uint32_t before_span() const { return spans_[spans_.size() - 2]; }
 
   // Up to `count` principal directions of the stored motions (uncentred),
   // strongest first, each 2 x knots integers (x, y per knot) of a unit vector

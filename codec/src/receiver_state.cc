@@ -63,6 +63,7 @@ MotionReference ReceiverState::Reference(size_t basis_count) const {
   if (history_.empty()) return ref;
   ref.last = &history_.last();
   ref.last_span = history_.last_span();
+  if (history_.size() >= 2) ref.before = &history_.before(), ref.before_span = history_.before_span();
   ref.basis = history_.Basis(std::min(basis_count, kMaxSubspace));
   return ref;
 }
@@ -159,7 +160,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   if (!motion.ok()) return motion.status();
   if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
   // A refresh must not depend on the history: after a loss that is what differs.
-  const bool uses_history = motion->velocity != 0 || !motion->subspace.empty();
+  const bool uses_history = motion->velocity != 0 || motion->acceleration != 0 || !motion->subspace.empty();
   if (refresh && uses_history) return Corrupt("knot refresh predicts from the history");
   const MotionReference ref = Reference(motion->subspace.size());
   if (!CheckReference(*motion, ref, tracked)) return Corrupt("parameter packet predicts from a history the receiver lacks");
