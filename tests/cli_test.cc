@@ -496,11 +496,22 @@ std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d
   return spans;
 }
 
-TEST_F(CliTest, TruncatedKc) {
-  const fs::path kc = EncodedClip();
-  const std::vector<uint8_t> full = ReadBytes(kc);
+// A .kc file's bytes and where its records are.
+struct EncodedFile {
+  std::vector<uint8_t> bytes;
   size_t header_end = 0;
-  const auto spans = PacketSpans(full, &header_end);
+  std::vector<std::pair<size_t, size_t>> spans;
+};
+
+EncodedFile ReadEncoded(const fs::path& kc) {
+  EncodedFile f;
+  f.bytes = ReadBytes(kc);
+  f.spans = PacketSpans(f.bytes, &f.header_end);
+  return f;
+}
+
+TEST_F(CliTest, TruncatedKc) {
+  const auto [full, header_end, spans] = ReadEncoded(EncodedClip());
   ASSERT_EQ(spans.size(), 20u);
   const std::vector<size_t> cuts = {1, 3, 4, 5, header_end - 1, header_end, header_end + 1,
                                     (spans[0].first + spans[0].second) / 2, spans[0].second, spans[1].second,
@@ -516,10 +527,7 @@ TEST_F(CliTest, CorruptedKc) {
   // Flipped bytes in the keyframe (its picture and its knots) and in
   // parameter packets. A corruption may decode to another valid picture;
   // what matters is no crash, no hang, and on error no output.
-  const fs::path kc = EncodedClip();
-  const std::vector<uint8_t> full = ReadBytes(kc);
-  size_t header_end = 0;
-  const auto spans = PacketSpans(full, &header_end);
+  const auto [full, header_end, spans] = ReadEncoded(EncodedClip());
   ASSERT_EQ(spans.size(), 20u);
   wire::Packet first;
   ASSERT_TRUE(first.ParseFromArray(full.data() + spans[0].first, int(spans[0].second - spans[0].first)));
