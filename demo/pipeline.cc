@@ -82,6 +82,8 @@ JsonObject DecodeStats::Json() const {
   return j;
 }
 
+int DefaultKnots(double kbps) { return kbps > 0 && kbps < 6 ? 48 : 96; }
+
 Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt) {
   auto source = VideoSource::Open(input);
   if (!source.ok()) return source.status();
@@ -94,7 +96,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   info.warp = opt.warp;
 
   TrackerConfig tc;
-  tc.max_knots = opt.knots;
+  tc.max_knots = opt.knots > 0 ? opt.knots : DefaultKnots(opt.kbps);
   tc.detect_face = opt.face;
   auto tracker = Tracker::Create(tc);
   if (!tracker.ok()) return tracker.status();

@@ -14,7 +14,7 @@ namespace knotcast::demo {
 struct EncodeOptions {
   double kbps = 8.0;      // <= 0: fixed keyframe quality
   int quality = 50;       // keyframe quality with kbps <= 0
-  int knots = 48;
+  int knots = 0;           // tracked knots; 0: DefaultKnots(kbps)
   bool face = true;
   int quant_step = 0;     // 1/8 pixel; 0 automatic
   int packet_interval = 0;  // knots every N frames; 0 automatic
@@ -26,6 +26,11 @@ struct EncodeOptions {
   bool history = true;      // EncoderConfig::predict_from_history
   bool quiet = false;
 };
+
+// Knots to track when the user gives no number: 96 from 6 kbit/s (where the
+// knots' motion coding leaves room for them and they measured better than
+// 48 against x264), 48 below, where 96 alone would take most of the budget.
+int DefaultKnots(double kbps);
 
 struct FrameStat {
   size_t bytes = 0;  // container bytes of this frame's packet

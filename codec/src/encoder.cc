@@ -31,23 +31,25 @@ const char* KeyframeReasonName(KeyframeReason r) {
 
 namespace {
 
-constexpr int kAnalysisStep = 2;  // the analysis error samples every 2nd pixel of every 2nd row
+// The analysis error samples every step-th pixel of every step-th row: 2 up
+// to 352 pixels on the short side, coarser above (about 176 samples across).
+int AnalysisStep(int width, int height) { return std::max(2, std::min(width, height) / 176); }
 // A knot is held when holding it is this much better than moving it, and its
 // triangles are sampled on a grid about this many samples across the picture.
 constexpr double kGateMargin = 0.97;
-constexpr int kGateSamplesAcross = 176;
+constexpr int kGateSamplesAcross = 100;
 
 cv::Mat Wrap(const FrameView& f) {
   return cv::Mat(f.height, f.width, CV_8UC3, const_cast<uint8_t*>(f.data), static_cast<size_t>(f.stride));
 }
 
 // Mean absolute difference over all channels on a sparse grid, grey levels.
-double MeanAbsError(const Image& a, const FrameView& b) {
+double MeanAbsError(const Image& a, const FrameView& b, int step) {
   uint64_t sum = 0, n = 0;
-  for (int y = 0; y < a.height; y += kAnalysisStep) {
+  for (int y = 0; y < a.height; y += step) {
     const uint8_t* p = a.row(y);
     const uint8_t* q = b.data + y * b.stride;
-    for (int x = 0; x < a.width * 3; x += 3 * kAnalysisStep) {
+    for (int x = 0; x < a.width * 3; x += 3 * step) {
       sum += std::abs(p[x] - q[x]) + std::abs(p[x + 1] - q[x + 1]) + std::abs(p[x + 2] - q[x + 2]);
       n += 3;
     }
@@ -531,7 +533,8 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
   EncodedFrame e;
   e.packet = packet;
   e.keyframe = reason;
-  e.error = MeanAbsError(receiver_.SampledPicture(kAnalysisStep), frame);
+  const int step = AnalysisStep(frame.width, frame.height);
+  e.error = MeanAbsError(receiver_.SampledPicture(step), frame, step);
   e.knots = receiver_.knots().size();
   if (reason != KeyframeReason::kNone) keyframe_error_ = e.error;
   last_error_ = e.error;
