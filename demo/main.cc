@@ -54,7 +54,7 @@ const char* kEncodeHelp =
     "  -o OUT.kc         output file (written whole or not at all)\n"
     "  --kbps N          target bitrate of the whole stream, keyframes included (default 8); 0: fixed quality\n"
     "  --quality Q       keyframe WebP quality 1..100 when --kbps 0 (default 50)\n"
-    "  --knots N         tracked knots, 4..1024 (default 96, 48 below 6 kbit/s); fixed border knots are added\n"
+    "  --knots N         tracked knots, 4..1024 (default 96, 48 below 8 kbit/s); fixed border knots are added\n"
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
     "                    frames of latency; default: about 5 per second below 6 kbit/s, 8 below 24 kbit/s, else 1)\n"

@@ -82,7 +82,7 @@ JsonObject DecodeStats::Json() const {
   return j;
 }
 
-int DefaultKnots(double kbps) { return kbps > 0 && kbps < 6 ? 48 : 96; }
+int DefaultKnots(double kbps) { return kbps > 0 && kbps < 8 ? 48 : 96; }
 
 Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt) {
   auto source = VideoSource::Open(input);

@@ -27,9 +27,10 @@ struct EncodeOptions {
   bool quiet = false;
 };
 
-// Knots to track when the user gives no number: 96 from 6 kbit/s (where the
+// Knots to track when the user gives no number: 96 from 8 kbit/s (where the
 // knots' motion coding leaves room for them and they measured better than
-// 48 against x264), 48 below, where 96 alone would take most of the budget.
+// 48 against x264), 48 below, where 96 take so much of the budget that rate
+// control missed 6 and 7 kbit/s by 12 %.
 int DefaultKnots(double kbps);
 
 struct FrameStat {
