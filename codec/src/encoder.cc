@@ -554,15 +554,20 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, refresh, &motion);
   if (GateMotion(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
   // A refresh is sent even when it moves nothing: it is what puts a receiver right.
-  const bool still = !refresh && !motion.affine && motion.global.x == 0 && motion.global.y == 0 &&
-                     std::all_of(motion.steps.begin(), motion.steps.end(), [](const IntPoint& p) { return p.x == 0 && p.y == 0; });
+  auto moves = [](const Motion& m) {
+    return m.affine || m.global.x != 0 || m.global.y != 0 || m.velocity != 0 || m.acceleration != 0 ||
+           std::any_of(m.subspace.begin(), m.subspace.end(), [](int32_t c) { return c != 0; }) ||
+           std::any_of(m.steps.begin(), m.steps.end(), [](const IntPoint& p) { return p.x != 0 || p.y != 0; });
+  };
+  const bool still = !refresh && !moves(motion);
   if (refresh) refresh_requested_ = false, last_knot_refresh_ = frame_index_ + 1 - span;
   for (uint32_t j = 0; j < span; ++j) {
     std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
     Status st = Emit(record, KeyframeReason::kNone, held_[j].image.view(), out);
     if (!st.ok() && j == 0 && !record.empty()) {
       // Knots the receiver would refuse (a mesh folded far beyond a real
-      // motion): hold the picture instead and start a new view next frame.
+      // motion, or a zoom that leaves the view too far behind): hold the
+      // picture instead and start a new view next frame.
       force_keyframe_ = true;
       st = Emit({}, KeyframeReason::kNone, held_[j].image.view(), out);
     }
