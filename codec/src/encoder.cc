@@ -109,7 +109,7 @@ class EncoderImpl final : public Encoder {
   Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
               std::vector<EncodedFrame>* out);
   Status EmitSpan(std::vector<EncodedFrame>* out);
-  bool GateMotion(const FrameView& target, bool refresh, Motion* motion);
+  bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   static std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh);
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
 
@@ -444,7 +444,7 @@ double StepBits(IntPoint s) {
 // clearly better. Returns whether any step changed.
 // A refresh codes the knots from the view's own; holding a knot still means
 // coding where the receiver has it now.
-bool EncoderImpl::GateMotion(const FrameView& target, bool refresh, Motion* m) {
+bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) {
   const View& view = receiver_.view();
   const std::vector<IntPoint>& cur = receiver_.knots();
   const std::vector<IntPoint>& from = refresh ? view.knots : cur;
@@ -552,7 +552,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
                                               (frame_index_ + 1 - last_knot_refresh_) / fps_ >= config_.knot_refresh_s);
   Motion motion;
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, refresh, &motion);
-  if (GateMotion(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
+  if (ChooseSteps(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
   // A refresh is sent even when it moves nothing: it is what puts a receiver right.
   auto moves = [](const Motion& m) {
     return m.affine || m.global.x != 0 || m.global.y != 0 || m.velocity != 0 || m.acceleration != 0 ||
