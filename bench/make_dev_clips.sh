@@ -10,6 +10,8 @@
 #                     backward, forward, backward: 15.8 s without a cut
 #   manpp240.y4m      the same for the close-up of a man (frames 202-270): 11.5 s
 #   vtest240.y4m      vtest.avi (a static camera, people walking), first 30 s, 240x176
+#   *_30.y4m          the four face clips at 30 fps (FFmpeg's minterpolate, blend mode),
+#                     for the knot bits a frame at 30 fps
 #
 # Face regions used with them (x,y,w,h): megamind240 60,40,80,80;
 # megacrop240 40,20,120,120; womanpp240 62,14,60,72; manpp240 70,10,120,110.
@@ -27,4 +29,7 @@ ff -i "$out/megamind240.y4m" -vf "select='between(n,202,270)'" -vsync 0 -pix_fmt
 ff -i "$out/.shot.y4m" -filter_complex "$pingpong" -pix_fmt yuv420p "$out/manpp240.y4m"
 rm -f "$out/.shot.y4m"
 ff -i "$data/vtest.avi" -t 30 -vf "scale=240:180:flags=area,crop=240:176" -pix_fmt yuv420p "$out/vtest240.y4m"
+for clip in megamind240 megacrop240 womanpp240 manpp240; do
+  ff -i "$out/$clip.y4m" -vf "minterpolate=fps=30:mi_mode=blend" -pix_fmt yuv420p "$out/${clip}_30.y4m"
+done
 ls -l "$out"
