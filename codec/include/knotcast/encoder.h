@@ -53,7 +53,7 @@ struct EncoderConfig {
                                          // plus this times its bits; 0: the tracker's knots as they are,
                                          // except those clearly better held still
   bool predict_from_history = true;      // knot packets may predict from the motions decoded before (the
-                                         // previous one, the motion subspace): 10-20 % fewer bits, but a lost
+                                         // previous one, the motion subspace): 7-20 % fewer bits, but a lost
                                          // packet then puts the receiver off until the next knot refresh
                                          // or keyframe instead of by one frame's motion
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
