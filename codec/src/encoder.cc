@@ -385,8 +385,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
         h.acceleration = order == 2 ? quarters(vb) : 0;
         if (h.velocity == 0 && h.acceleration == 0) continue;
         if (order == 2 && h.acceleration == 0) continue;  // the same as order 1
-        finish(h);
-        predict(h);
+        finish(h);  // leaves base at h's prediction
       }
       std::vector<double> coefficients(ref.basis.size());
       for (size_t k = 0; k < ref.basis.size(); ++k) {

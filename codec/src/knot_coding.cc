@@ -188,8 +188,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
   rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
-  const bool predicted =
-      version >= 3 && (motion.velocity != 0 || motion.acceleration != 0 || !motion.subspace.empty());
+  const bool predicted = version >= 3 && UsesHistory(motion);
   bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine || predicted;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
   rc.EncodeBit(m.any_motion, any);

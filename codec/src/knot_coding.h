@@ -68,6 +68,9 @@ constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move fu
 // agree exactly. `ref` must hold what the motion uses (CheckReference).
 IntPoint PredictDisplacement(const Motion& m, const MotionReference& ref, size_t index, IntPoint position,
                              IntPoint centre, int step);
+// Whether `m` predicts from the decoded history (velocity, acceleration or
+// the subspace), which a knot refresh must not.
+inline bool UsesHistory(const Motion& m) { return m.velocity != 0 || m.acceleration != 0 || !m.subspace.empty(); }
 // Whether `ref` holds what `m` predicts from, for `count` knots.
 bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 

@@ -160,8 +160,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   if (!motion.ok()) return motion.status();
   if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
   // A refresh must not depend on the history: after a loss that is what differs.
-  const bool uses_history = motion->velocity != 0 || motion->acceleration != 0 || !motion->subspace.empty();
-  if (refresh && uses_history) return Corrupt("knot refresh predicts from the history");
+  if (refresh && UsesHistory(*motion)) return Corrupt("knot refresh predicts from the history");
   const MotionReference ref = Reference(motion->subspace.size());
   if (!CheckReference(*motion, ref, tracked)) return Corrupt("parameter packet predicts from a history the receiver lacks");
   // A packet that interrupts a span (its last records were lost) starts from
