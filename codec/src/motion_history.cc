@@ -11,6 +11,12 @@ void MotionHistory::Add(const std::vector<IntPoint>& motion, uint32_t span) {
   motions_.push_back(motion);
   spans_.push_back(span);
   if (motions_.size() > kMaxMotionHistory) motions_.pop_front(), spans_.pop_front();
+  basis_valid_ = false;
+}
+
+std::vector<std::vector<int32_t>> MotionHistory::Basis(size_t count) const {
+  if (!basis_valid_) basis_ = ComputeBasis(kMaxSubspace), basis_valid_ = true;
+  return std::vector<std::vector<int32_t>>(basis_.begin(), basis_.begin() + std::min(count, basis_.size()));
 }
 
 namespace {
@@ -56,7 +62,7 @@ void Jacobi(std::vector<double> a, size_t h, std::vector<double>* values, std::v
 
 }  // namespace
 
-std::vector<std::vector<int32_t>> MotionHistory::Basis(size_t count) const {
+std::vector<std::vector<int32_t>> MotionHistory::ComputeBasis(size_t count) const {
   std::vector<std::vector<int32_t>> basis;
   const size_t h = motions_.size();
   if (h == 0 || count == 0) return basis;

@@ -28,7 +28,7 @@ constexpr int kBasisBits = 12;            // basis vectors are unit vectors in 1
 
 class MotionHistory {
  public:
-  void Clear() { motions_.clear(), spans_.clear(); }
+  void Clear() { motions_.clear(), spans_.clear(), basis_valid_ = false; }
   // One packet's displacement of every tracked knot (1/8 pixel) over its span
   // of frames. A motion of another knot count clears the history first.
   void Add(const std::vector<IntPoint>& motion, uint32_t span);
@@ -42,12 +42,18 @@ class MotionHistory {
 
   // Up to `count` principal directions of the stored motions (uncentred),
   // strongest first, each 2 x knots integers (x, y per knot) of a unit vector
-  // in 1/2^kBasisBits; fewer when the motions span fewer dimensions.
+  // in 1/2^kBasisBits; fewer when the motions span fewer dimensions. Each
+  // count's basis is a prefix of the next's, so the kMaxSubspace directions
+  // are computed once per history (the encoder asks when it makes a packet
+  // and again when its own receiver applies it).
   std::vector<std::vector<int32_t>> Basis(size_t count) const;
 
  private:
+  std::vector<std::vector<int32_t>> ComputeBasis(size_t count) const;
   std::deque<std::vector<IntPoint>> motions_;
   std::deque<uint32_t> spans_;
+  mutable std::vector<std::vector<int32_t>> basis_;  // Basis(kMaxSubspace) of the history as it is
+  mutable bool basis_valid_ = false;
 };
 
 }  // namespace knotcast
