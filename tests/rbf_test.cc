@@ -207,6 +207,11 @@ TEST(Rbf, CrossValidationPicksTheLeastLeaveOneOutError) {
       return std::sqrt(ss / e->size());
     };
     EXPECT_NEAR(cv->loo_rms, rms_of(cv->settings), 1e-6 * cv->loo_rms);
+    // So do the residuals it returns, one by one.
+    auto lu = RbfLeaveOneOutResiduals(s, cv->settings);
+    ASSERT_TRUE(lu.ok());
+    ASSERT_EQ(cv->residuals.size(), lu->size());
+    for (size_t i = 0; i < lu->size(); ++i) EXPECT_NEAR(cv->residuals[i], (*lu)[i], 1e-6 * cv->loo_rms) << i;
     for (double lambda : lambdas)
       for (double shape : shapes) {
         RbfSettings st = base;

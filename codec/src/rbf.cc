@@ -289,6 +289,7 @@ Result<RbfCrossValidation> RbfChooseByCrossValidation(const RbfSamples& samples,
 
   RbfCrossValidation best;
   best.loo_rms = std::numeric_limits<double>::infinity();
+  std::vector<double> residuals;
   for (double shape : shapes) {
     RbfSettings s = base;
     s.shape = shape;
@@ -322,12 +323,14 @@ Result<RbfCrossValidation> RbfChooseByCrossValidation(const RbfSamples& samples,
       const VectorXd diag = w.array().square().matrix() * inv;
       double ss = 0;
       bool finite = true;
+      residuals.resize(n * m);
       for (size_t i = 0; i < n && finite; ++i) {
         if (!(std::abs(diag(i)) > 0)) finite = false;
         for (int o = 0; o < m && finite; ++o) {
           const double e = c(i, o) / diag(i);
           finite = std::isfinite(e);
           ss += e * e;
+          residuals[i * m + o] = e;
         }
       }
       if (!finite) continue;
@@ -336,6 +339,7 @@ Result<RbfCrossValidation> RbfChooseByCrossValidation(const RbfSamples& samples,
         best.loo_rms = rms;
         best.settings = s;
         best.settings.lambda = lambda;
+        best.residuals.swap(residuals);
       }
     }
   }

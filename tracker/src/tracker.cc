@@ -304,10 +304,9 @@ bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point
   auto cv_choice = RbfChooseByCrossValidation(samples, base, {1e-3, 1e-2, 1e-1, 1.0, 10.0});
   if (!cv_choice.ok()) return false;
   const RbfSettings settings = cv_choice->settings;
-  auto loo = RbfLeaveOneOutResiduals(samples, settings);
-  if (!loo.ok()) return false;
+  const std::vector<double>& loo = cv_choice->residuals;
   std::vector<double> residual(index.size());
-  for (size_t k = 0; k < index.size(); ++k) residual[k] = std::hypot((*loo)[2 * k], (*loo)[2 * k + 1]);
+  for (size_t k = 0; k < index.size(); ++k) residual[k] = std::hypot(loo[2 * k], loo[2 * k + 1]);
   std::vector<double> sorted = residual;
   std::nth_element(sorted.begin(), sorted.begin() + sorted.size() / 2, sorted.end());
   const double spread = 1.4826 * sorted[sorted.size() / 2];

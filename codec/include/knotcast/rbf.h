@@ -108,6 +108,7 @@ Result<std::vector<double>> RbfLeaveOneOutResiduals(const RbfSamples& samples, c
 struct RbfCrossValidation {
   RbfSettings settings;  // the candidate with the least leave-one-out error
   double loo_rms = 0;    // its RMS leave-one-out residual over all outputs
+  std::vector<double> residuals;  // its leave-one-out residuals, as RbfLeaveOneOutResiduals gives them
 };
 
 // Picks lambda (and the shape, for kernels with one) by closed-form
