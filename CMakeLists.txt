@@ -20,6 +20,9 @@ include(GNUInstallDirs)
 
 find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio video objdetect features2d)
 find_package(Protobuf REQUIRED)
+# libaom (AV1 keyframe pictures) ships a pkg-config file, no CMake package.
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(AOM REQUIRED IMPORTED_TARGET aom>=3)
 
 add_compile_options(-Wall -Wextra)
 

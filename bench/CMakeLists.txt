@@ -10,3 +10,10 @@ target_link_libraries(knotcast_bench PRIVATE
   knotcast_codec knotcast_tracker knotcast_proto
   opencv_core opencv_imgproc opencv_video opencv_videoio
   benchmark::benchmark)
+
+# WebP against AV1 for keyframe pictures at equal SSIM (FFmpeg's): build/bin/knotcast_keyframe_codecs.
+if(TARGET knotcast_demo_support)
+  add_executable(knotcast_keyframe_codecs keyframe_codecs.cc)
+  target_include_directories(knotcast_keyframe_codecs PRIVATE ${PROJECT_SOURCE_DIR}/codec/src)
+  target_link_libraries(knotcast_keyframe_codecs PRIVATE knotcast_codec knotcast_demo_support opencv_core opencv_imgcodecs)
+endif()

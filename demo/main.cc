@@ -45,7 +45,8 @@ const char* kBenchHelp =
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
-    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history as for encode\n"
+    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history,\n"
+    "  --keyframe-codec av1|webp as for encode\n"
     "  --json            print JSON instead of a table\n";
 
 const char* kEncodeHelp =
@@ -53,7 +54,9 @@ const char* kEncodeHelp =
     "Encodes any video OpenCV reads (y4m, avi, mp4, ...) into a knotcast stream.\n"
     "  -o OUT.kc         output file (written whole or not at all)\n"
     "  --kbps N          target bitrate of the whole stream, keyframes included (default 8); 0: fixed quality\n"
-    "  --quality Q       keyframe WebP quality 1..100 when --kbps 0 (default 50)\n"
+    "  --quality Q       keyframe picture quality 1..100 when --kbps 0 (default 50)\n"
+    "  --keyframe-codec av1|webp  how keyframe pictures are coded (default av1: 20-50 % fewer bytes\n"
+    "                    than WebP at equal SSIM, slower to encode)\n"
     "  --knots N         tracked knots, 4..1024 (default 96, 48 below 8 kbit/s); fixed border knots are added\n"
     "  --step S          knot quantiser step in 1/8 pixel, 1..64 (default: from the frame size)\n"
     "  --packet-interval N  send knots every N frames, 1..16, in-betweened by the decoder (adds N-1\n"
@@ -83,7 +86,8 @@ const char* kDemoHelp =
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history   as for encode (see encode --help)\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp\n"
+    "                    as for encode (see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -180,8 +184,11 @@ bool ChoiceOption(const Args& a, const char* name, const std::pair<const char*, 
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->face = !a.flags.count("--no-face");
   using knotcast::InbetweenKind;
+  using knotcast::KeyframeCodec;
   using knotcast::WarpKind;
-  if (!ChoiceOption(a, "--warp", {{"mesh", WarpKind::kMesh}, {"tps", WarpKind::kThinPlateSpline}}, &o->warp, err) ||
+  if (!ChoiceOption(a, "--keyframe-codec", {{"av1", KeyframeCodec::kAv1}, {"webp", KeyframeCodec::kWebP}},
+                    &o->keyframe_codec, err) ||
+      !ChoiceOption(a, "--warp", {{"mesh", WarpKind::kMesh}, {"tps", WarpKind::kThinPlateSpline}}, &o->warp, err) ||
       !ChoiceOption(a, "--inbetween", {{"linear", InbetweenKind::kLinear}, {"rbf", InbetweenKind::kRbfTime}},
                     &o->inbetween, err, &o->inbetween_given))
     return false;
@@ -201,7 +208,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
+  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda", "--stats"},
              {"--no-face", "--no-history"}, &a, &err))
     return Fail(err);
@@ -265,7 +272,7 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
+  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
                                   "--rd-lambda", "--out", "--roi", "--json"},
              {"--no-face", "--no-history"}, &a, &err))
     return Fail(err);
@@ -348,7 +355,7 @@ int Demo(int argc, char** argv) {
 int Bench(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
+  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda"},
              {"--json", "--no-face", "--no-history"}, &a, &err))
     return Fail(err);

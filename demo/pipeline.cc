@@ -104,6 +104,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.stream = info;
   ec.target_kbps = opt.kbps;
   ec.keyframe_quality = opt.quality;
+  ec.keyframe_codec = opt.keyframe_codec;
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;
   ec.expected_duration_s = src.expected_frames() / info.fps();

@@ -24,6 +24,7 @@ struct EncodeOptions {
   double packet_rate = 0;   // knot packets a second; 0: packet_interval decides
   double rd_lambda = -1;    // EncoderConfig::knot_rd_lambda; < 0: its default
   bool history = true;      // EncoderConfig::predict_from_history
+  KeyframeCodec keyframe_codec = EncoderConfig().keyframe_codec;
   bool quiet = false;
 };
 

@@ -22,6 +22,7 @@ readonly KNOTCAST_PACKAGES=(
   libopencv-dev opencv-data opencv-doc
   libeigen3-dev libasio-dev
   protobuf-compiler libprotobuf-dev
+  libaom-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   ffmpeg
 )

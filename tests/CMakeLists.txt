@@ -28,6 +28,7 @@ knotcast_add_test(range_coder_test range_coder_test.cc INTERNAL)
 knotcast_add_test(knot_coding_test knot_coding_test.cc INTERNAL)
 knotcast_add_test(container_test container_test.cc INTERNAL)
 knotcast_add_test(decoder_test decoder_test.cc INTERNAL)
+knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::AOM)
 knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
 

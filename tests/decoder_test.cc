@@ -131,6 +131,27 @@ TEST(DecoderTest, HandBuiltKeyframeShowsItsPicture) {
   EXPECT_EQ(dec->picture().pixels, still->pixels);
 }
 
+TEST(DecoderTest, Av1KeyframeShowsItsPicture) {
+  KeyframeSpec k = GoodSpec();
+  auto still = EncodeStill(Picture(240, 176, 2), 60, StillCodec::kAv1);
+  ASSERT_TRUE(still.ok()) << still.status().message();
+  k.image = still.value();
+  k.codec = static_cast<uint32_t>(StillCodec::kAv1);
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const auto packet = Keyframe(k);
+  const Status st = dec->Decode(packet.data(), packet.size());
+  ASSERT_TRUE(st.ok()) << st.message();
+  auto expected = DecodeStill(k.image, k.codec, 240, 176);
+  ASSERT_TRUE(expected.ok());
+  EXPECT_EQ(dec->picture().pixels, expected->pixels);
+  // The same bytes called WebP are refused, and the picture stays.
+  k.codec = static_cast<uint32_t>(StillCodec::kWebP);
+  const auto mislabelled = Keyframe(k);
+  EXPECT_EQ(dec->Decode(mislabelled.data(), mislabelled.size()).code(), StatusCode::kCorrupt);
+  EXPECT_EQ(dec->picture().pixels, expected->pixels);
+}
+
 TEST(DecoderTest, KeyframeFieldsOutOfRangeAreRefused) {
   struct Case {
     const char* what;

@@ -212,11 +212,12 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   kf->set_knots(knot_bytes.data(), knot_bytes.size());
   AdaptStep();
   kf->set_quant_step(static_cast<uint32_t>(quant_step_));
-  kf->set_image_codec(static_cast<uint32_t>(StillCodec::kWebP));
+  const StillCodec codec = static_cast<StillCodec>(config_.keyframe_codec);
+  kf->set_image_codec(static_cast<uint32_t>(codec));
 
   Result<CodedPicture> image = CodedPicture();
   if (config_.target_kbps <= 0) {
-    auto full = EncodeStill(picture, config_.keyframe_quality);
+    auto full = EncodeStill(picture, config_.keyframe_quality, codec);
     if (!full.ok()) return full.status();
     image = CodedPicture{std::move(full.value()), 1, config_.keyframe_quality};
   } else {
@@ -239,7 +240,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     // positive again.
     const double floor_bits = 0.5 * Budget(std::min(config_.min_keyframe_interval_s, std::max(left, 0.5)));
     const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
-    image = EncodePicture(picture, target, &picture_hint_);
+    image = EncodePicture(picture, target, &picture_hint_, codec);
   }
   if (!image.ok()) return image.status();
   kf->set_image(image->bytes.data(), image->bytes.size());
@@ -673,6 +674,9 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
     return InvalidArgument("border_per_edge must be 2..64");
   if (config.quant_step < 0 || config.quant_step > int(kMaxQuantStep)) return InvalidArgument("quant_step must be 0..64");
   if (config.keyframe_quality < 1 || config.keyframe_quality > 100) return InvalidArgument("keyframe_quality must be 1..100");
+  if (config.keyframe_codec != KeyframeCodec::kWebP && config.keyframe_codec != KeyframeCodec::kAv1)
+    return InvalidArgument("keyframe_codec must be kWebP or kAv1");
+  if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
   if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))
     return InvalidArgument("expected_duration_s out of range");

@@ -3,13 +3,146 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <aom/aom_decoder.h>
+#include <aom/aom_encoder.h>
+#include <aom/aomcx.h>
+#include <aom/aomdx.h>
+#include <memory>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace knotcast {
+namespace {
 
-Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality) {
+// The picture as 4:2:0 planes, padded to even sides for OpenCV's conversion
+// (AV1 itself codes the odd sides).
+cv::Mat ToI420(const Image& image) {
+  const cv::Mat bgr(image.height, image.width, CV_8UC3, const_cast<uint8_t*>(image.pixels.data()));
+  cv::Mat even;
+  cv::copyMakeBorder(bgr, even, 0, image.height % 2, 0, image.width % 2, cv::BORDER_REPLICATE);
+  cv::Mat yuv;
+  cv::cvtColor(even, yuv, cv::COLOR_BGR2YUV_I420);
+  return yuv;  // (h + h % 2) * 3 / 2 rows of (w + w % 2) bytes: Y, then U, then V
+}
+
+struct AomEncoderDeleter {
+  void operator()(aom_codec_ctx_t* c) const {
+    aom_codec_destroy(c);
+    delete c;
+  }
+};
+struct AomDecoderDeleter {
+  void operator()(aom_codec_ctx_t* c) const {
+    aom_codec_destroy(c);
+    delete c;
+  }
+};
+struct AomImageDeleter {
+  void operator()(aom_image_t* i) const { aom_img_free(i); }
+};
+
+Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
+  aom_codec_enc_cfg_t cfg;
+  if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_ALL_INTRA) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
+  cfg.g_w = static_cast<unsigned>(image.width);
+  cfg.g_h = static_cast<unsigned>(image.height);
+  cfg.g_threads = 1;
+  cfg.g_lag_in_frames = 0;
+  cfg.g_limit = 1;  // one frame: the reduced still-picture header
+  cfg.rc_end_usage = AOM_Q;
+  cfg.g_timebase = {1, 30};
+  const int quantiser = std::clamp(63 - (63 * (std::clamp(quality, 1, 100) - 1) + 49) / 99, 0, 63);
+  cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
+  std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter> enc(new aom_codec_ctx_t{});
+  if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
+    delete enc.release();  // nothing to destroy
+    return Status(StatusCode::kInternal, "AV1 encoder does not start");
+  }
+  if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, kAv1Speed) != AOM_CODEC_OK ||
+      aom_codec_control(enc.get(), AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, "AV1 encoder refuses its settings");
+  std::unique_ptr<aom_image_t, AomImageDeleter> img(
+      aom_img_alloc(nullptr, AOM_IMG_FMT_I420, cfg.g_w, cfg.g_h, 32));
+  if (!img) return Status(StatusCode::kInternal, "AV1 encoder: out of memory");
+  const cv::Mat yuv = ToI420(image);
+  const int ew = yuv.cols, eh = yuv.rows * 2 / 3;
+  const int cw = (image.width + 1) / 2, ch = (image.height + 1) / 2;
+  for (int y = 0; y < image.height; ++y)
+    std::memcpy(img->planes[0] + y * img->stride[0], yuv.data + size_t(y) * ew, size_t(image.width));
+  const uint8_t* u = yuv.data + size_t(ew) * eh;
+  const uint8_t* v = u + size_t(ew / 2) * (eh / 2);
+  for (int y = 0; y < ch; ++y) {
+    std::memcpy(img->planes[1] + y * img->stride[1], u + size_t(y) * (ew / 2), size_t(cw));
+    std::memcpy(img->planes[2] + y * img->stride[2], v + size_t(y) * (ew / 2), size_t(cw));
+  }
+  std::vector<uint8_t> out;
+  for (int pass = 0; pass < 2; ++pass) {  // the frame, then the flush
+    if (aom_codec_encode(enc.get(), pass == 0 ? img.get() : nullptr, 0, 1, 0) != AOM_CODEC_OK)
+      return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(enc.get()));
+    aom_codec_iter_t it = nullptr;
+    while (const aom_codec_cx_pkt_t* pkt = aom_codec_get_cx_data(enc.get(), &it)) {
+      if (pkt->kind != AOM_CODEC_CX_FRAME_PKT) continue;
+      const auto* b = static_cast<const uint8_t*>(pkt->data.frame.buf);
+      out.insert(out.end(), b, b + pkt->data.frame.sz);
+    }
+  }
+  // The temporal delimiter OBU (type 2, no payload) says nothing a single
+  // picture needs: two bytes saved.
+  if (out.size() >= 2 && ((out[0] >> 3) & 15) == 2 && out[1] == 0) out.erase(out.begin(), out.begin() + 2);
+  if (out.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
+  return out;
+}
+
+Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height) {
+  // The sequence header's size first, so a picture of the wrong size is
+  // refused before the decoder allocates anything for it.
+  aom_codec_stream_info_t info{};
+  if (aom_codec_peek_stream_info(aom_codec_av1_dx(), data.data(), data.size(), &info) != AOM_CODEC_OK)
+    return Corrupt("keyframe picture is not AV1");
+  if (int64_t(info.w) != width || int64_t(info.h) != height) return Corrupt("keyframe picture has the wrong size");
+  aom_codec_dec_cfg_t cfg{};
+  cfg.threads = 1;
+  cfg.allow_lowbitdepth = 1;
+  std::unique_ptr<aom_codec_ctx_t, AomDecoderDeleter> dec(new aom_codec_ctx_t{});
+  if (aom_codec_dec_init(dec.get(), aom_codec_av1_dx(), &cfg, 0) != AOM_CODEC_OK) {
+    delete dec.release();
+    return Status(StatusCode::kInternal, "AV1 decoder does not start");
+  }
+  if (aom_codec_decode(dec.get(), data.data(), data.size(), nullptr) != AOM_CODEC_OK)
+    return Corrupt("keyframe picture does not decode");
+  aom_codec_iter_t it = nullptr;
+  const aom_image_t* img = aom_codec_get_frame(dec.get(), &it);
+  if (!img) return Corrupt("keyframe picture does not decode");
+  if (int64_t(img->d_w) != width || int64_t(img->d_h) != height) return Corrupt("keyframe picture has the wrong size");
+  if (img->fmt != AOM_IMG_FMT_I420 || img->bit_depth != 8 || img->monochrome)
+    return Corrupt("keyframe picture is not 8-bit 4:2:0");
+  const int ew = width + width % 2, eh = height + height % 2;
+  const int cw = (width + 1) / 2, ch = (height + 1) / 2;
+  cv::Mat yuv(eh * 3 / 2, ew, CV_8UC1);
+  for (int y = 0; y < eh; ++y) {
+    uint8_t* row = yuv.ptr(y);
+    std::memcpy(row, img->planes[0] + std::min(y, height - 1) * img->stride[0], size_t(width));
+    if (ew > width) row[width] = row[width - 1];
+  }
+  uint8_t* u = yuv.data + size_t(ew) * eh;
+  uint8_t* v = u + size_t(ew / 2) * (eh / 2);
+  for (int y = 0; y < ch; ++y) {
+    std::memcpy(u + size_t(y) * cw, img->planes[1] + y * img->stride[1], size_t(cw));
+    std::memcpy(v + size_t(y) * cw, img->planes[2] + y * img->stride[2], size_t(cw));
+  }
+  cv::Mat bgr;
+  cv::cvtColor(yuv, bgr, cv::COLOR_YUV2BGR_I420);
+  Image out(width, height);
+  for (int y = 0; y < height; ++y) std::memcpy(out.row(y), bgr.ptr(y), static_cast<size_t>(width) * 3);
+  return out;
+}
+
+}  // namespace
+
+Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality, StillCodec codec) {
   if (image.empty()) return InvalidArgument("empty picture");
+  if (codec == StillCodec::kAv1) return EncodeAv1(image, quality);
   const cv::Mat mat(image.height, image.width, CV_8UC3, const_cast<uint8_t*>(image.pixels.data()));
   std::vector<uint8_t> out;
   try {
@@ -21,7 +154,7 @@ Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality) {
   return out;
 }
 
-Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality) {
+Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality, StillCodec codec) {
   // Size grows about exponentially with quality: search on log(size) by
   // secant steps from the caller's guess, keeping the best fit found, at most
   // kProbes encodes (a keyframe search is most of an encoder's time otherwise).
@@ -32,7 +165,7 @@ Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_by
   int q = std::clamp(quality && *quality > 0 ? *quality : 50, 1, 100);
   const double target_log = std::log(double(std::max<size_t>(max_bytes, 1)));
   for (int probe = 0; probe < kProbes && hi_q - lo_q > 1; ++probe) {
-    auto r = EncodeStill(image, q);
+    auto r = EncodeStill(image, q, codec);
     if (!r.ok()) return r.status();
     const double l = std::log(double(std::max<size_t>(r->size(), 1)));
     if (r->size() <= max_bytes) {
@@ -52,7 +185,7 @@ Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_by
     q = std::clamp(next, lo_q + 1, hi_q - 1);
   }
   if (lo_q == 0) {
-    auto r = EncodeStill(image, 1);
+    auto r = EncodeStill(image, 1, codec);
     if (!r.ok()) return r.status();
     best = std::move(r.value());
     lo_q = 1;
@@ -91,8 +224,9 @@ bool WebPSize(const std::vector<uint8_t>& d, int* width, int* height) {
 }  // namespace
 
 Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height) {
-  if (codec != static_cast<uint32_t>(StillCodec::kWebP)) return Unsupported("unknown still-image codec");
+  if (codec >= kStillCodecCount) return Unsupported("unknown still-image codec");
   if (data.empty()) return Corrupt("keyframe without picture data");
+  if (codec == static_cast<uint32_t>(StillCodec::kAv1)) return DecodeAv1(data, width, height);
   int declared_w = 0, declared_h = 0;
   if (!WebPSize(data, &declared_w, &declared_h)) return Corrupt("keyframe picture is not WebP");
   if (declared_w != width || declared_h != height) return Corrupt("keyframe picture has the wrong size");
@@ -172,7 +306,7 @@ constexpr int kMinScaledSide = 32;
 
 int ScaledSize(int size, int scale) { return (size + scale - 1) / scale; }
 
-Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint) {
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint, StillCodec codec) {
   // Start at the scale that won last time and move one scale at a time:
   // smaller while the budget forces a low quality, larger while it allows a
   // high one; stop when a step does not help. Two or three searches at most.
@@ -203,9 +337,9 @@ Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, Pictu
       small = ImageOf(m);
     }
     int q = quality;
-    auto bytes = EncodeStillToSize(small, max_bytes, &q);
+    auto bytes = EncodeStillToSize(small, max_bytes, &q, codec);
     if (!bytes.ok()) return bytes.status();
-    auto decoded = DecodePicture(bytes.value(), static_cast<uint32_t>(StillCodec::kWebP), scale, picture.width,
+    auto decoded = DecodePicture(bytes.value(), static_cast<uint32_t>(codec), scale, picture.width,
                                  picture.height);
     if (!decoded.ok()) return decoded.status();
     const double error = Dissimilarity(decoded.value(), picture);

@@ -1,4 +1,6 @@
-// Still-image coding of characteristic views (WebP through OpenCV).
+// Still-image coding of characteristic views: WebP through OpenCV, or one AV1
+// intra frame through libaom (its OBUs alone, no AVIF container: at a few
+// hundred bytes the container's ~300 bytes would eat the saving).
 #ifndef KNOTCAST_CODEC_STILL_IMAGE_H_
 #define KNOTCAST_CODEC_STILL_IMAGE_H_
 
@@ -11,13 +13,20 @@
 
 namespace knotcast {
 
-enum class StillCodec : uint32_t { kWebP = 0 };
+enum class StillCodec : uint32_t { kWebP = 0, kAv1 = 1 };
+constexpr uint32_t kStillCodecCount = 2;
 
-Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality);
+// AV1: 4:2:0, 8 bits, BT.601 as OpenCV converts it, libaom's all-intra mode
+// at this speed (0 slowest .. 9 fastest), one thread.
+constexpr int kAv1Speed = 6;
+
+// `quality` 1..100, higher is better (AV1: quantiser 63 - 63 (quality - 1) / 99).
+Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality, StillCodec codec = StillCodec::kWebP);
 // A quality near the highest whose size is at most `max_bytes` (quality 1 if
 // none fits), found in a few encodes starting from *quality (0: 50). On return
 // *quality holds the quality used.
-Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality);
+Result<std::vector<uint8_t>> EncodeStillToSize(const Image& image, size_t max_bytes, int* quality,
+                                               StillCodec codec = StillCodec::kWebP);
 // Decodes and checks that the picture is exactly width x height.
 Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int width, int height);
 
@@ -43,7 +52,8 @@ int ScaledSize(int size, int scale);
 // Fits the picture into `max_bytes`, trying other scales while the budget
 // forces a low quality (or allows a high one), and keeps the one closest to
 // `picture` once enlarged (SSIM). `hint` starts the search and is updated.
-Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint);
+Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint,
+                                   StillCodec codec = StillCodec::kWebP);
 // Decodes a picture coded at 1/scale and enlarges it to width x height.
 Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);
 

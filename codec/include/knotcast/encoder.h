@@ -30,10 +30,16 @@ class KnotSource {
   virtual Result<KnotSet> Reseed(const FrameView& frame) = 0;
 };
 
+// How a keyframe's picture is coded: WebP, or one AV1 intra frame (libaom,
+// bare OBUs), which needs 20-50 % fewer bytes at equal SSIM on these
+// pictures and takes several times longer to encode.
+enum class KeyframeCodec : uint32_t { kWebP = 0, kAv1 = 1 };
+
 struct EncoderConfig {
   StreamInfo stream;                     // width, height and frame rate: required
   double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
-  int keyframe_quality = 50;             // WebP quality 1..100, used when target_kbps <= 0
+  KeyframeCodec keyframe_codec = KeyframeCodec::kAv1;
+  int keyframe_quality = 50;             // still-image quality 1..100, used when target_kbps <= 0
   int border_per_edge = 4;               // fixed knots on each frame edge, corners included, 2..64
   int quant_step = 0;                    // knot motion step in 1/8 pixel, 1..64; 0: 1/320 of the larger side,
                                          // moved by rate control

@@ -1,0 +1,178 @@
+// Still-image coding of views: WebP and AV1 round trips, odd sizes, the
+// size search, and hostile AV1 data (wrong size, wrong format, truncated,
+// mutated) refused without a crash.
+#include "still_image.h"
+
+#include <aom/aom_encoder.h>
+#include <aom/aomcx.h>
+#include <gtest/gtest.h>
+#include <sys/resource.h>
+
+#include <cmath>
+#include <cstring>
+#include <random>
+
+namespace knotcast {
+namespace {
+
+// Smooth gradients with a few edges: something like a picture, so that the
+// size of a coded picture falls with its quality the way it does on video.
+Image Picture(int w, int h, uint32_t seed) {
+  Image img(w, h);
+  std::mt19937 rng(seed);
+  const int cx = int(rng() % uint32_t(w)), cy = int(rng() % uint32_t(h));
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const double r = std::hypot(x - cx, y - cy);
+      const int disc = r < std::min(w, h) / 3 ? 60 : 0;
+      for (int c = 0; c < 3; ++c)
+        img.row(y)[3 * x + c] = static_cast<uint8_t>(std::clamp(40 + (x * (c + 2)) / 3 + y / (c + 1) + disc, 0, 255));
+    }
+  return img;
+}
+
+double MeanAbsDiff(const Image& a, const Image& b) {
+  double s = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) s += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
+  return s / double(a.pixels.size());
+}
+
+constexpr uint32_t kAv1 = static_cast<uint32_t>(StillCodec::kAv1);
+
+TEST(StillImageTest, Av1RoundTripsAtEvenAndOddSizes) {
+  for (auto [w, h] : {std::pair{240, 176}, std::pair{59, 45}, std::pair{17, 16}}) {
+    const Image pic = Picture(w, h, 3);
+    auto coded = EncodeStill(pic, 80, StillCodec::kAv1);
+    ASSERT_TRUE(coded.ok()) << coded.status().message();
+    auto a = DecodeStill(coded.value(), kAv1, w, h);
+    ASSERT_TRUE(a.ok()) << a.status().message();
+    auto b = DecodeStill(coded.value(), kAv1, w, h);
+    ASSERT_TRUE(b.ok());
+    EXPECT_EQ(a->pixels, b->pixels) << "decoding is exact: encoder and decoder must hold the same view";
+    EXPECT_LT(MeanAbsDiff(a.value(), pic), 6.0) << w << "x" << h;
+    // No temporal delimiter: the data starts with the sequence header OBU (type 1).
+    EXPECT_EQ((coded.value()[0] >> 3) & 15, 1);
+  }
+}
+
+TEST(StillImageTest, Av1SizeFallsWithQuality) {
+  const Image pic = Picture(240, 176, 5);
+  size_t previous = SIZE_MAX;
+  for (int q : {90, 60, 30, 1}) {
+    auto coded = EncodeStill(pic, q, StillCodec::kAv1);
+    ASSERT_TRUE(coded.ok());
+    EXPECT_LE(coded->size(), previous) << "quality " << q;
+    previous = coded->size();
+  }
+}
+
+TEST(StillImageTest, SizeSearchFitsTheBudgetWithBothCodecs) {
+  const Image pic = Picture(240, 176, 7);
+  for (StillCodec codec : {StillCodec::kWebP, StillCodec::kAv1}) {
+    for (size_t budget : {400u, 1500u, 6000u}) {
+      PictureHint hint;
+      auto coded = EncodePicture(pic, budget, &hint, codec);
+      ASSERT_TRUE(coded.ok()) << coded.status().message();
+      EXPECT_LE(coded->bytes.size(), budget) << "codec " << int(codec) << " budget " << budget;
+      auto back = DecodePicture(coded->bytes, static_cast<uint32_t>(codec), coded->scale, 240, 176);
+      ASSERT_TRUE(back.ok()) << back.status().message();
+      EXPECT_EQ(back->width, 240);
+      EXPECT_EQ(back->height, 176);
+    }
+  }
+}
+
+TEST(StillImageTest, Av1OfTheWrongSizeIsRefused) {
+  auto coded = EncodeStill(Picture(64, 48, 1), 50, StillCodec::kAv1);
+  ASSERT_TRUE(coded.ok());
+  EXPECT_EQ(DecodeStill(coded.value(), kAv1, 64, 50).status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(DecodeStill(coded.value(), kAv1, 66, 48).status().code(), StatusCode::kCorrupt);
+  // WebP bytes labelled AV1, and AV1 bytes labelled WebP.
+  auto webp = EncodeStill(Picture(64, 48, 1), 50, StillCodec::kWebP);
+  ASSERT_TRUE(webp.ok());
+  EXPECT_EQ(DecodeStill(webp.value(), kAv1, 64, 48).status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(DecodeStill(coded.value(), 0, 64, 48).status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(DecodeStill(coded.value(), 2, 64, 48).status().code(), StatusCode::kUnsupported);
+}
+
+TEST(StillImageTest, OversizedAv1IsRefusedBeforeDecoding) {
+  // A flat 2048x2048 AV1 picture is a few hundred bytes; in a 240x176 stream
+  // it must be refused from its sequence header, without 12 MB of decoding.
+  Image flat(2048, 2048);
+  std::fill(flat.pixels.begin(), flat.pixels.end(), uint8_t(100));
+  auto coded = EncodeStill(flat, 1, StillCodec::kAv1);
+  ASSERT_TRUE(coded.ok());
+  ASSERT_LT(coded->size(), 4096u);
+  rusage before{}, after{};
+  getrusage(RUSAGE_SELF, &before);
+  EXPECT_EQ(DecodeStill(coded.value(), kAv1, 240, 176).status().code(), StatusCode::kCorrupt);
+  getrusage(RUSAGE_SELF, &after);
+  EXPECT_LT((after.ru_maxrss - before.ru_maxrss) / 1024.0, 8.0);
+}
+
+// An AV1 picture in 4:4:4 (profile 1): valid AV1, but not what a view holds.
+std::vector<uint8_t> Av1In444(int w, int h) {
+  aom_codec_enc_cfg_t cfg;
+  EXPECT_EQ(aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_ALL_INTRA), AOM_CODEC_OK);
+  cfg.g_w = unsigned(w), cfg.g_h = unsigned(h), cfg.g_profile = 1, cfg.g_threads = 1, cfg.g_limit = 1;
+  aom_codec_ctx_t enc;
+  if (aom_codec_enc_init(&enc, aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) return {};
+  aom_codec_control(&enc, AOME_SET_CPUUSED, 9);
+  aom_image_t* img = aom_img_alloc(nullptr, AOM_IMG_FMT_I444, unsigned(w), unsigned(h), 32);
+  for (int p = 0; p < 3; ++p)
+    for (int y = 0; y < h; ++y) std::memset(img->planes[p] + y * img->stride[p], 90 + 20 * p, size_t(w));
+  std::vector<uint8_t> out;
+  for (int pass = 0; pass < 2; ++pass) {
+    aom_codec_encode(&enc, pass == 0 ? img : nullptr, 0, 1, 0);
+    aom_codec_iter_t it = nullptr;
+    while (const aom_codec_cx_pkt_t* pkt = aom_codec_get_cx_data(&enc, &it))
+      if (pkt->kind == AOM_CODEC_CX_FRAME_PKT) {
+        const auto* b = static_cast<const uint8_t*>(pkt->data.frame.buf);
+        out.insert(out.end(), b, b + pkt->data.frame.sz);
+      }
+  }
+  aom_img_free(img);
+  aom_codec_destroy(&enc);
+  return out;
+}
+
+TEST(StillImageTest, Av1InAnotherFormatIsRefused) {
+  const std::vector<uint8_t> data = Av1In444(64, 48);
+  ASSERT_FALSE(data.empty());
+  const Status st = DecodeStill(data, kAv1, 64, 48).status();
+  EXPECT_EQ(st.code(), StatusCode::kCorrupt);
+  EXPECT_NE(st.message().find("4:2:0"), std::string::npos) << st.message();
+}
+
+TEST(StillImageTest, TruncatedAndMutatedAv1NeverCrashes) {
+  const Image pic = Picture(96, 64, 9);
+  auto coded = EncodeStill(pic, 60, StillCodec::kAv1);
+  ASSERT_TRUE(coded.ok());
+  const std::vector<uint8_t>& good = coded.value();
+  int refused = 0, decoded = 0;
+  for (size_t n = 0; n < good.size(); n += 1 + good.size() / 40) {
+    auto r = DecodeStill(std::vector<uint8_t>(good.begin(), good.begin() + n), kAv1, 96, 64);
+    if (r.ok()) {
+      ++decoded;
+    } else {
+      ++refused;
+      EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
+    }
+  }
+  EXPECT_GT(refused, 0) << "a truncated picture must not pass as whole";
+  std::mt19937 rng(11);
+  for (int trial = 0; trial < 300; ++trial) {
+    std::vector<uint8_t> bad = good;
+    for (int k = 0; k < 1 + int(rng() % 4); ++k) bad[rng() % bad.size()] ^= uint8_t(1 + rng() % 255);
+    auto r = DecodeStill(bad, kAv1, 96, 64);
+    if (r.ok()) {
+      EXPECT_EQ(r->width, 96);
+      EXPECT_EQ(r->height, 64);
+    } else {
+      EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
+    }
+  }
+}
+
+}  // namespace
+}  // namespace knotcast
