@@ -174,5 +174,71 @@ TEST(StillImageTest, TruncatedAndMutatedAv1NeverCrashes) {
   }
 }
 
+// The picture moved right by `dx` pixels (edge replicated).
+Image Shifted(const Image& a, int dx) {
+  Image b(a.width, a.height);
+  for (int y = 0; y < a.height; ++y)
+    for (int x = 0; x < a.width; ++x)
+      std::memcpy(b.row(y) + 3 * x, a.row(y) + 3 * std::clamp(x - dx, 0, a.width - 1), 3);
+  return b;
+}
+
+TEST(StillImageTest, InterPictureCostsWhatTheReferenceGotWrong) {
+  const Image target = Picture(240, 176, 21);
+  const Image near = Shifted(target, 1), far = Picture(240, 176, 22);
+  auto same = EncodeInter(target, target, 50);
+  auto from_near = EncodeInter(near, target, 50);
+  auto from_far = EncodeInter(far, target, 50);
+  ASSERT_TRUE(same.ok() && from_near.ok() && from_far.ok()) << from_far.status().message();
+  EXPECT_LT(same->frame.size(), from_far->frame.size() / 4) << "an exact reference leaves almost nothing to code";
+  EXPECT_LT(from_near->frame.size(), from_far->frame.size());
+  EXPECT_EQ(same->setup, from_far->setup) << "the set-up depends on the size alone";
+  for (const auto& [ref, coded] : {std::pair{&near, &from_near.value()}, std::pair{&far, &from_far.value()}}) {
+    auto a = DecodeInter(coded->setup, coded->frame, *ref);
+    ASSERT_TRUE(a.ok()) << a.status().message();
+    auto b = DecodeInter(coded->setup, coded->frame, *ref);
+    ASSERT_TRUE(b.ok());
+    EXPECT_EQ(a->pixels, b->pixels) << "decoding is exact";
+    EXPECT_LT(MeanAbsDiff(a.value(), target), 4.0);
+  }
+  // The frame means something only against its own reference.
+  auto wrong = DecodeInter(from_near->setup, from_near->frame, far);
+  ASSERT_TRUE(wrong.ok());
+  auto right = DecodeInter(from_near->setup, from_near->frame, near);
+  ASSERT_TRUE(right.ok());
+  EXPECT_GT(MeanAbsDiff(wrong.value(), right.value()), 5.0);
+}
+
+TEST(StillImageTest, InterPictureOfAnotherSizeOrBrokenIsRefused) {
+  const Image target = Picture(96, 64, 23);
+  auto coded = EncodeInter(Shifted(target, 2), target, 40);
+  ASSERT_TRUE(coded.ok());
+  const Image other_size = Picture(98, 64, 1);
+  EXPECT_EQ(DecodeInter(coded->setup, coded->frame, other_size).status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(DecodeInter({}, coded->frame, target).status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(DecodeInter(coded->setup, {}, target).status().code(), StatusCode::kCorrupt);
+  // A keyframe where the inter frame should be, and the setup twice.
+  auto still = EncodeStill(target, 50, StillCodec::kAv1);
+  ASSERT_TRUE(still.ok());
+  for (const auto& frame : {still.value(), coded->setup}) {
+    auto r = DecodeInter(coded->setup, frame, target);
+    if (r.ok()) {
+      EXPECT_EQ(r->width, 96);
+    }
+  }
+  std::mt19937 rng(5);
+  for (int trial = 0; trial < 200; ++trial) {
+    std::vector<uint8_t> setup = coded->setup, frame = coded->frame;
+    std::vector<uint8_t>& victim = trial % 3 == 0 ? setup : frame;
+    victim[rng() % victim.size()] ^= uint8_t(1 + rng() % 255);
+    auto r = DecodeInter(setup, frame, target);
+    if (!r.ok()) {
+      EXPECT_EQ(r.status().code(), StatusCode::kCorrupt);
+    } else {
+      EXPECT_EQ(r->width, 96);
+    }
+  }
+}
+
 }  // namespace
 }  // namespace knotcast

@@ -41,6 +41,66 @@ struct AomImageDeleter {
   void operator()(aom_image_t* i) const { aom_img_free(i); }
 };
 
+// Copies the picture into an I420 aom_image_t of its size.
+void FillAomImage(const Image& image, aom_image_t* img) {
+  const cv::Mat yuv = ToI420(image);
+  const int ew = yuv.cols, eh = yuv.rows * 2 / 3;
+  const int cw = (image.width + 1) / 2, ch = (image.height + 1) / 2;
+  for (int y = 0; y < image.height; ++y)
+    std::memcpy(img->planes[0] + y * img->stride[0], yuv.data + size_t(y) * ew, size_t(image.width));
+  const uint8_t* u = yuv.data + size_t(ew) * eh;
+  const uint8_t* v = u + size_t(ew / 2) * (eh / 2);
+  for (int y = 0; y < ch; ++y) {
+    std::memcpy(img->planes[1] + y * img->stride[1], u + size_t(y) * (ew / 2), size_t(cw));
+    std::memcpy(img->planes[2] + y * img->stride[2], v + size_t(y) * (ew / 2), size_t(cw));
+  }
+}
+
+// The decoded frame as BGR, refused unless it is width x height, 8-bit 4:2:0.
+Result<Image> ImageFromAom(const aom_image_t* img, int width, int height) {
+  if (!img) return Corrupt("picture does not decode");
+  if (int64_t(img->d_w) != width || int64_t(img->d_h) != height) return Corrupt("picture has the wrong size");
+  if (img->fmt != AOM_IMG_FMT_I420 || img->bit_depth != 8 || img->monochrome)
+    return Corrupt("picture is not 8-bit 4:2:0");
+  const int ew = width + width % 2, eh = height + height % 2;
+  const int cw = (width + 1) / 2, ch = (height + 1) / 2;
+  cv::Mat yuv(eh * 3 / 2, ew, CV_8UC1);
+  for (int y = 0; y < eh; ++y) {
+    uint8_t* row = yuv.ptr(y);
+    std::memcpy(row, img->planes[0] + std::min(y, height - 1) * img->stride[0], size_t(width));
+    if (ew > width) row[width] = row[width - 1];
+  }
+  uint8_t* u = yuv.data + size_t(ew) * eh;
+  uint8_t* v = u + size_t(ew / 2) * (eh / 2);
+  for (int y = 0; y < ch; ++y) {
+    std::memcpy(u + size_t(y) * cw, img->planes[1] + y * img->stride[1], size_t(cw));
+    std::memcpy(v + size_t(y) * cw, img->planes[2] + y * img->stride[2], size_t(cw));
+  }
+  cv::Mat bgr;
+  cv::cvtColor(yuv, bgr, cv::COLOR_YUV2BGR_I420);
+  Image out(width, height);
+  for (int y = 0; y < height; ++y) std::memcpy(out.row(y), bgr.ptr(y), static_cast<size_t>(width) * 3);
+  return out;
+}
+
+// Appends what the encoder has emitted since the last call.
+void DrainAom(aom_codec_ctx_t* enc, std::vector<uint8_t>* out) {
+  aom_codec_iter_t it = nullptr;
+  while (const aom_codec_cx_pkt_t* pkt = aom_codec_get_cx_data(enc, &it)) {
+    if (pkt->kind != AOM_CODEC_CX_FRAME_PKT) continue;
+    const auto* b = static_cast<const uint8_t*>(pkt->data.frame.buf);
+    out->insert(out->end(), b, b + pkt->data.frame.sz);
+  }
+}
+
+// Drops a leading temporal delimiter OBU (type 2, no payload): two bytes a
+// lone picture does not need.
+void DropTemporalDelimiter(std::vector<uint8_t>* d) {
+  if (d->size() >= 2 && (((*d)[0] >> 3) & 15) == 2 && (*d)[1] == 0) d->erase(d->begin(), d->begin() + 2);
+}
+
+int QuantiserOf(int quality) { return std::clamp(63 - (63 * (std::clamp(quality, 1, 100) - 1) + 49) / 99, 0, 63); }
+
 Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   aom_codec_enc_cfg_t cfg;
   if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_ALL_INTRA) != AOM_CODEC_OK)
@@ -52,7 +112,7 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   cfg.g_limit = 1;  // one frame: the reduced still-picture header
   cfg.rc_end_usage = AOM_Q;
   cfg.g_timebase = {1, 30};
-  const int quantiser = std::clamp(63 - (63 * (std::clamp(quality, 1, 100) - 1) + 49) / 99, 0, 63);
+  const int quantiser = QuantiserOf(quality);
   cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
   std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter> enc(new aom_codec_ctx_t{});
   if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
@@ -65,31 +125,14 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   std::unique_ptr<aom_image_t, AomImageDeleter> img(
       aom_img_alloc(nullptr, AOM_IMG_FMT_I420, cfg.g_w, cfg.g_h, 32));
   if (!img) return Status(StatusCode::kInternal, "AV1 encoder: out of memory");
-  const cv::Mat yuv = ToI420(image);
-  const int ew = yuv.cols, eh = yuv.rows * 2 / 3;
-  const int cw = (image.width + 1) / 2, ch = (image.height + 1) / 2;
-  for (int y = 0; y < image.height; ++y)
-    std::memcpy(img->planes[0] + y * img->stride[0], yuv.data + size_t(y) * ew, size_t(image.width));
-  const uint8_t* u = yuv.data + size_t(ew) * eh;
-  const uint8_t* v = u + size_t(ew / 2) * (eh / 2);
-  for (int y = 0; y < ch; ++y) {
-    std::memcpy(img->planes[1] + y * img->stride[1], u + size_t(y) * (ew / 2), size_t(cw));
-    std::memcpy(img->planes[2] + y * img->stride[2], v + size_t(y) * (ew / 2), size_t(cw));
-  }
+  FillAomImage(image, img.get());
   std::vector<uint8_t> out;
   for (int pass = 0; pass < 2; ++pass) {  // the frame, then the flush
     if (aom_codec_encode(enc.get(), pass == 0 ? img.get() : nullptr, 0, 1, 0) != AOM_CODEC_OK)
       return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(enc.get()));
-    aom_codec_iter_t it = nullptr;
-    while (const aom_codec_cx_pkt_t* pkt = aom_codec_get_cx_data(enc.get(), &it)) {
-      if (pkt->kind != AOM_CODEC_CX_FRAME_PKT) continue;
-      const auto* b = static_cast<const uint8_t*>(pkt->data.frame.buf);
-      out.insert(out.end(), b, b + pkt->data.frame.sz);
-    }
+    DrainAom(enc.get(), &out);
   }
-  // The temporal delimiter OBU (type 2, no payload) says nothing a single
-  // picture needs: two bytes saved.
-  if (out.size() >= 2 && ((out[0] >> 3) & 15) == 2 && out[1] == 0) out.erase(out.begin(), out.begin() + 2);
+  DropTemporalDelimiter(&out);
   if (out.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
   return out;
 }
@@ -112,33 +155,121 @@ Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height)
   if (aom_codec_decode(dec.get(), data.data(), data.size(), nullptr) != AOM_CODEC_OK)
     return Corrupt("keyframe picture does not decode");
   aom_codec_iter_t it = nullptr;
-  const aom_image_t* img = aom_codec_get_frame(dec.get(), &it);
-  if (!img) return Corrupt("keyframe picture does not decode");
-  if (int64_t(img->d_w) != width || int64_t(img->d_h) != height) return Corrupt("keyframe picture has the wrong size");
-  if (img->fmt != AOM_IMG_FMT_I420 || img->bit_depth != 8 || img->monochrome)
-    return Corrupt("keyframe picture is not 8-bit 4:2:0");
-  const int ew = width + width % 2, eh = height + height % 2;
-  const int cw = (width + 1) / 2, ch = (height + 1) / 2;
-  cv::Mat yuv(eh * 3 / 2, ew, CV_8UC1);
-  for (int y = 0; y < eh; ++y) {
-    uint8_t* row = yuv.ptr(y);
-    std::memcpy(row, img->planes[0] + std::min(y, height - 1) * img->stride[0], size_t(width));
-    if (ew > width) row[width] = row[width - 1];
-  }
-  uint8_t* u = yuv.data + size_t(ew) * eh;
-  uint8_t* v = u + size_t(ew / 2) * (eh / 2);
-  for (int y = 0; y < ch; ++y) {
-    std::memcpy(u + size_t(y) * cw, img->planes[1] + y * img->stride[1], size_t(cw));
-    std::memcpy(v + size_t(y) * cw, img->planes[2] + y * img->stride[2], size_t(cw));
-  }
-  cv::Mat bgr;
-  cv::cvtColor(yuv, bgr, cv::COLOR_YUV2BGR_I420);
-  Image out(width, height);
-  for (int y = 0; y < height; ++y) std::memcpy(out.row(y), bgr.ptr(y), static_cast<size_t>(width) * 3);
+  auto out = ImageFromAom(aom_codec_get_frame(dec.get(), &it), width, height);
+  if (!out.ok()) return Corrupt("keyframe " + out.status().message());
   return out;
 }
 
+// The update coder's settings: realtime, one thread, error resilient, no
+// keyframes but the setup, fixed quantiser.
+Result<std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter>> InterEncoder(int width, int height, int quantiser) {
+  aom_codec_enc_cfg_t cfg;
+  if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_REALTIME) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
+  cfg.g_w = static_cast<unsigned>(width);
+  cfg.g_h = static_cast<unsigned>(height);
+  cfg.g_threads = 1;
+  cfg.g_lag_in_frames = 0;
+  cfg.g_error_resilient = 1;
+  cfg.kf_mode = AOM_KF_DISABLED;
+  cfg.rc_end_usage = AOM_Q;
+  cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
+  cfg.g_timebase = {1, 30};
+  std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter> enc(new aom_codec_ctx_t{});
+  if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
+    delete enc.release();
+    return Status(StatusCode::kInternal, "AV1 encoder does not start");
+  }
+  if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, kAv1InterSpeed) != AOM_CODEC_OK ||
+      aom_codec_control(enc.get(), AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, "AV1 encoder refuses its settings");
+  return enc;
+}
+
+// The reference both sides predict from, in every reference slot: whichever
+// slot the frame header names, it holds this picture.
+template <typename Ctx>
+Status SetReference(Ctx* ctx, const Image& reference) {
+  av1_ref_frame_t ref{};
+  if (!aom_img_alloc(&ref.img, AOM_IMG_FMT_I420, unsigned(reference.width), unsigned(reference.height), 32))
+    return Status(StatusCode::kInternal, "AV1: out of memory");
+  FillAomImage(reference, &ref.img);
+  Status st;
+  for (int slot = 0; slot < 8 && st.ok(); ++slot) {
+    ref.idx = slot;
+    if (aom_codec_control(ctx, AV1_SET_REFERENCE, &ref) != AOM_CODEC_OK) st = Corrupt("AV1 reference not accepted");
+  }
+  aom_img_free(&ref.img);
+  return st;
+}
+
 }  // namespace
+
+Result<InterPicture> EncodeInter(const Image& reference, const Image& target, int quality) {
+  if (target.empty() || reference.width != target.width || reference.height != target.height)
+    return InvalidArgument("update: reference and target differ in size");
+  if (int64_t(target.width) * target.height > kMaxInterPixels) return InvalidArgument("update: picture too large");
+  auto enc = InterEncoder(target.width, target.height, QuantiserOf(quality));
+  if (!enc.ok()) return enc.status();
+  aom_codec_ctx_t* e = enc.value().get();
+  std::unique_ptr<aom_image_t, AomImageDeleter> img(
+      aom_img_alloc(nullptr, AOM_IMG_FMT_I420, unsigned(target.width), unsigned(target.height), 32));
+  if (!img) return Status(StatusCode::kInternal, "AV1 encoder: out of memory");
+  // The setup: a flat mid-grey keyframe (its content is replaced by the reference).
+  for (int p = 0; p < 3; ++p) {
+    const int h = p == 0 ? target.height : (target.height + 1) / 2, w = p == 0 ? target.width : (target.width + 1) / 2;
+    for (int y = 0; y < h; ++y) std::memset(img->planes[p] + y * img->stride[p], 128, size_t(w));
+  }
+  InterPicture out;
+  if (aom_codec_encode(e, img.get(), 0, 1, AOM_EFLAG_FORCE_KF) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(e));
+  DrainAom(e, &out.setup);
+  DropTemporalDelimiter(&out.setup);
+  KNOTCAST_RETURN_IF_ERROR(SetReference(e, reference));
+  FillAomImage(target, img.get());
+  constexpr aom_enc_frame_flags_t kOnlyLast = AOM_EFLAG_NO_REF_LAST2 | AOM_EFLAG_NO_REF_LAST3 | AOM_EFLAG_NO_REF_GF |
+                                              AOM_EFLAG_NO_REF_ARF | AOM_EFLAG_NO_REF_BWD | AOM_EFLAG_NO_REF_ARF2;
+  for (int pass = 0; pass < 2; ++pass) {  // the frame, then the flush
+    if (aom_codec_encode(e, pass == 0 ? img.get() : nullptr, 1, 1, pass == 0 ? kOnlyLast : 0) != AOM_CODEC_OK)
+      return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(e));
+    DrainAom(e, &out.frame);
+  }
+  DropTemporalDelimiter(&out.frame);
+  if (out.setup.empty() || out.frame.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
+  return out;
+}
+
+Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame, const Image& reference) {
+  if (setup.empty() || frame.empty()) return Corrupt("update without picture data");
+  if (int64_t(reference.width) * reference.height > kMaxInterPixels) return Corrupt("update: picture too large");
+  aom_codec_stream_info_t info{};
+  if (aom_codec_peek_stream_info(aom_codec_av1_dx(), setup.data(), setup.size(), &info) != AOM_CODEC_OK)
+    return Corrupt("update set-up is not AV1");
+  if (int64_t(info.w) != reference.width || int64_t(info.h) != reference.height)
+    return Corrupt("update set-up has the wrong size");
+  aom_codec_dec_cfg_t cfg{};
+  cfg.threads = 1;
+  cfg.allow_lowbitdepth = 1;
+  std::unique_ptr<aom_codec_ctx_t, AomDecoderDeleter> dec(new aom_codec_ctx_t{});
+  if (aom_codec_dec_init(dec.get(), aom_codec_av1_dx(), &cfg, 0) != AOM_CODEC_OK) {
+    delete dec.release();
+    return Status(StatusCode::kInternal, "AV1 decoder does not start");
+  }
+  if (aom_codec_decode(dec.get(), setup.data(), setup.size(), nullptr) != AOM_CODEC_OK)
+    return Corrupt("update set-up does not decode");
+  {
+    aom_codec_iter_t it = nullptr;
+    auto first = ImageFromAom(aom_codec_get_frame(dec.get(), &it), reference.width, reference.height);
+    if (!first.ok()) return Corrupt("update set-up: " + first.status().message());
+  }
+  KNOTCAST_RETURN_IF_ERROR(SetReference(dec.get(), reference));
+  if (aom_codec_decode(dec.get(), frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
+    return Corrupt("update picture does not decode");
+  aom_codec_iter_t it = nullptr;
+  auto out = ImageFromAom(aom_codec_get_frame(dec.get(), &it), reference.width, reference.height);
+  if (!out.ok()) return Corrupt("update " + out.status().message());
+  return out;
+}
 
 Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality, StillCodec codec) {
   if (image.empty()) return InvalidArgument("empty picture");

@@ -57,6 +57,26 @@ Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, Pictu
 // Decodes a picture coded at 1/scale and enlarges it to width x height.
 Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);
 
+// A view update: the next picture coded as one AV1 inter frame predicted from
+// a reference both sides hold (the picture the receiver shows), so it costs
+// only what the warp got wrong. `setup` is a flat AV1 keyframe of the same
+// size that starts a decoder (AV1 cannot begin with an inter frame); the
+// same settings always give the same setup, so a receiver keeps the one it
+// was sent and a sender sends it once per view.
+struct InterPicture {
+  std::vector<uint8_t> setup;
+  std::vector<uint8_t> frame;
+};
+// The realtime encoder at this speed: an update is coded while a call runs.
+constexpr int kAv1InterSpeed = 8;
+// Pictures of at most this many pixels have an update mode (the reference
+// is copied into all eight AV1 reference slots per update).
+constexpr int64_t kMaxInterPixels = int64_t(4096) * 4096;
+
+Result<InterPicture> EncodeInter(const Image& reference, const Image& target, int quality);
+// `reference` is the picture the receiver shows; the result is what it shows next.
+Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame, const Image& reference);
+
 }  // namespace knotcast
 
 #endif  // KNOTCAST_CODEC_STILL_IMAGE_H_
