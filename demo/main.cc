@@ -46,7 +46,7 @@ const char* kBenchHelp =
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
     "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history,\n"
-    "  --keyframe-codec av1|webp as for encode\n"
+    "  --keyframe-codec av1|webp, --no-view-updates as for encode\n"
     "  --json            print JSON instead of a table\n";
 
 const char* kEncodeHelp =
@@ -72,6 +72,8 @@ const char* kEncodeHelp =
     "                    (default 100; 0: the tracker's knots as they are)\n"
     "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
     "                    motion until the next keyframe instead of putting the knots off until a refresh)\n"
+    "  --no-view-updates a refresh within a shot is a keyframe, not an AV1 inter picture predicted from\n"
+    "                    what the receiver shows\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
 const char* kDecodeHelp =
@@ -86,7 +88,8 @@ const char* kDemoHelp =
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp,\n"
+    "  --no-view-updates\n"
     "                    as for encode (see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
@@ -197,6 +200,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
     return false;
   }
   o->history = !a.flags.count("--no-history");
+  o->view_updates = !a.flags.count("--no-view-updates");
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
@@ -210,7 +214,7 @@ int Encode(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda", "--stats"},
-             {"--no-face", "--no-history"}, &a, &err))
+             {"--no-face", "--no-history", "--no-view-updates"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -274,7 +278,7 @@ int Demo(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
                                   "--rd-lambda", "--out", "--roi", "--json"},
-             {"--no-face", "--no-history"}, &a, &err))
+             {"--no-face", "--no-history", "--no-view-updates"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
@@ -319,11 +323,13 @@ int Demo(int argc, char** argv) {
   const double dec_fps = ds->codec_seconds > 0 ? ds->frames / ds->codec_seconds : 0;
   std::printf("  frames          %zu (%dx%d, %.3f fps, %.2f s)\n", es->frames, es->width, es->height,
               double(es->fps_num) / es->fps_den, es->duration_s);
-  std::printf("  bitrate         %.2f kbit/s (%llu bytes; keyframes %llu B, parameters %llu B = %.1f bits/frame)\n",
+  std::printf("  bitrate         %.2f kbit/s (%llu bytes; keyframes %llu B, view updates %llu B, parameters %llu B = "
+              "%.1f bits/frame)\n",
               es->kbps(), static_cast<unsigned long long>(es->bytes), static_cast<unsigned long long>(es->keyframe_bytes),
-              static_cast<unsigned long long>(es->param_bytes),
-              es->frames > es->keyframes ? es->param_bytes * 8.0 / (es->frames - es->keyframes) : 0.0);
-  std::printf("  keyframes       %zu\n  knots           %zu (border included)\n", es->keyframes, es->knots);
+              static_cast<unsigned long long>(es->update_bytes), static_cast<unsigned long long>(es->param_bytes),
+              es->param_frames() ? es->param_bytes * 8.0 / es->param_frames() : 0.0);
+  std::printf("  keyframes       %zu, view updates %zu\n  knots           %zu (border included)\n", es->keyframes,
+              es->updates, es->knots);
   std::printf("  full frame      SSIM %.4f  PSNR %.2f dB   (frozen first frame: SSIM %.4f  PSNR %.2f dB)\n", full->ssim,
               full->psnr, frozen_full->ssim, frozen_full->psnr);
   if (!roi.whole())
@@ -357,7 +363,7 @@ int Bench(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda"},
-             {"--json", "--no-face", "--no-history"}, &a, &err))
+             {"--json", "--no-face", "--no-history", "--no-view-updates"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
   if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");
@@ -380,14 +386,14 @@ int Bench(int argc, char** argv) {
       status = Fail(input + ": " + st.status().message());
       break;
     }
-    const size_t param_frames = st->frames - st->keyframes;
+    const size_t param_frames = st->param_frames();
     const double packets = double(std::count_if(st->per_frame.begin(), st->per_frame.end(), [](const kd::FrameStat& f) {
-      return f.keyframe == knotcast::KeyframeReason::kNone && f.bytes > 1;
+      return f.keyframe == knotcast::KeyframeReason::kNone && !f.view_update && f.bytes > 1;
     }));
     // Knots of the view each parameter frame moves, border knots included.
     double knot_sum = 0;
     for (const kd::FrameStat& f : st->per_frame)
-      if (f.keyframe == knotcast::KeyframeReason::kNone) knot_sum += double(f.knots);
+      if (f.keyframe == knotcast::KeyframeReason::kNone && !f.view_update) knot_sum += double(f.knots);
     const double mean_knots = param_frames ? knot_sum / param_frames : 0.0;
     const double seconds = st->duration_s, param_bits = st->param_bytes * 8.0;
     const double per_frame = param_frames ? param_bits / param_frames : 0.0;
@@ -405,7 +411,8 @@ int Bench(int argc, char** argv) {
         .Add("packets_per_second", packet_rate)
         .Add("param_kbps", param_kbps)
         .Add("kbps", st->kbps())
-        .Add("keyframes", double(st->keyframes));
+        .Add("keyframes", double(st->keyframes))
+        .Add("updates", double(st->updates));
     if (!a.flags.count("--json"))
       std::printf("%s: %zu frames, %zu knots at most, %.1f on average (border included), %.1f parameter bits/frame "
                   "(%.1f a packet, %.1f packets/s), %.2f kbit/s of %.2f\n",

@@ -41,7 +41,7 @@ Status WriteTextFile(const std::string& path, const std::string& text) {
 
 JsonObject EncodeStats::Json() const {
   JsonObject j;
-  const size_t param_frames = frames - keyframes;
+  const size_t param_frames = this->param_frames();
   j.Add("frames", double(frames))
       .Add("width", width)
       .Add("height", height)
@@ -52,6 +52,8 @@ JsonObject EncodeStats::Json() const {
       .Add("kbps", kbps())
       .Add("keyframes", double(keyframes))
       .Add("keyframe_bytes", double(keyframe_bytes))
+      .Add("updates", double(updates))
+      .Add("update_bytes", double(update_bytes))
       .Add("param_bytes", double(param_bytes))
       .Add("param_bits_per_frame", param_frames ? param_bytes * 8.0 / param_frames : 0.0)
       .Add("knots", double(knots))
@@ -65,6 +67,7 @@ JsonObject EncodeStats::Json() const {
   for (size_t i = 0; i < per_frame.size(); ++i) {
     JsonObject o;
     o.Add("frame", double(i)).Add("bytes", double(per_frame[i].bytes)).Add("keyframe", KeyframeReasonName(per_frame[i].keyframe));
+    if (per_frame[i].view_update) o.Add("view_update", 1.0);
     o.Add("error", per_frame[i].error).Add("knots", double(per_frame[i].knots));
     pf.push_back(o);
   }
@@ -105,6 +108,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.target_kbps = opt.kbps;
   ec.keyframe_quality = opt.quality;
   ec.keyframe_codec = opt.keyframe_codec;
+  ec.view_updates = opt.view_updates;
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;
   ec.expected_duration_s = src.expected_frames() / info.fps();
@@ -130,10 +134,13 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
     for (const EncodedFrame& e : records) {
       KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
       const size_t framed = framing.Add(e.packet);
-      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots});
+      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update});
       if (e.keyframe != KeyframeReason::kNone) {
         ++st.keyframes;
         st.keyframe_bytes += framed;
+      } else if (e.view_update) {
+        ++st.updates;
+        st.update_bytes += framed;
       } else {
         st.param_bytes += framed;
       }

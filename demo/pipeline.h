@@ -25,6 +25,7 @@ struct EncodeOptions {
   double rd_lambda = -1;    // EncoderConfig::knot_rd_lambda; < 0: its default
   bool history = true;      // EncoderConfig::predict_from_history
   KeyframeCodec keyframe_codec = EncoderConfig().keyframe_codec;
+  bool view_updates = true;  // EncoderConfig::view_updates
   bool quiet = false;
 };
 
@@ -39,6 +40,7 @@ struct FrameStat {
   KeyframeReason keyframe = KeyframeReason::kNone;
   double error = 0;
   size_t knots = 0;  // knots of the view shown, border knots included
+  bool view_update = false;
 };
 
 struct EncodeStats {
@@ -48,7 +50,10 @@ struct EncodeStats {
   double duration_s = 0;
   uint64_t bytes = 0;
   size_t keyframes = 0;
-  uint64_t keyframe_bytes = 0, param_bytes = 0;
+  size_t updates = 0;  // view updates (EncodedFrame::view_update)
+  uint64_t keyframe_bytes = 0, param_bytes = 0, update_bytes = 0;
+  // Frames whose record is a knot packet or empty: not keyframes, not updates.
+  size_t param_frames() const { return frames - keyframes - updates; }
   size_t knots = 0;              // most knots in any view, border knots included
   double codec_seconds = 0;      // tracker + encoder, video reading excluded
   FaceBox face;                  // first face the tracker found

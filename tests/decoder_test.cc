@@ -106,6 +106,12 @@ std::unique_ptr<Decoder> NewDecoder(const StreamInfo& s = Stream()) {
   return d.ok() ? std::move(d).value() : nullptr;
 }
 
+double MeanAbsDiff(const Image& a, const Image& b) {
+  double sum = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) sum += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
+  return sum / double(a.pixels.size());
+}
+
 bool AllZero(const Image& img) {
   return std::all_of(img.pixels.begin(), img.pixels.end(), [](uint8_t v) { return v == 0; });
 }
@@ -150,6 +156,115 @@ TEST(DecoderTest, Av1KeyframeShowsItsPicture) {
   const auto mislabelled = Keyframe(k);
   EXPECT_EQ(dec->Decode(mislabelled.data(), mislabelled.size()).code(), StatusCode::kCorrupt);
   EXPECT_EQ(dec->picture().pixels, expected->pixels);
+}
+
+// A view update of the picture shown, built by hand: no knot motion, the
+// frame coded against the decoder's current picture. `expected` gets what a
+// decoder must show after it.
+std::vector<uint8_t> ViewUpdatePacket(const Image& shown, const Image& next, bool with_setup, uint32_t view_id = 0,
+                                      uint32_t scale = 0, Image* expected = nullptr) {
+  const int s = std::clamp<int>(int(scale), 1, kMaxImageScale);
+  const Image reference = Shrink(shown, s);
+  auto coded = EncodeInter(reference, Shrink(next, s), 60);
+  EXPECT_TRUE(coded.ok()) << coded.status().message();
+  wire::Packet p;
+  wire::ViewUpdate* u = p.mutable_view_update();
+  u->set_view_id(view_id);
+  if (coded.ok()) {
+    if (with_setup) u->set_setup(coded->setup.data(), coded->setup.size());
+    u->set_image(coded->frame.data(), coded->frame.size());
+    if (expected) {
+      auto small = DecodeInter(coded->setup, coded->frame, reference);
+      EXPECT_TRUE(small.ok());
+      if (small.ok()) *expected = EnlargePicture(small.value(), shown.width, shown.height);
+    }
+  }
+  u->set_image_scale(scale);
+  return Serialize(p);
+}
+
+TEST(DecoderTest, ViewUpdateReplacesThePictureAndIsCheckedFirst) {
+  Image next = Picture(240, 176, 9);
+  for (uint8_t& v : next.pixels) v = uint8_t(255 - v);  // far from the keyframe's picture
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const Image black = dec->picture();
+  // Before any keyframe there is nothing to predict from.
+  const auto early = ViewUpdatePacket(black, next, true);
+  EXPECT_EQ(dec->Decode(early.data(), early.size()).code(), StatusCode::kCorrupt);
+  const KeyframeSpec k = GoodSpec();
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image shown = dec->picture();
+  struct Case {
+    const char* what;
+    std::vector<uint8_t> packet;
+  } refused[] = {
+      {"no set-up received yet", ViewUpdatePacket(shown, next, false)},
+      {"another view", ViewUpdatePacket(shown, next, true, 3)},
+      {"scale out of range", ViewUpdatePacket(shown, next, true, 0, 9)},
+  };
+  for (const Case& c : refused) {
+    EXPECT_EQ(dec->Decode(c.packet.data(), c.packet.size()).code(), StatusCode::kCorrupt) << c.what;
+    EXPECT_EQ(dec->picture().pixels, shown.pixels) << c.what << ": a refused update leaves the picture";
+  }
+  Image expected;
+  const auto good = ViewUpdatePacket(shown, next, true, 0, 0, &expected);
+  const Status st = dec->Decode(good.data(), good.size());
+  ASSERT_TRUE(st.ok()) << st.message();
+  const Image updated = dec->picture();
+  EXPECT_EQ(updated.pixels, expected.pixels) << "the update decoded against the picture shown";
+  EXPECT_LT(MeanAbsDiff(updated, next), MeanAbsDiff(shown, next) / 4) << "and it shows the new picture";
+  // The set-up is kept for the next update of the same size; half size needs its own.
+  const Image third = Picture(240, 176, 10);
+  const auto half_without = ViewUpdatePacket(updated, third, false, 0, 2);
+  EXPECT_EQ(dec->Decode(half_without.data(), half_without.size()).code(), StatusCode::kCorrupt)
+      << "the set-up held is for the full size";
+  const auto half = ViewUpdatePacket(updated, third, true, 0, 2, &expected);
+  ASSERT_TRUE(dec->Decode(half.data(), half.size()).ok());
+  EXPECT_EQ(dec->picture().pixels, expected.pixels);
+  const Image after_half = dec->picture();
+  const auto again = ViewUpdatePacket(after_half, next, false, 0, 2, &expected);
+  ASSERT_TRUE(dec->Decode(again.data(), again.size()).ok()) << "the half-size set-up is now held";
+  EXPECT_EQ(dec->picture().pixels, expected.pixels);
+}
+
+TEST(DecoderTest, ViewUpdateInAnOlderStreamIsRefused) {
+  StreamInfo v3 = Stream();
+  v3.version = 3;
+  auto dec = NewDecoder(v3);
+  ASSERT_TRUE(dec);
+  const auto key = Keyframe(GoodSpec());
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image shown = dec->picture();
+  const auto u = ViewUpdatePacket(shown, Picture(240, 176, 4), true);
+  EXPECT_EQ(dec->Decode(u.data(), u.size()).code(), StatusCode::kCorrupt);
+  EXPECT_EQ(dec->picture().pixels, shown.pixels);
+}
+
+TEST(DecoderTest, MutatedViewUpdatesNeverCrash) {
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const auto key = Keyframe(GoodSpec());
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image shown = dec->picture();
+  const auto good = ViewUpdatePacket(shown, Picture(240, 176, 6), true);
+  std::mt19937 rng(17);
+  int refused = 0;
+  for (int trial = 0; trial < 300; ++trial) {
+    std::vector<uint8_t> bad = good;
+    for (int k = 0; k < 1 + int(rng() % 3); ++k) bad[rng() % bad.size()] ^= uint8_t(1 + rng() % 255);
+    auto fresh = NewDecoder();
+    ASSERT_TRUE(fresh);
+    ASSERT_TRUE(fresh->Decode(key.data(), key.size()).ok());
+    const Status st = fresh->Decode(bad.data(), bad.size());
+    if (!st.ok()) {
+      ++refused;
+      EXPECT_EQ(fresh->picture().pixels, shown.pixels) << "trial " << trial << ": " << st.message();
+    }
+    EXPECT_EQ(fresh->picture().width, 240);
+  }
+  EXPECT_GT(refused, 0);
 }
 
 TEST(DecoderTest, KeyframeFieldsOutOfRangeAreRefused) {

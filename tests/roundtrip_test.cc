@@ -13,6 +13,8 @@
 #include <numeric>
 #include <random>
 
+#include <opencv2/imgproc.hpp>
+
 #include "knotcast.pb.h"
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
@@ -67,8 +69,9 @@ double Mse(const cv::Mat& a, const cv::Mat& b) {
 }
 
 struct RunResult {
-  size_t frames = 0, keyframes = 0;
-  uint64_t bytes = 0, param_bytes = 0;  // all records; those that are not keyframes
+  size_t frames = 0, keyframes = 0, updates = 0;
+  uint64_t bytes = 0, param_bytes = 0;  // all records; knot packets (not keyframes, not view updates)
+  std::vector<size_t> update_sizes, refresh_sizes;  // of each view update, each refresh keyframe
   double ssim = 0, psnr = 0;                // decoded vs source, mean over frames
   double frozen_ssim = 0, frozen_psnr = 0;  // source frame 0 held, vs source
   std::vector<std::vector<uint8_t>> packets;
@@ -106,7 +109,9 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       out.keyframes += e.keyframe != KeyframeReason::kNone;
       const size_t framed = framing.Add(e.packet);
       out.bytes += framed;
-      if (e.keyframe == KeyframeReason::kNone) out.param_bytes += framed;
+      if (e.keyframe == KeyframeReason::kNone && !e.view_update) out.param_bytes += framed;
+      if (e.view_update) ++out.updates, out.update_sizes.push_back(framed);
+      if (e.keyframe == KeyframeReason::kRefresh) out.refresh_sizes.push_back(framed);
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
@@ -368,6 +373,59 @@ struct EveryFramePipeline {
   }
   bool ok() const { return tracker && encoder && decoder; }
 };
+
+// The synthetic clip with something the first frame never showed: a dark
+// ellipse that opens in the middle of the picture (a mouth), which no warp of
+// the first view can draw.
+std::vector<cv::Mat> OpeningFrames(int count) {
+  testing::ClipConfig c;
+  c.frames = count;
+  const SyntheticClip clip(c);
+  std::vector<cv::Mat> f;
+  for (int t = 0; t < count; ++t) {
+    cv::Mat m = clip.Frame(t);
+    const double open = std::min(1.0, t / 60.0);
+    cv::ellipse(m, cv::Point(120, 96), cv::Size(30, int(2 + 22 * open)), 0, 0, 360, cv::Scalar(40, 30, 90), -1,
+                cv::LINE_AA);
+    f.push_back(m);
+  }
+  return f;
+}
+
+TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
+  // Within one shot a refresh is an AV1 inter picture predicted from what
+  // the receiver shows: the decoder follows the encoder byte for byte
+  // (EncodeAndDecode checks every frame), no keyframe after the first, each
+  // update smaller than a refresh keyframe at the same quality, and the
+  // pictures no worse.
+  const std::vector<cv::Mat> frames = OpeningFrames(90);
+  auto run = [&](bool updates) {
+    const std::unique_ptr<Tracker> tracker = PlainTracker();
+    EXPECT_TRUE(tracker);
+    EncoderConfig ec;
+    ec.target_kbps = 0;
+    ec.keyframe_quality = 60;
+    ec.packet_interval = 2;
+    ec.view_updates = updates;
+    return tracker ? EncodeAndDecode(frames, tracker.get(), ec) : RunResult{};
+  };
+  const RunResult updated = run(true), keyframed = run(false);
+  ASSERT_FALSE(HasFailure());
+  Report("refreshed-by-updates", updated);
+  Report("refreshed-by-keyframes", keyframed);
+  std::printf("updates %zu, keyframes %zu / %zu; bytes %llu / %llu\n", updated.updates, updated.keyframes,
+              keyframed.keyframes, (unsigned long long)updated.bytes, (unsigned long long)keyframed.bytes);
+  EXPECT_GE(updated.updates, 1u);
+  EXPECT_EQ(updated.keyframes, 1u);
+  EXPECT_GE(keyframed.keyframes, 2u) << "the clip should need a refresh";
+  EXPECT_EQ(keyframed.updates, 0u);
+  ASSERT_FALSE(keyframed.refresh_sizes.empty());
+  const size_t biggest_update = *std::max_element(updated.update_sizes.begin(), updated.update_sizes.end());
+  std::printf("largest update %zu bytes, refresh keyframe %zu bytes\n", biggest_update, keyframed.refresh_sizes[0]);
+  EXPECT_LT(biggest_update, keyframed.refresh_sizes[0] * 3 / 4);
+  EXPECT_GT(updated.ssim, keyframed.ssim - 0.005);
+  EXPECT_GT(updated.psnr, keyframed.psnr - 0.2);
+}
 
 TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   // Clip A then clip B: a cut at frame 30 that must become a keyframe. A

@@ -105,9 +105,15 @@ class EncoderImpl final : public Encoder {
  private:
   bool SceneCut(const FrameView& frame);
   Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
+  // Bytes a new picture may take now: what the budget holds one interval
+  // ahead, less what the knots will need and `other_bytes`.
+  size_t PictureBudget(double interval_s, size_t other_bytes) const;
+  // A view update for this frame, or an empty packet when the knots of this
+  // frame would be refused (a keyframe is due instead).
+  Result<std::vector<uint8_t>> MakeViewUpdate(const FrameView& frame, const KnotSet& knots);
   std::vector<uint8_t> MakeMotion(const KnotSet& knots, uint32_t span, bool refresh, Motion* chosen);
   Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
-              std::vector<EncodedFrame>* out);
+              std::vector<EncodedFrame>* out, bool view_update = false);
   Status EmitSpan(std::vector<EncodedFrame>* out);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   static std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh);
@@ -142,8 +148,10 @@ class EncoderImpl final : public Encoder {
   cv::Mat prev_small_;
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
-  uint32_t views_ = 0;  // keyframes so far
+  uint32_t views_ = 0;  // keyframes and view updates so far
   size_t last_keyframe_bytes_ = 0;
+  size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
+  int update_quality_ = 0;        // where the last update's quality search ended; 0: none yet
   double keyframe_error_ = 0;
   double last_error_ = 0;
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
@@ -221,30 +229,87 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     if (!full.ok()) return full.status();
     image = CodedPicture{std::move(full.value()), 1, config_.keyframe_quality};
   } else {
-    // The picture may take what the budget holds one refresh interval ahead
-    // (the first one borrows a few seconds), less what the knots will need.
-    // It never borrows beyond the end of a stream of known length.
-    const double now = (frame_index_ + 1) / fps_;
-    const double left = SecondsLeft(now);
-    // A view that is likely the last (less left than one and a half times
-    // the views' spacing so far, or two intervals) may take all that is left.
-    const double interval = first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s;
-    const double spacing = views_ > 0 ? now / views_ : 0.0;
-    const bool last_view = left < std::max(2 * config_.min_keyframe_interval_s, 1.5 * spacing);
-    const double ahead = last_view ? left : std::min(interval, left);
-    const double motion_reserve = motion_share_ * Budget(ahead);
-    const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * (knot_bytes.size() + 16);
-    // However overspent the stream is, a new view gets at least a fair share
-    // of one interval's budget (of what is left, near the end): the frames
-    // after it repay the debt, because refreshes wait until the budget is
-    // positive again.
-    const double floor_bits = 0.5 * Budget(std::min(config_.min_keyframe_interval_s, std::max(left, 0.5)));
-    const size_t target = static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
-    image = EncodePicture(picture, target, &picture_hint_, codec);
+    image = EncodePicture(picture, PictureBudget(first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s, knot_bytes.size() + 16), &picture_hint_, codec);
   }
   if (!image.ok()) return image.status();
   kf->set_image(image->bytes.data(), image->bytes.size());
   if (image->scale > 1) kf->set_image_scale(static_cast<uint32_t>(image->scale));
+  std::string bytes = packet.SerializeAsString();
+  return std::vector<uint8_t>(bytes.begin(), bytes.end());
+}
+
+size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
+  // The picture may take what the budget holds one refresh interval ahead
+  // (the first one borrows a few seconds), less what the knots will need.
+  // It never borrows beyond the end of a stream of known length.
+  const double now = (frame_index_ + 1) / fps_;
+  const double left = SecondsLeft(now);
+  // A view that is likely the last (less left than one and a half times
+  // the views' spacing so far, or two intervals) may take all that is left.
+  const double spacing = views_ > 0 ? now / views_ : 0.0;
+  const bool last_view = left < std::max(2 * config_.min_keyframe_interval_s, 1.5 * spacing);
+  const double ahead = last_view ? left : std::min(interval, left);
+  const double motion_reserve = motion_share_ * Budget(ahead);
+  const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * other_bytes;
+  // However overspent the stream is, a new view gets at least a fair share
+  // of one interval's budget (of what is left, near the end): the frames
+  // after it repay the debt, because refreshes wait until the budget is
+  // positive again.
+  const double floor_bits = 0.5 * Budget(std::min(interval, std::max(left, 0.5)));
+  return static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
+}
+
+Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame, const KnotSet& set) {
+  const StreamInfo& st = config_.stream;
+  Motion motion;
+  const std::vector<uint8_t> record = MakeMotion(set, 1, false, &motion);
+  // The picture the receiver will predict from: the view warped to this frame's knots.
+  ReceiverState trial = receiver_;
+  if (!trial.Apply(record.data(), record.size()).ok()) return std::vector<uint8_t>();
+  // At the last keyframe's scale: where the budget made the views small,
+  // a full-size update would cost what a small one does not need.
+  const int scale = std::max(1, picture_hint_.scale);
+  Image target(st.width, st.height);
+  for (int y = 0; y < st.height; ++y)
+    std::memcpy(target.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
+  const Image reference = Shrink(trial.picture(), scale);
+  target = Shrink(target, scale);
+  const std::vector<uint8_t> coded_motion = EncodeMotion(motion);
+  // The quality of the last keyframe (an update restores the picture to what
+  // a view looked like), or the highest below it that fits the budget, in a
+  // few encodes.
+  const size_t budget =
+      config_.target_kbps <= 0 ? SIZE_MAX : PictureBudget(config_.min_update_interval_s, coded_motion.size() + 24);
+  const int ceiling = config_.target_kbps <= 0 ? config_.keyframe_quality
+                                               : std::clamp(picture_hint_.quality > 0 ? picture_hint_.quality : 40, 1, 100);
+  int lo = 0, hi = ceiling + 1;  // fits at lo, does not at hi
+  int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
+  InterPicture best;
+  for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
+    auto coded = EncodeInter(reference, target, q);
+    if (!coded.ok()) return coded.status();
+    if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
+      lo = q, best = std::move(coded.value());
+      q = std::min(hi - 1, q + std::max(2, (hi - q) / 2));
+    } else {
+      hi = q;
+      q = std::max(lo + 1, std::min(q - 4, lo > 0 ? (lo + q) / 2 : q * 2 / 3));
+    }
+    if (q <= lo || q >= hi) break;
+  }
+  if (lo == 0) {
+    auto coded = EncodeInter(reference, target, 1);
+    if (!coded.ok()) return coded.status();
+    best = std::move(coded.value()), lo = 1;
+  }
+  update_quality_ = lo;
+  wire::Packet packet;
+  wire::ViewUpdate* u = packet.mutable_view_update();
+  u->set_view_id(receiver_.view_id());
+  u->set_motion(coded_motion.data(), coded_motion.size());
+  if (best.setup != receiver_.update_setup()) u->set_setup(best.setup.data(), best.setup.size());
+  u->set_image(best.frame.data(), best.frame.size());
+  if (scale > 1) u->set_image_scale(static_cast<uint32_t>(scale));
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -525,18 +590,19 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
 }
 
 Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
-                          std::vector<EncodedFrame>* out) {
+                          std::vector<EncodedFrame>* out, bool view_update) {
   KNOTCAST_RETURN_IF_ERROR(receiver_.Apply(packet.data(), packet.size()));
   const double bits = 8.0 * framing_.Add(packet);
   bits_spent_ += bits;
-  if (reason == KeyframeReason::kNone) motion_bits_ += bits, ++motion_frames_;
+  if (reason == KeyframeReason::kNone && !view_update) motion_bits_ += bits, ++motion_frames_;
   EncodedFrame e;
   e.packet = packet;
   e.keyframe = reason;
+  e.view_update = view_update;
   const int step = AnalysisStep(frame.width, frame.height);
   e.error = MeanAbsError(receiver_.SampledPicture(step), frame, step);
   e.knots = receiver_.knots().size();
-  if (reason != KeyframeReason::kNone) keyframe_error_ = e.error;
+  if (reason != KeyframeReason::kNone || view_update) keyframe_error_ = e.error;
   last_error_ = e.error;
   out->push_back(std::move(e));
   return Status::Ok();
@@ -598,15 +664,19 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (since_key >= config_.min_keyframe_interval_s && last_error_ > keyframe_error_) {
+  } else if (since_key >= (config_.view_updates ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
+             last_error_ > keyframe_error_) {
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
     // is worth a refresh (unspent bits buy nothing).
     // In the last interval of a stream of known length, what is left of the
     // whole budget is what a refresh may spend.
-    const double picture_bits = 8.0 * last_keyframe_bytes_;
+    // An update costs what the warp got wrong, less than a keyframe.
+    const bool update = config_.view_updates;
+    const double picture_bits = 8.0 * (update && last_update_bytes_ > 0 ? last_update_bytes_
+                                                                         : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
-    const bool last_interval = left <= config_.min_keyframe_interval_s;
+    const bool last_interval = left <= (update ? config_.min_update_interval_s : config_.min_keyframe_interval_s);
     const double avail = last_interval ? Budget(now + left) - bits_spent_ - motion_share_ * Budget(left)
                                        : Budget(now + 0.5) - bits_spent_;
     // A smaller picture than the last is worth it at the end (else the bits go unspent).
@@ -618,6 +688,22 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
 
   std::vector<EncodedFrame> out;
+  if (reason == KeyframeReason::kRefresh && config_.view_updates) {
+    KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the update end their span early
+    auto update = MakeViewUpdate(frame, set.value());
+    if (!update.ok()) return update.status();
+    if (!update->empty()) {
+      last_keyframe_ = frame_index_;
+      last_update_bytes_ = update->size();
+      ++views_;
+      incident_.clear();  // the mesh is triangulated again
+      Status st = Emit(update.value(), KeyframeReason::kNone, frame, &out, true);
+      if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own view update: " + st.message());
+      ++frame_index_;
+      return out;
+    }
+    reason = KeyframeReason::kTrackingLost;  // this frame's knots would be refused: a new view
+  }
   if (reason != KeyframeReason::kNone) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
     if (!first && !new_set) {  // a new view starts from fresh knots
@@ -676,6 +762,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (config.keyframe_quality < 1 || config.keyframe_quality > 100) return InvalidArgument("keyframe_quality must be 1..100");
   if (config.keyframe_codec != KeyframeCodec::kWebP && config.keyframe_codec != KeyframeCodec::kAv1)
     return InvalidArgument("keyframe_codec must be kWebP or kAv1");
+  if (!(config.min_update_interval_s >= 0 && config.min_update_interval_s <= 3600))
+    return InvalidArgument("min_update_interval_s must be 0..3600");
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
   if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))

@@ -50,6 +50,9 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
       st = ApplyMotion(reinterpret_cast<const uint8_t*>(packet.knot_refresh().data()), packet.knot_refresh().size(),
                        true);
       break;
+    case wire::Packet::kViewUpdate:
+      st = ApplyViewUpdate(&packet.view_update());
+      break;
     default:
       st = Corrupt("packet of unknown kind");
   }
@@ -204,6 +207,54 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   refresh_span_ = refresh;
   PlanInbetween(interrupted || refresh);
   StepSpan();
+  return Status::Ok();
+}
+
+// The knots move first (a span of one frame), then the view becomes the
+// decoded picture with the knots where they now are, its mesh triangulated
+// again. All on a copy: a refused update leaves the receiver as it was.
+Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
+  const auto& u = *static_cast<const wire::ViewUpdate*>(update_ptr);
+  if (stream_.version < 4) return Corrupt("view update in a stream older than version 4");
+  if (!has_view_) return Corrupt("view update before any keyframe");
+  if (u.view_id() != view_id_) return Corrupt("view update names a view the receiver does not show");
+  if (span_pending()) return Corrupt("view update in the middle of a span");
+  const std::vector<uint8_t> setup = u.setup().empty() ? update_setup_
+                                                       : std::vector<uint8_t>(u.setup().begin(), u.setup().end());
+  if (setup.empty()) return Corrupt("view update without the AV1 set-up it needs");
+  ReceiverState next = *this;
+  if (!u.motion().empty()) {
+    KNOTCAST_RETURN_IF_ERROR(
+        next.ApplyMotion(reinterpret_cast<const uint8_t*>(u.motion().data()), u.motion().size(), false));
+    if (next.span_pending()) return Corrupt("view update's knot packet spans more than its frame");
+  }
+  if (u.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("view update scale out of range");
+  const int scale = std::max<int>(1, static_cast<int>(u.image_scale()));
+  if (scale > 1 && std::min(ScaledSize(stream_.width, scale), ScaledSize(stream_.height, scale)) < 8)
+    return Corrupt("view update scale leaves too small a picture");
+  auto image = DecodeInter(setup, std::vector<uint8_t>(u.image().begin(), u.image().end()),
+                           scale > 1 ? Shrink(next.picture(), scale) : next.picture());
+  if (!image.ok()) return image.status();
+  if (scale > 1) image = EnlargePicture(image.value(), stream_.width, stream_.height);
+  // The view's knots must lie in the picture (the mesh's hull is its corners).
+  const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
+  View v;
+  v.image = std::move(image.value());
+  v.knots = next.current_;
+  for (IntPoint& k : v.knots) k = IntPoint{std::clamp(k.x, 0, lx), std::clamp(k.y, 0, ly)};
+  v.mesh = Triangulate(v.knots);
+  v.knots_px.resize(v.knots.size());
+  for (size_t i = 0; i < v.knots.size(); ++i)
+    v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
+  next.view_ = std::move(v);
+  next.current_ = next.view_.knots;
+  next.current_px_ = next.view_.knots_px;
+  next.anchors_.clear();  // the in-betweening starts again from the new view
+  next.picture_ = next.view_.image;
+  next.picture_valid_ = true;
+  next.sampled_grid_ = 0;
+  next.update_setup_ = setup;
+  *this = std::move(next);
   return Status::Ok();
 }
 

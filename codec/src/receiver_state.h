@@ -67,6 +67,9 @@ class ReceiverState {
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
+  // Whether the receiver holds the AV1 set-up view updates decode with.
+  bool has_update_setup() const { return !update_setup_.empty(); }
+  const std::vector<uint8_t>& update_setup() const { return update_setup_; }
   // What the next knot packet may predict from: the previous motion and up
   // to `basis_count` directions of the motion subspace.
   MotionReference Reference(size_t basis_count) const;
@@ -74,6 +77,7 @@ class ReceiverState {
  private:
   Status ApplyKeyframe(const void* keyframe);
   Status ApplyMotion(const uint8_t* data, size_t size, bool refresh);
+  Status ApplyViewUpdate(const void* update);
   void StepSpan();  // shows the next frame of the span under way
   void PlanInbetween(bool restart);  // anchors and weights of the span just begun
   Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
@@ -110,6 +114,7 @@ class ReceiverState {
   uint32_t sequence_gaps_ = 0;
   bool knots_in_sync_ = true;
   MotionHistory history_;  // the knots' motion of each knot packet since the view or the last refresh
+  std::vector<uint8_t> update_setup_;  // the AV1 set-up of view updates, as last received
 };
 
 }  // namespace knotcast

@@ -205,10 +205,41 @@ Status SetReference(Ctx* ctx, const Image& reference) {
 
 }  // namespace
 
-Result<InterPicture> EncodeInter(const Image& reference, const Image& target, int quality) {
-  if (target.empty() || reference.width != target.width || reference.height != target.height)
+namespace {
+
+// libaom copies a reference into its frame buffers only at sides that are
+// multiples of 8 (its buffers' alignment): inter pictures are coded at the
+// picture's size rounded up, the edges repeated, and cropped after decoding.
+int Align8(int v) { return (v + 7) & ~7; }
+
+Image PadTo8(const Image& a) {
+  const int w = Align8(a.width), h = Align8(a.height);
+  if (w == a.width && h == a.height) return a;
+  Image b(w, h);
+  for (int y = 0; y < h; ++y) {
+    const uint8_t* src = a.row(std::min(y, a.height - 1));
+    std::memcpy(b.row(y), src, size_t(a.width) * 3);
+    for (int x = a.width; x < w; ++x) std::memcpy(b.row(y) + 3 * x, src + 3 * (a.width - 1), 3);
+  }
+  return b;
+}
+
+Image Crop(const Image& a, int width, int height) {
+  if (a.width == width && a.height == height) return a;
+  Image b(width, height);
+  for (int y = 0; y < height; ++y) std::memcpy(b.row(y), a.row(y), size_t(width) * 3);
+  return b;
+}
+
+}  // namespace
+
+Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& target_picture, int quality) {
+  if (target_picture.empty() || reference_picture.width != target_picture.width ||
+      reference_picture.height != target_picture.height)
     return InvalidArgument("update: reference and target differ in size");
-  if (int64_t(target.width) * target.height > kMaxInterPixels) return InvalidArgument("update: picture too large");
+  if (int64_t(target_picture.width) * target_picture.height > kMaxInterPixels)
+    return InvalidArgument("update: picture too large");
+  const Image reference = PadTo8(reference_picture), target = PadTo8(target_picture);
   auto enc = InterEncoder(target.width, target.height, QuantiserOf(quality));
   if (!enc.ok()) return enc.status();
   aom_codec_ctx_t* e = enc.value().get();
@@ -239,9 +270,12 @@ Result<InterPicture> EncodeInter(const Image& reference, const Image& target, in
   return out;
 }
 
-Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame, const Image& reference) {
+Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame,
+                          const Image& reference_picture) {
   if (setup.empty() || frame.empty()) return Corrupt("update without picture data");
-  if (int64_t(reference.width) * reference.height > kMaxInterPixels) return Corrupt("update: picture too large");
+  if (reference_picture.empty() || int64_t(reference_picture.width) * reference_picture.height > kMaxInterPixels)
+    return Corrupt("update: picture too large");
+  const Image reference = PadTo8(reference_picture);
   aom_codec_stream_info_t info{};
   if (aom_codec_peek_stream_info(aom_codec_av1_dx(), setup.data(), setup.size(), &info) != AOM_CODEC_OK)
     return Corrupt("update set-up is not AV1");
@@ -268,7 +302,7 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
   aom_codec_iter_t it = nullptr;
   auto out = ImageFromAom(aom_codec_get_frame(dec.get(), &it), reference.width, reference.height);
   if (!out.ok()) return Corrupt("update " + out.status().message());
-  return out;
+  return Crop(out.value(), reference_picture.width, reference_picture.height);
 }
 
 Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality, StillCodec codec) {
@@ -436,6 +470,27 @@ constexpr int kMinScaledSide = 32;
 }  // namespace
 
 int ScaledSize(int size, int scale) { return (size + scale - 1) / scale; }
+
+Image Shrink(const Image& picture, int scale) {
+  if (scale <= 1) return picture;
+  const int w = ScaledSize(picture.width, scale), h = ScaledSize(picture.height, scale);
+  Image out(w, h);
+  for (int y = 0; y < h; ++y)
+    for (int x = 0; x < w; ++x) {
+      const int y0 = y * scale, y1 = std::min(picture.height, y0 + scale);
+      const int x0 = x * scale, x1 = std::min(picture.width, x0 + scale);
+      const int count = (y1 - y0) * (x1 - x0);
+      for (int c = 0; c < 3; ++c) {
+        int sum = 0;
+        for (int yy = y0; yy < y1; ++yy)
+          for (int xx = x0; xx < x1; ++xx) sum += picture.row(yy)[3 * xx + c];
+        out.row(y)[3 * x + c] = static_cast<uint8_t>((sum + count / 2) / count);
+      }
+    }
+  return out;
+}
+
+Image EnlargePicture(const Image& small, int width, int height) { return Enlarge(small, width, height); }
 
 Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint, StillCodec codec) {
   // Start at the scale that won last time and move one scale at a time:

@@ -54,6 +54,13 @@ int ScaledSize(int size, int scale);
 // `picture` once enlarged (SSIM). `hint` starts the search and is updated.
 Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, PictureHint* hint,
                                    StillCodec codec = StillCodec::kWebP);
+// The picture at 1/scale (ScaledSize of each side), each pixel the rounded
+// mean of its scale x scale block: integers only, so that both sides of a
+// stream shrink a picture they hold to the same one.
+Image Shrink(const Image& picture, int scale);
+// A picture coded at 1/scale enlarged to width x height, bit-exact everywhere.
+Image EnlargePicture(const Image& small, int width, int height);
+
 // Decodes a picture coded at 1/scale and enlarges it to width x height.
 Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);
 
@@ -68,7 +75,7 @@ struct InterPicture {
   std::vector<uint8_t> frame;
 };
 // The realtime encoder at this speed: an update is coded while a call runs.
-constexpr int kAv1InterSpeed = 8;
+constexpr int kAv1InterSpeed = 6;
 // Pictures of at most this many pixels have an update mode (the reference
 // is copied into all eight AV1 reference slots per update).
 constexpr int64_t kMaxInterPixels = int64_t(4096) * 4096;

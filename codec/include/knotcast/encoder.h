@@ -62,6 +62,10 @@ struct EncoderConfig {
                                          // previous one, the motion subspace): 7-20 % fewer bits, but a lost
                                          // packet then puts the receiver off until the next knot refresh
                                          // or keyframe instead of by one frame's motion
+  bool view_updates = true;              // a refresh within a shot replaces the view's picture by an AV1
+                                         // inter frame predicted from what the receiver shows, instead of
+                                         // a keyframe; the knots and tracker go on (bitstream version 4)
+  double min_update_interval_s = 1.0;    // view updates no closer than this
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
                                          // exact again; 0: only on request (RequestKnotRefresh). A file
@@ -77,6 +81,7 @@ struct EncodedFrame {
   KeyframeReason keyframe = KeyframeReason::kNone;
   double error = 0;             // mean absolute error of what the receiver shows, grey levels
   size_t knots = 0;             // knots in the view, border knots included
+  bool view_update = false;     // the record replaces the view's picture (a refresh without a keyframe)
 };
 
 // The packet interval an encoder with this config uses: config.packet_interval,

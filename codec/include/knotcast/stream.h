@@ -8,8 +8,9 @@ namespace knotcast {
 
 // Version of the bitstream this build writes; it reads this and older ones.
 // Version 2 added knot refresh packets; version 3 motion predicted from the
-// decoded history (the previous motion and the motion subspace).
-constexpr uint32_t kBitstreamVersion = 3;
+// decoded history (the previous motion and the motion subspace), version 4
+// view updates (an AV1 inter frame predicted from the picture shown).
+constexpr uint32_t kBitstreamVersion = 4;
 
 // Hard limits: anything beyond them in a file or packet is corrupt.
 constexpr int kMaxDimension = 8192;        // width and height, pixels
