@@ -427,6 +427,53 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   EXPECT_GT(updated.psnr, keyframed.psnr - 0.2);
 }
 
+TEST(RoundTripTest, LostViewUpdateIsRepairedByTheRequestedKeyframe) {
+  // A decoder that loses a view update shows the old view; a knot refresh
+  // could not put that right, so the request after it brings a keyframe.
+  const std::vector<cv::Mat> frames = OpeningFrames(90);
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 1;
+  ec.target_kbps = 0;
+  ec.keyframe_quality = 60;
+  auto enc = Encoder::Create(ec, tracker.get());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(enc.ok() && dec.ok());
+  int lost_at = -1, requested_at = -1, keyframe_at = -1;
+  for (int t = 0; t < int(frames.size()); ++t) {
+    if (lost_at >= 0 && requested_at < 0 && t == lost_at + 3) {
+      EXPECT_FALSE(dec.value()->knots_in_sync());
+      enc.value()->RequestKnotRefresh();
+      requested_at = t;
+    }
+    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    ASSERT_FALSE(HasFailure());
+    if (e.view_update && lost_at < 0) {
+      lost_at = t;
+      dec.value()->DecodeLost();
+    } else {
+      const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
+      if (e.keyframe != KeyframeReason::kNone) {
+        EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
+      }
+    }
+    if (requested_at >= 0 && keyframe_at < 0 && t >= requested_at) {
+      EXPECT_EQ(e.keyframe, KeyframeReason::kRequested) << "frame " << t;
+      keyframe_at = t;
+    }
+    if (lost_at >= 0 && t > lost_at && keyframe_at < 0) {
+      EXPECT_NE(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+    }
+    if (keyframe_at >= 0) {
+      EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+    }
+  }
+  ASSERT_GE(lost_at, 0) << "no view update in the clip";
+  EXPECT_EQ(keyframe_at, requested_at);
+}
+
 TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   // Clip A then clip B: a cut at frame 30 that must become a keyframe. A
   // decoder that loses a parameter packet conceals and drifts from the

@@ -25,6 +25,7 @@ const char* KeyframeReasonName(KeyframeReason r) {
     case KeyframeReason::kSceneCut: return "scene-cut";
     case KeyframeReason::kTrackingLost: return "tracking-lost";
     case KeyframeReason::kRefresh: return "refresh";
+    case KeyframeReason::kRequested: return "requested";
   }
   return "?";
 }
@@ -151,6 +152,7 @@ class EncoderImpl final : public Encoder {
   uint32_t views_ = 0;  // keyframes and view updates so far
   size_t last_keyframe_bytes_ = 0;
   size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
+  uint32_t updates_since_key_ = 0;
   int update_quality_ = 0;        // where the last update's quality search ended; 0: none yet
   double keyframe_error_ = 0;
   double last_error_ = 0;
@@ -664,7 +666,9 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (since_key >= (config_.view_updates ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
+  } else if (refresh_requested_ && updates_since_key_ > 0) {
+    reason = KeyframeReason::kRequested;
+  } else if (since_key >= (config_.view_updates && config_.knot_refresh_s <= 0 ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
              last_error_ > keyframe_error_) {
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
@@ -672,7 +676,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // In the last interval of a stream of known length, what is left of the
     // whole budget is what a refresh may spend.
     // An update costs what the warp got wrong, less than a keyframe.
-    const bool update = config_.view_updates;
+    const bool update = config_.view_updates && config_.knot_refresh_s <= 0;
     const double picture_bits = 8.0 * (update && last_update_bytes_ > 0 ? last_update_bytes_
                                                                          : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
@@ -688,7 +692,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
 
   std::vector<EncodedFrame> out;
-  if (reason == KeyframeReason::kRefresh && config_.view_updates) {
+  if (reason == KeyframeReason::kRefresh && config_.view_updates && config_.knot_refresh_s <= 0) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the update end their span early
     auto update = MakeViewUpdate(frame, set.value());
     if (!update.ok()) return update.status();
@@ -696,6 +700,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
       last_keyframe_ = frame_index_;
       last_update_bytes_ = update->size();
       ++views_;
+      ++updates_since_key_;
       incident_.clear();  // the mesh is triangulated again
       Status st = Emit(update.value(), KeyframeReason::kNone, frame, &out, true);
       if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own view update: " + st.message());
@@ -720,6 +725,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     last_knot_refresh_ = frame_index_;
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
+    updates_since_key_ = 0;
     ++views_;
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());

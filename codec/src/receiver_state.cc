@@ -150,6 +150,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   refresh_span_ = false;
   anchors_.clear();
   history_.Clear();
+  update_setup_.clear();  // the first update of a view brings its own: one lost with an update is not needed
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;

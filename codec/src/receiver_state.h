@@ -114,7 +114,7 @@ class ReceiverState {
   uint32_t sequence_gaps_ = 0;
   bool knots_in_sync_ = true;
   MotionHistory history_;  // the knots' motion of each knot packet since the view or the last refresh
-  std::vector<uint8_t> update_setup_;  // the AV1 set-up of view updates, as last received
+  std::vector<uint8_t> update_setup_;  // the AV1 set-up of view updates, as received since the keyframe
 };
 
 }  // namespace knotcast

@@ -64,7 +64,10 @@ struct EncoderConfig {
                                          // or keyframe instead of by one frame's motion
   bool view_updates = true;              // a refresh within a shot replaces the view's picture by an AV1
                                          // inter frame predicted from what the receiver shows, instead of
-                                         // a keyframe; the knots and tracker go on (bitstream version 4)
+                                         // a keyframe; the knots and tracker go on (bitstream version 4).
+                                         // A receiver that lost an update is put right by the next keyframe
+                                         // only, so with knot_refresh_s > 0 (a lossy stream without
+                                         // feedback) updates are not used
   double min_update_interval_s = 1.0;    // view updates no closer than this
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
@@ -73,7 +76,9 @@ struct EncoderConfig {
                                          // refresh costs about two knot packets)
 };
 
-enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh };
+// kRequested: RequestKnotRefresh() after a view update, which a knot refresh
+// cannot restore.
+enum class KeyframeReason { kNone = 0, kFirst, kSceneCut, kTrackingLost, kRefresh, kRequested };
 const char* KeyframeReasonName(KeyframeReason reason);
 
 struct EncodedFrame {
@@ -109,7 +114,9 @@ class Encoder {
   // What a decoder shows after the last record returned: the encoder decodes its own output.
   virtual const Image& reconstruction() const = 0;
   // The next knot packet is a self-contained refresh (a receiver reported
-  // lost packets: Decoder::knots_in_sync() is false there).
+  // lost packets: Decoder::knots_in_sync() is false there); the next frame a
+  // keyframe instead when a view update was sent since the last one (the
+  // lost record may have been that update).
   virtual void RequestKnotRefresh() = 0;
 };
 
