@@ -278,13 +278,20 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   target = Shrink(target, scale);
   const std::vector<uint8_t> coded_motion = EncodeMotion(motion);
   // The quality of the last keyframe (an update restores the picture to what
-  // a view looked like), or the highest below it that fits the budget, in a
-  // few encodes.
+  // a view looked like: measured better than spending the whole budget on
+  // fewer, larger updates), or the highest below it that fits the budget, in
+  // a few encodes.
   const size_t budget =
       config_.target_kbps <= 0 ? SIZE_MAX : PictureBudget(config_.min_update_interval_s, coded_motion.size() + 24);
   const int ceiling = config_.target_kbps <= 0 ? config_.keyframe_quality
                                                : std::clamp(picture_hint_.quality > 0 ? picture_hint_.quality : 40, 1, 100);
-  int lo = 0, hi = ceiling + 1;  // fits at lo, does not at hi
+  // Above it as far as the stream is under its budget (a still scene at a
+  // generous rate), or the bits would go unspent: 15 steps of quality per
+  // 10 % unspent beyond the first 5 %.
+  const double now = (frame_index_ + 1) / fps_;
+  const double unspent = config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
+  const int above = static_cast<int>(std::lround(150.0 * std::max(0.0, unspent - 0.05)));
+  int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
   int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
   InterPicture best;
   for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
