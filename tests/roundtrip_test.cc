@@ -170,6 +170,23 @@ std::unique_ptr<Tracker> PlainTracker() {
   return t.ok() ? std::move(t.value()) : nullptr;
 }
 
+// Fixed-quality keyframes (quality 60) and knots every second frame: only
+// what a test changes differs between its runs.
+EncoderConfig FixedQualityConfig() {
+  EncoderConfig ec;
+  ec.target_kbps = 0;
+  ec.keyframe_quality = 60;
+  ec.packet_interval = 2;
+  return ec;
+}
+
+// EncodeAndDecode with a fresh PlainTracker.
+RunResult TrackAndRoundTrip(const std::vector<cv::Mat>& frames, const EncoderConfig& ec) {
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  EXPECT_TRUE(tracker);
+  return tracker ? EncodeAndDecode(frames, tracker.get(), ec) : RunResult{};
+}
+
 TEST(RoundTripTest, TrackerSourceDecoderMatchesEncoder) {
   const std::unique_ptr<Tracker> tracker = PlainTracker();
   ASSERT_TRUE(tracker);
@@ -232,14 +249,9 @@ TEST(RoundTripTest, KnotChoiceByRateDistortion) {
   // default lambda no worse a picture, and the larger lambda, the fewer
   // parameter bytes. Fixed-quality keyframes, so only the knots differ.
   auto run = [](double lambda) {
-    const std::unique_ptr<Tracker> tracker = PlainTracker();
-    EXPECT_TRUE(tracker);
-    EncoderConfig ec;
-    ec.target_kbps = 0;
-    ec.keyframe_quality = 60;
-    ec.packet_interval = 2;
+    EncoderConfig ec = FixedQualityConfig();
     ec.knot_rd_lambda = lambda;
-    return tracker ? EncodeAndDecode(Frames(), tracker.get(), ec) : RunResult{};
+    return TrackAndRoundTrip(Frames(), ec);
   };
   const RunResult plain = run(0), chosen = run(EncoderConfig{}.knot_rd_lambda), cheap = run(1000);
   ASSERT_FALSE(HasFailure());
@@ -400,14 +412,9 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   // pictures no worse.
   const std::vector<cv::Mat> frames = OpeningFrames(90);
   auto run = [&](bool updates) {
-    const std::unique_ptr<Tracker> tracker = PlainTracker();
-    EXPECT_TRUE(tracker);
-    EncoderConfig ec;
-    ec.target_kbps = 0;
-    ec.keyframe_quality = 60;
-    ec.packet_interval = 2;
+    EncoderConfig ec = FixedQualityConfig();
     ec.view_updates = updates;
-    return tracker ? EncodeAndDecode(frames, tracker.get(), ec) : RunResult{};
+    return TrackAndRoundTrip(frames, ec);
   };
   const RunResult updated = run(true), keyframed = run(false);
   ASSERT_FALSE(HasFailure());

@@ -8,6 +8,7 @@
 #include <aom/aomcx.h>
 #include <aom/aomdx.h>
 #include <memory>
+#include <string>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -25,18 +26,13 @@ cv::Mat ToI420(const Image& image) {
   return yuv;  // (h + h % 2) * 3 / 2 rows of (w + w % 2) bytes: Y, then U, then V
 }
 
-struct AomEncoderDeleter {
+struct AomCodecDeleter {  // an encoder or a decoder
   void operator()(aom_codec_ctx_t* c) const {
     aom_codec_destroy(c);
     delete c;
   }
 };
-struct AomDecoderDeleter {
-  void operator()(aom_codec_ctx_t* c) const {
-    aom_codec_destroy(c);
-    delete c;
-  }
-};
+using AomCodec = std::unique_ptr<aom_codec_ctx_t, AomCodecDeleter>;
 struct AomImageDeleter {
   void operator()(aom_image_t* i) const { aom_img_free(i); }
 };
@@ -114,7 +110,7 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   cfg.g_timebase = {1, 30};
   const int quantiser = QuantiserOf(quality);
   cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
-  std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter> enc(new aom_codec_ctx_t{});
+  AomCodec enc(new aom_codec_ctx_t{});
   if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
     delete enc.release();  // nothing to destroy
     return Status(StatusCode::kInternal, "AV1 encoder does not start");
@@ -137,32 +133,40 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   return out;
 }
 
-Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height) {
-  // The sequence header's size first, so a picture of the wrong size is
-  // refused before the decoder allocates anything for it.
+// A decoder that has decoded `data`, a sequence header and a frame of
+// width x height. The size is read from the sequence header first, so data
+// of the wrong size is refused before the decoder allocates anything for it.
+Result<AomCodec> Av1DecoderOf(const std::vector<uint8_t>& data, int width, int height, const std::string& what) {
   aom_codec_stream_info_t info{};
   if (aom_codec_peek_stream_info(aom_codec_av1_dx(), data.data(), data.size(), &info) != AOM_CODEC_OK)
-    return Corrupt("keyframe picture is not AV1");
-  if (int64_t(info.w) != width || int64_t(info.h) != height) return Corrupt("keyframe picture has the wrong size");
+    return Corrupt(what + " is not AV1");
+  if (int64_t(info.w) != width || int64_t(info.h) != height) return Corrupt(what + " has the wrong size");
   aom_codec_dec_cfg_t cfg{};
   cfg.threads = 1;
   cfg.allow_lowbitdepth = 1;
-  std::unique_ptr<aom_codec_ctx_t, AomDecoderDeleter> dec(new aom_codec_ctx_t{});
+  AomCodec dec(new aom_codec_ctx_t{});
   if (aom_codec_dec_init(dec.get(), aom_codec_av1_dx(), &cfg, 0) != AOM_CODEC_OK) {
     delete dec.release();
     return Status(StatusCode::kInternal, "AV1 decoder does not start");
   }
   if (aom_codec_decode(dec.get(), data.data(), data.size(), nullptr) != AOM_CODEC_OK)
-    return Corrupt("keyframe picture does not decode");
+    return Corrupt(what + " does not decode");
+  return dec;
+}
+
+Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height) {
+  auto decoder = Av1DecoderOf(data, width, height, "keyframe picture");
+  if (!decoder.ok()) return decoder.status();
+  aom_codec_ctx_t* dec = decoder.value().get();
   aom_codec_iter_t it = nullptr;
-  auto out = ImageFromAom(aom_codec_get_frame(dec.get(), &it), width, height);
+  auto out = ImageFromAom(aom_codec_get_frame(dec, &it), width, height);
   if (!out.ok()) return Corrupt("keyframe " + out.status().message());
   return out;
 }
 
 // The update coder's settings: realtime, one thread, error resilient, no
 // keyframes but the setup, fixed quantiser.
-Result<std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter>> InterEncoder(int width, int height, int quantiser) {
+Result<AomCodec> InterEncoder(int width, int height, int quantiser) {
   aom_codec_enc_cfg_t cfg;
   if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_REALTIME) != AOM_CODEC_OK)
     return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
@@ -175,7 +179,7 @@ Result<std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter>> InterEncoder(int wid
   cfg.rc_end_usage = AOM_Q;
   cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
   cfg.g_timebase = {1, 30};
-  std::unique_ptr<aom_codec_ctx_t, AomEncoderDeleter> enc(new aom_codec_ctx_t{});
+  AomCodec enc(new aom_codec_ctx_t{});
   if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
     delete enc.release();
     return Status(StatusCode::kInternal, "AV1 encoder does not start");
@@ -276,31 +280,19 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
   if (reference_picture.empty() || int64_t(reference_picture.width) * reference_picture.height > kMaxInterPixels)
     return Corrupt("update: picture too large");
   const Image reference = PadTo8(reference_picture);
-  aom_codec_stream_info_t info{};
-  if (aom_codec_peek_stream_info(aom_codec_av1_dx(), setup.data(), setup.size(), &info) != AOM_CODEC_OK)
-    return Corrupt("update set-up is not AV1");
-  if (int64_t(info.w) != reference.width || int64_t(info.h) != reference.height)
-    return Corrupt("update set-up has the wrong size");
-  aom_codec_dec_cfg_t cfg{};
-  cfg.threads = 1;
-  cfg.allow_lowbitdepth = 1;
-  std::unique_ptr<aom_codec_ctx_t, AomDecoderDeleter> dec(new aom_codec_ctx_t{});
-  if (aom_codec_dec_init(dec.get(), aom_codec_av1_dx(), &cfg, 0) != AOM_CODEC_OK) {
-    delete dec.release();
-    return Status(StatusCode::kInternal, "AV1 decoder does not start");
-  }
-  if (aom_codec_decode(dec.get(), setup.data(), setup.size(), nullptr) != AOM_CODEC_OK)
-    return Corrupt("update set-up does not decode");
+  auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up");
+  if (!decoder.ok()) return decoder.status();
+  aom_codec_ctx_t* dec = decoder.value().get();
   {
     aom_codec_iter_t it = nullptr;
-    auto first = ImageFromAom(aom_codec_get_frame(dec.get(), &it), reference.width, reference.height);
+    auto first = ImageFromAom(aom_codec_get_frame(dec, &it), reference.width, reference.height);
     if (!first.ok()) return Corrupt("update set-up: " + first.status().message());
   }
-  KNOTCAST_RETURN_IF_ERROR(SetReference(dec.get(), reference));
-  if (aom_codec_decode(dec.get(), frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
+  KNOTCAST_RETURN_IF_ERROR(SetReference(dec, reference));
+  if (aom_codec_decode(dec, frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
     return Corrupt("update picture does not decode");
   aom_codec_iter_t it = nullptr;
-  auto out = ImageFromAom(aom_codec_get_frame(dec.get(), &it), reference.width, reference.height);
+  auto out = ImageFromAom(aom_codec_get_frame(dec, &it), reference.width, reference.height);
   if (!out.ok()) return Corrupt("update " + out.status().message());
   return Crop(out.value(), reference_picture.width, reference_picture.height);
 }
