@@ -159,6 +159,7 @@ class EncoderImpl final : public Encoder {
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
   int packet_interval_ = 1;
   std::vector<Held> held_;
+  std::vector<Image> spare_images_;  // pictures of spans sent, reused: a fresh one a frame costs page faults
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
   bool refresh_requested_ = false;
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
@@ -648,6 +649,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
     }
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
   }
+  for (Held& h : held_) spare_images_.push_back(std::move(h.image));
   held_.clear();
   return Status::Ok();
 }
@@ -738,7 +740,12 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
   } else {
     Held h;
-    h.image = Image(st.width, st.height);
+    if (!spare_images_.empty()) {
+      h.image = std::move(spare_images_.back());
+      spare_images_.pop_back();
+    } else {
+      h.image = Image(st.width, st.height);
+    }
     for (int y = 0; y < st.height; ++y)
       std::memcpy(h.image.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
     h.knots = std::move(set.value());
