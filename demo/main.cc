@@ -46,7 +46,7 @@ const char* kBenchHelp =
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
     "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history,\n"
-    "  --keyframe-codec av1|webp, --no-view-updates as for encode\n"
+    "  --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
     "  --json            print JSON instead of a table\n";
 
 const char* kEncodeHelp =
@@ -74,6 +74,7 @@ const char* kEncodeHelp =
     "                    motion until the next keyframe instead of putting the knots off until a refresh)\n"
     "  --no-view-updates a refresh within a shot is a keyframe, not an AV1 inter picture predicted from\n"
     "                    what the receiver shows\n"
+    "  --no-tone         knot packets never correct the picture's colours (gain and offset per channel)\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
 const char* kDecodeHelp =
@@ -89,7 +90,7 @@ const char* kDemoHelp =
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
     "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp,\n"
-    "  --no-view-updates\n"
+    "  --no-view-updates, --no-tone\n"
     "                    as for encode (see encode --help)\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
@@ -201,6 +202,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   }
   o->history = !a.flags.count("--no-history");
   o->view_updates = !a.flags.count("--no-view-updates");
+  o->tone = !a.flags.count("--no-tone");
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
@@ -214,7 +216,7 @@ int Encode(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda", "--stats"},
-             {"--no-face", "--no-history", "--no-view-updates"}, &a, &err))
+             {"--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -278,7 +280,7 @@ int Demo(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
                                   "--rd-lambda", "--out", "--roi", "--json"},
-             {"--no-face", "--no-history", "--no-view-updates"}, &a, &err))
+             {"--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
@@ -363,7 +365,7 @@ int Bench(int argc, char** argv) {
   std::string err;
   if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
               "--rd-lambda"},
-             {"--json", "--no-face", "--no-history", "--no-view-updates"}, &a, &err))
+             {"--json", "--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
   if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");

@@ -109,6 +109,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.keyframe_quality = opt.quality;
   ec.keyframe_codec = opt.keyframe_codec;
   ec.view_updates = opt.view_updates;
+  ec.tone_compensation = opt.tone;
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;
   ec.expected_duration_s = src.expected_frames() / info.fps();

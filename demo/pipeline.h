@@ -26,6 +26,7 @@ struct EncodeOptions {
   bool history = true;      // EncoderConfig::predict_from_history
   KeyframeCodec keyframe_codec = EncoderConfig().keyframe_codec;
   bool view_updates = true;  // EncoderConfig::view_updates
+  bool tone = true;          // EncoderConfig::tone_compensation
   bool quiet = false;
 };
 

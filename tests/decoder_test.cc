@@ -267,6 +267,39 @@ TEST(DecoderTest, MutatedViewUpdatesNeverCrash) {
   EXPECT_GT(refused, 0);
 }
 
+TEST(DecoderTest, ToneChangesTheColoursUntilTheNextKeyframe) {
+  const KeyframeSpec k = GoodSpec();
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image view = dec->picture();
+  Motion m;
+  m.sequence = 1;
+  m.steps.assign(k.knots.size(), IntPoint{});
+  m.tone = true;
+  const int32_t gain[3] = {-32, 0, 16}, offset[3] = {10, -5, 0};
+  std::copy(gain, gain + 3, m.gain), std::copy(offset, offset + 3, m.offset);
+  const auto toned = MotionPacket(m);
+  ASSERT_TRUE(dec->Decode(toned.data(), toned.size()).ok());
+  Image expected = view;
+  for (size_t i = 0; i < expected.pixels.size(); ++i) {
+    const int c = int(i % 3);
+    expected.pixels[i] = uint8_t(std::clamp((view.pixels[i] * (128 + gain[c]) + 64) / 128 + offset[c], 0, 255));
+  }
+  EXPECT_EQ(dec->picture().pixels, expected.pixels) << "(128 + gain) / 128 x the view + offset, per channel";
+  ASSERT_TRUE(dec->Decode(nullptr, 0).ok());
+  EXPECT_EQ(dec->picture().pixels, expected.pixels) << "the tone stays";
+  Motion plain;
+  plain.sequence = 3;
+  plain.steps.assign(k.knots.size(), IntPoint{});
+  const auto untoned = MotionPacket(plain);
+  ASSERT_TRUE(dec->Decode(untoned.data(), untoned.size()).ok());
+  EXPECT_EQ(dec->picture().pixels, expected.pixels) << "a packet without a tone keeps it";
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  EXPECT_EQ(dec->picture().pixels, view.pixels) << "a keyframe starts from its own colours";
+}
+
 TEST(DecoderTest, KeyframeFieldsOutOfRangeAreRefused) {
   struct Case {
     const char* what;

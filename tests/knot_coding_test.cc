@@ -129,6 +129,13 @@ Motion RandomMotion(std::mt19937& rng, size_t n, int style) {
     for (int32_t& c : m.subspace)
       c = style == 3 ? ((rng() & 1) ? kMaxMotionSteps : -kMaxMotionSteps) : static_cast<int32_t>(rng() % 121) - 60;
   }
+  if (rng() % 4 == 0) {
+    m.tone = true;
+    for (int c = 0; c < 3; ++c) {
+      m.gain[c] = style == 3 ? ((rng() & 1) ? kMaxToneGain : -kMaxToneGain) : static_cast<int32_t>(rng() % 21) - 10;
+      m.offset[c] = style == 3 ? ((rng() & 1) ? kMaxToneOffset : -kMaxToneOffset) : static_cast<int32_t>(rng() % 11) - 5;
+    }
+  }
   return m;
 }
 
@@ -143,6 +150,11 @@ void ExpectSameMotion(const Motion& a, const Motion& b) {
   EXPECT_EQ(a.velocity, b.velocity);
   EXPECT_EQ(a.acceleration, b.acceleration);
   EXPECT_EQ(a.subspace, b.subspace);
+  EXPECT_EQ(a.tone, b.tone);
+  for (int c = 0; c < 3; ++c) {
+    EXPECT_EQ(a.gain[c], b.gain[c]) << "gain " << c;
+    EXPECT_EQ(a.offset[c], b.offset[c]) << "offset " << c;
+  }
   ExpectSame(a.steps, b.steps);
 }
 
@@ -173,8 +185,29 @@ TEST(KnotCodingTest, VersionTwoPacketsHaveNoHistoryFields) {
     ASSERT_TRUE(back.ok()) << back.status().message();
     m.velocity = m.acceleration = 0;
     m.subspace.clear();
+    m.tone = false;
+    std::fill(m.gain, m.gain + 3, 0), std::fill(m.offset, m.offset + 3, 0);
     ExpectSameMotion(m, back.value());
     EXPECT_EQ(EncodeMotion(m, 2), v2);
+    if (HasFailure()) return;
+  }
+}
+
+TEST(KnotCodingTest, VersionThreePacketsHaveNoTone) {
+  // Version 4 added the tone: a version 3 packet is the same bytes as before it.
+  std::mt19937 rng(8);
+  for (int trial = 0; trial < 300; ++trial) {
+    Motion m = RandomMotion(rng, rng() % 80, 1 + trial % 3);
+    m.tone = true;
+    m.gain[1] = 3;
+    const auto v3 = EncodeMotion(m, 3);
+    auto back = DecodeMotion(v3.data(), v3.size(), m.steps.size(), 3);
+    ASSERT_TRUE(back.ok()) << back.status().message();
+    EXPECT_FALSE(back->tone);
+    Motion plain = m;
+    plain.tone = false;
+    EXPECT_EQ(EncodeMotion(plain, 3), v3);
+    EXPECT_EQ(EncodeMotion(plain, 4).size() <= v3.size() + 1, true) << "an absent tone costs under a byte";
     if (HasFailure()) return;
   }
 }

@@ -434,6 +434,40 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   EXPECT_GT(updated.psnr, keyframed.psnr - 0.2);
 }
 
+TEST(RoundTripTest, ToneFollowsExposureDrift) {
+  // The synthetic clip darkening to 70 % and turning warmer over three
+  // seconds, as a webcam's exposure and white balance do: knot packets that
+  // carry a gain and offset per channel keep the picture's colours, which
+  // the knots alone cannot; fixed quality, no view updates, so only the tone
+  // differs. The decoder follows the encoder byte for byte.
+  testing::ClipConfig c;
+  c.frames = 90;
+  const SyntheticClip clip(c);
+  std::vector<cv::Mat> frames;
+  for (int t = 0; t < c.frames; ++t) {
+    const double k = 1.0 - 0.3 * t / (c.frames - 1.0);
+    cv::Mat g;
+    cv::multiply(clip.Frame(t), cv::Scalar(k * 0.95, k, k * 1.05), g);
+    frames.push_back(g);
+  }
+  auto run = [&](bool tone) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.view_updates = false;
+    ec.refresh_error = 1e9;  // one view: what the tone does, not refreshes
+    ec.tone_compensation = tone;
+    return TrackAndRoundTrip(frames, ec);
+  };
+  const RunResult toned = run(true), plain = run(false);
+  ASSERT_FALSE(HasFailure());
+  Report("with-tone", toned);
+  Report("without-tone", plain);
+  EXPECT_EQ(toned.keyframes, 1u);
+  EXPECT_EQ(plain.keyframes, 1u);
+  EXPECT_GT(toned.psnr, plain.psnr + 3.0);
+  EXPECT_GT(toned.ssim, plain.ssim);
+  EXPECT_LT(toned.param_bytes, plain.param_bytes + 200) << "a tone costs a few bytes a change";
+}
+
 TEST(RoundTripTest, LostViewUpdateIsRepairedByTheRequestedKeyframe) {
   // A decoder that loses a view update shows the old view; a knot refresh
   // could not put that right, so the request after it brings a keyframe.

@@ -38,6 +38,9 @@ int AnalysisStep(int width, int height) { return std::max(2, std::min(width, hei
 // A knot is held when holding it is this much better than moving it, and its
 // triangles are sampled on a grid about this many samples across the picture.
 constexpr double kGateMargin = 0.97;
+// A new tone is sent when it lowers the mean absolute error of the picture
+// by at least this much (grey levels, on the samples it was fitted to).
+constexpr double kToneWorthGrey = 0.5;
 constexpr int kGateSamplesAcross = 100;
 
 cv::Mat Wrap(const FrameView& f) {
@@ -56,6 +59,64 @@ double MeanAbsError(const Image& a, const FrameView& b, int step) {
     }
   }
   return n ? double(sum) / n : 0.0;
+}
+
+// The tone that takes the picture shown (itself `shown_gain`, `shown_offset`
+// of the warped view) to the frame, per channel by least squares on a sparse
+// grid, refitted without the worst quarter of the samples (what moved or was
+// never seen), composed with the tone shown and quantised. Returns the mean
+// absolute error of the kept samples before and after.
+struct ToneFit {
+  int32_t gain[3], offset[3];
+  double before = 0, after = 0;
+};
+ToneFit FitTone(const Image& shown, const FrameView& frame, int step, const int32_t shown_gain[3],
+                const int32_t shown_offset[3]) {
+  ToneFit fit{};
+  std::vector<int> a, b, r;
+  for (int c = 0; c < 3; ++c) {
+    a.clear(), b.clear();
+    for (int y = 0; y < shown.height; y += step) {
+      const uint8_t* p = shown.row(y);
+      const uint8_t* q = frame.data + y * frame.stride;
+      for (int x = 0; x < shown.width; x += step) a.push_back(p[3 * x + c]), b.push_back(q[3 * x + c]);
+    }
+    const size_t n = a.size();
+    std::vector<uint8_t> use(n, 1);
+    double g = 1, o = 0;
+    for (int pass = 0; pass < 2; ++pass) {
+      double sa = 0, sb = 0, saa = 0, sab = 0, k = 0;
+      for (size_t i = 0; i < n; ++i)
+        if (use[i]) sa += a[i], sb += b[i], saa += double(a[i]) * a[i], sab += double(a[i]) * b[i], ++k;
+      const double var = saa - sa * sa / std::max(k, 1.0);
+      g = var > 1e-6 * std::max(k, 1.0) ? (sab - sa * sb / k) / var : 1.0;
+      o = k > 0 ? (sb - g * sa) / k : 0.0;
+      if (pass == 1) break;
+      r.resize(n);
+      for (size_t i = 0; i < n; ++i) r[i] = int(std::lround(std::abs(b[i] - (g * a[i] + o))));
+      std::vector<int> sorted = r;
+      std::nth_element(sorted.begin(), sorted.begin() + (3 * n) / 4, sorted.end());
+      const int cut = n ? sorted[(3 * n) / 4] : 0;
+      for (size_t i = 0; i < n; ++i) use[i] = r[i] <= cut;
+    }
+    // Composed with the tone shown: frame ~ g (g1 w + o1) + o.
+    const double g1 = (128.0 + shown_gain[c]) / 128.0, o1 = shown_offset[c];
+    fit.gain[c] = static_cast<int32_t>(std::clamp(std::lround((g * g1 - 1.0) * 128.0), -long(kMaxToneGain), long(kMaxToneGain)));
+    fit.offset[c] = static_cast<int32_t>(std::clamp(std::lround(g * o1 + o), -long(kMaxToneOffset), long(kMaxToneOffset)));
+    // The errors on the kept samples, of the picture shown and of the new tone applied to the view.
+    const double gq = (128.0 + fit.gain[c]) / 128.0;
+    double eb = 0, ea = 0, k = 0;
+    for (size_t i = 0; i < n; ++i) {
+      if (!use[i]) continue;
+      const double w = (a[i] - o1) / g1;  // the untoned view
+      eb += std::abs(b[i] - a[i]);
+      ea += std::abs(b[i] - std::clamp(gq * w + fit.offset[c], 0.0, 255.0));
+      ++k;
+    }
+    fit.before += k > 0 ? eb / k / 3 : 0;
+    fit.after += k > 0 ? ea / k / 3 : 0;
+  }
+  return fit;
 }
 
 int32_t QuantiseCoordinate(float v, int32_t limit) {
@@ -165,6 +226,8 @@ class EncoderImpl final : public Encoder {
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
+  bool tone_pending_ = false;   // the next knot packet sets this tone
+  int32_t tone_gain_[3] = {0, 0, 0}, tone_offset_[3] = {0, 0, 0};
   RecordFraming framing_;      // what each record costs in a .kc file
 };
 
@@ -406,6 +469,18 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     m.span = span;
     m.view_id = receiver_.view_id();
     m.steps.resize(n);
+    // A refresh restores the whole tone too: what it corrects may have been lost.
+    int32_t shown_gain[3], shown_offset[3];
+    receiver_.tone(shown_gain, shown_offset);
+    const bool toned = std::any_of(shown_gain, shown_gain + 3, [](int32_t v) { return v != 0; }) ||
+                       std::any_of(shown_offset, shown_offset + 3, [](int32_t v) { return v != 0; });
+    if (tone_pending_) {
+      m.tone = true;
+      std::copy(tone_gain_, tone_gain_ + 3, m.gain), std::copy(tone_offset_, tone_offset_ + 3, m.offset);
+    } else if (refresh && toned) {
+      m.tone = true;
+      std::copy(shown_gain, shown_gain + 3, m.gain), std::copy(shown_offset, shown_offset + 3, m.offset);
+    }
     if (global == 1 && n > 0) {
       for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(want[i].x, step), ys[i] = QuantiseMotion(want[i].y, step);
       std::nth_element(xs.begin(), xs.begin() + n / 2, xs.end());
@@ -631,7 +706,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   if (ChooseSteps(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
   // A refresh is sent even when it moves nothing: it is what puts a receiver right.
   auto moves = [](const Motion& m) {
-    return m.affine || m.global.x != 0 || m.global.y != 0 || m.velocity != 0 || m.acceleration != 0 ||
+    return m.tone || m.affine || m.global.x != 0 || m.global.y != 0 || m.velocity != 0 || m.acceleration != 0 ||
            std::any_of(m.subspace.begin(), m.subspace.end(), [](int32_t c) { return c != 0; }) ||
            std::any_of(m.steps.begin(), m.steps.end(), [](const IntPoint& p) { return p.x != 0 || p.y != 0; });
   };
@@ -648,6 +723,20 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
       st = Emit({}, KeyframeReason::kNone, held_[j].image.view(), out);
     }
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
+  }
+  if (!still) tone_pending_ = false;
+  if (config_.tone_compensation) {
+    // The next packet's tone: the picture now shown against the frame it stands for.
+    const FrameView last = held_.back().image.view();
+    const int step = AnalysisStep(last.width, last.height);
+    int32_t g[3], o[3];
+    receiver_.tone(g, o);
+    const ToneFit fit = FitTone(receiver_.SampledPicture(step), last, step, g, o);
+    const bool differs = !std::equal(fit.gain, fit.gain + 3, g) || !std::equal(fit.offset, fit.offset + 3, o);
+    if (differs && fit.before - fit.after > kToneWorthGrey) {
+      tone_pending_ = true;
+      std::copy(fit.gain, fit.gain + 3, tone_gain_), std::copy(fit.offset, fit.offset + 3, tone_offset_);
+    }
   }
   for (Held& h : held_) spare_images_.push_back(std::move(h.image));
   held_.clear();
@@ -703,6 +792,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   std::vector<EncodedFrame> out;
   if (reason == KeyframeReason::kRefresh && config_.view_updates && config_.knot_refresh_s <= 0) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the update end their span early
+    tone_pending_ = false;  // the update gives the picture the frame's own colours
     auto update = MakeViewUpdate(frame, set.value());
     if (!update.ok()) return update.status();
     if (!update->empty()) {
@@ -735,6 +825,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
     updates_since_key_ = 0;
+    tone_pending_ = false;
     ++views_;
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());

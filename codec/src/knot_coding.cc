@@ -42,6 +42,10 @@ struct MotionModels {
   BitModel subspace_zero{0.8};  // coefficients are seldom zero
   BitModel subspace_sign{0.5};
   BitModel subspace_magnitude[kGolombModels];
+  BitModel tone{0.9};  // version 4: usually unchanged
+  BitModel tone_zero{0.5};
+  BitModel tone_sign{0.5};
+  BitModel tone_magnitude[kGolombModels];
   // Context: did the previous knot (a spatial neighbour: knots are sorted by row) move.
   BitModel moved[2] = {BitModel(0.85), BitModel(0.5)};
   BitModel zero_x{0.5};
@@ -60,6 +64,7 @@ struct MotionModels {
     for (auto& m : acceleration_magnitude) m = BitModel(0.6);
     for (auto& m : subspace_count) m = BitModel(0.5);
     for (auto& m : subspace_magnitude) m = BitModel(0.85);  // coefficients are tens of steps
+    for (auto& m : tone_magnitude) m = BitModel(0.7);
   }
 };
 
@@ -188,6 +193,15 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
   rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
+  if (version >= 4) {
+    rc.EncodeBit(m.tone, motion.tone);
+    if (motion.tone)
+      for (int c = 0; c < 3; ++c) {
+        EncodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude, std::clamp(motion.gain[c], -kMaxToneGain, kMaxToneGain));
+        EncodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude,
+                           std::clamp(motion.offset[c], -kMaxToneOffset, kMaxToneOffset));
+      }
+  }
   const bool predicted = version >= 3 && UsesHistory(motion);
   bool any = motion.global.x != 0 || motion.global.y != 0 || motion.affine || predicted;
   for (const IntPoint& s : motion.steps) any |= (s.x != 0 || s.y != 0);
@@ -238,6 +252,11 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint
   motion.span = span + 1;
   if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews))
     return Corrupt("motion packet: view out of range");
+  if (version >= 4 && (motion.tone = rc.DecodeBit(m.tone)))
+    for (int c = 0; c < 3; ++c)
+      if (!DecodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude, kMaxToneGain, &motion.gain[c]) ||
+          !DecodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude, kMaxToneOffset, &motion.offset[c]))
+        return Corrupt("motion packet: bad tone");
   motion.steps.assign(count, IntPoint{});
   if (rc.DecodeBit(m.any_motion)) {
     if (rc.DecodeBit(m.global)) {

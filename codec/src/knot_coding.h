@@ -58,7 +58,16 @@ struct Motion {
   int32_t velocity = 0;
   int32_t acceleration = 0;
   std::vector<int32_t> subspace;
+  // Bitstream version 4 on: with `tone`, the picture's colours from this
+  // packet on are (128 + gain[c]) / 128 x the warped view + offset[c] per
+  // channel (B, G, R): webcam exposure and white balance drifting. Without,
+  // the tone stays as it was; keyframes and view updates reset it.
+  bool tone = false;
+  int32_t gain[3] = {0, 0, 0};
+  int32_t offset[3] = {0, 0, 0};
 };
+constexpr int32_t kMaxToneGain = 64;    // factor 0.5 .. 1.5
+constexpr int32_t kMaxToneOffset = 64;  // grey levels
 constexpr int32_t kMaxVelocity = 16;  // quarters: at most 4 times the previous motion
 constexpr int32_t kSubspaceUnit = 2;  // a coefficient step moves a knot by about step x 2 / sqrt(2 x knots)
 constexpr int32_t kMaxAffine = 1 << 14;  // |linear| <= 4: a knot cannot move further than 4x its radius
@@ -75,7 +84,7 @@ inline bool UsesHistory(const Motion& m) { return m.velocity != 0 || m.accelerat
 bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 
 // `version` is the stream's bitstream version: before 3 a packet has no
-// velocity or subspace fields.
+// velocity or subspace fields, before 4 no tone.
 std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion);
 Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion);
 

@@ -27,7 +27,29 @@ std::vector<IntPoint> BorderKnots(int width, int height, int per_edge) {
 }
 
 ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limits)
-    : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {}
+    : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {
+  SetTone(Tone{});
+}
+
+void ReceiverState::SetTone(const Tone& tone) {
+  tone_ = tone;
+  for (int c = 0; c < 3; ++c)
+    for (int v = 0; v < 256; ++v) {
+      // Integers only: (v (128 + gain) + 64) / 128 + offset, clamped.
+      const int32_t out = (v * (128 + tone.gain[c]) + 64) / 128 + tone.offset[c];
+      tone_table_[c][v] = static_cast<uint8_t>(std::clamp(out, 0, 255));
+    }
+}
+
+void ReceiverState::ApplyTone(Image* out, int grid) const {
+  if (tone_.identity()) return;
+  const int step = std::max(1, grid);
+  for (int y = 0; y < out->height; y += step) {
+    uint8_t* row = out->row(y);
+    for (int x = 0; x < out->width; x += step)
+      for (int c = 0; c < 3; ++c) row[3 * x + c] = tone_table_[c][row[3 * x + c]];
+  }
+}
 
 Status ReceiverState::Apply(const uint8_t* data, size_t size) {
   if (size == 0) {
@@ -151,6 +173,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   anchors_.clear();
   history_.Clear();
   update_setup_.clear();  // the first update of a view brings its own: one lost with an update is not needed
+  SetTone(Tone{});        // the new picture has the colours of its frame
   picture_ = view_.image;
   picture_valid_ = true;
   sampled_grid_ = 0;
@@ -199,6 +222,11 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
     for (size_t i = 0; i < tracked; ++i)
       moved[i] = IntPoint{span_to_[i].x - span_from_[i].x, span_to_[i].y - span_from_[i].y};
     history_.Add(moved, motion->span);
+  }
+  if (motion->tone) {
+    Tone t;
+    for (int c = 0; c < 3; ++c) t.gain[c] = motion->gain[c], t.offset[c] = motion->offset[c];
+    SetTone(t);
   }
   span_total_ = motion->span;
   span_done_ = 0;
@@ -255,6 +283,7 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
   next.picture_valid_ = true;
   next.sampled_grid_ = 0;
   next.update_setup_ = setup;
+  next.SetTone(Tone{});
   *this = std::move(next);
   return Status::Ok();
 }
@@ -332,6 +361,7 @@ const Image& ReceiverState::picture() {
   if (!picture_valid_) {
     std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
     Render(&picture_, 1);
+    ApplyTone(&picture_, 1);
     picture_valid_ = true;
   }
   return picture_;
@@ -342,6 +372,7 @@ const Image& ReceiverState::SampledPicture(int grid) {
   if (sampled_grid_ != grid) {
     sampled_ = view_.image;  // uncovered pixels show the view, as in picture()
     Render(&sampled_, grid);
+    ApplyTone(&sampled_, grid);
     sampled_grid_ = grid;
   }
   return sampled_;

@@ -67,6 +67,10 @@ class ReceiverState {
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
+  // The tone packets have set (gain in 1/128 about 1, offset in grey levels, B G R).
+  void tone(int32_t gain[3], int32_t offset[3]) const {
+    for (int c = 0; c < 3; ++c) gain[c] = tone_.gain[c], offset[c] = tone_.offset[c];
+  }
   // Whether the receiver holds the AV1 set-up view updates decode with.
   bool has_update_setup() const { return !update_setup_.empty(); }
   const std::vector<uint8_t>& update_setup() const { return update_setup_; }
@@ -115,6 +119,21 @@ class ReceiverState {
   bool knots_in_sync_ = true;
   MotionHistory history_;  // the knots' motion of each knot packet since the view or the last refresh
   std::vector<uint8_t> update_setup_;  // the AV1 set-up of view updates, as received since the keyframe
+  // The tone of the picture (knot_coding.h Motion::tone), as lookup tables
+  // per channel; identity until a packet sets one.
+  struct Tone {
+    int32_t gain[3] = {0, 0, 0};
+    int32_t offset[3] = {0, 0, 0};
+    bool identity() const {
+      for (int c = 0; c < 3; ++c)
+        if (gain[c] != 0 || offset[c] != 0) return false;
+      return true;
+    }
+  };
+  Tone tone_;
+  uint8_t tone_table_[3][256];
+  void SetTone(const Tone& tone);
+  void ApplyTone(Image* out, int grid) const;
 };
 
 }  // namespace knotcast

@@ -69,6 +69,9 @@ struct EncoderConfig {
                                          // only, so with knot_refresh_s > 0 (a lossy stream without
                                          // feedback) updates are not used
   double min_update_interval_s = 1.0;    // view updates no closer than this
+  bool tone_compensation = true;         // knot packets carry a per-channel gain and offset of the picture
+                                         // when it lowers the error (webcam exposure, white balance, fades;
+                                         // bitstream version 4)
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
                                          // exact again; 0: only on request (RequestKnotRefresh). A file
