@@ -468,6 +468,57 @@ TEST(RoundTripTest, ToneFollowsExposureDrift) {
   EXPECT_LT(toned.param_bytes, plain.param_bytes + 200) << "a tone costs a few bytes a change";
 }
 
+TEST(RoundTripTest, KnotRefreshRestoresALostTone) {
+  // A decoder that lost the packets setting the tone shows the wrong
+  // colours until the next knot refresh, which carries the whole tone. The
+  // exposure falls by a quarter over frames 20-30 (slowly enough for the
+  // tracker), then stays.
+  std::vector<cv::Mat> frames;
+  for (int t = 0; t < kFrames; ++t) {
+    cv::Mat g;
+    cv::multiply(Frames()[t], cv::Scalar::all(1.0 - 0.25 * std::clamp((t - 20) / 10.0, 0.0, 1.0)), g);
+    frames.push_back(g);
+  }
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.packet_interval = 1;
+  ec.target_kbps = 0;
+  ec.knot_refresh_s = 1.0;
+  ec.refresh_error = 1e9;
+  auto enc = Encoder::Create(ec, tracker.get());
+  auto dec = Decoder::Create(Stream());
+  ASSERT_TRUE(enc.ok() && dec.ok());
+  int lost_at = -1, exact_at = -1;
+  for (int t = 0; t < kFrames; ++t) {
+    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    ASSERT_FALSE(HasFailure());
+    wire::Packet p;
+    const bool parsed = !e.packet.empty() && p.ParseFromArray(e.packet.data(), int(e.packet.size()));
+    bool sets_tone = false;
+    if (parsed && p.body_case() == wire::Packet::kParams) {
+      auto m = DecodeMotion(reinterpret_cast<const uint8_t*>(p.params().data()), p.params().size(),
+                            e.knots - 12);  // border knots of a 240x176 stream: 4 per edge
+      sets_tone = m.ok() && m->tone;
+    }
+    if (exact_at < 0 && sets_tone) {  // every tone before the first refresh after the ramp is lost
+      if (lost_at < 0) lost_at = t;
+      dec.value()->DecodeLost();
+      continue;
+    }
+    ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+    const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
+    if (lost_at >= 0 && exact_at < 0 && t > 31 && parsed && p.body_case() == wire::Packet::kKnotRefresh) {
+      EXPECT_TRUE(same) << "frame " << t << ": the refresh must restore knots and tone";
+      exact_at = t;
+    }
+  }
+  ASSERT_GE(lost_at, 0) << "no packet set a tone";
+  EXPECT_GT(exact_at, lost_at) << "no refresh after the loss";
+  std::printf("tone lost at frame %d, exact again at the refresh of frame %d\n", lost_at, exact_at);
+}
+
 TEST(RoundTripTest, LostViewUpdateIsRepairedByTheRequestedKeyframe) {
   // A decoder that loses a view update shows the old view; a knot refresh
   // could not put that right, so the request after it brings a keyframe.
