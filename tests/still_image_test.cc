@@ -8,6 +8,7 @@
 #include <gtest/gtest.h>
 #include <sys/resource.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <random>
@@ -142,6 +143,30 @@ TEST(StillImageTest, Av1InAnotherFormatIsRefused) {
   const Status st = DecodeStill(data, kAv1, 64, 48).status();
   EXPECT_EQ(st.code(), StatusCode::kCorrupt);
   EXPECT_NE(st.message().find("4:2:0"), std::string::npos) << st.message();
+}
+
+TEST(StillImageTest, Av1WithMoreThanOneFrameIsRefused) {
+  // Each picture's data holds one frame: a packet of many small frames
+  // would make the decoder decode them all.
+  auto a = EncodeStill(Picture(64, 48, 1), 20, StillCodec::kAv1);
+  auto b = EncodeStill(Picture(64, 48, 2), 20, StillCodec::kAv1);
+  ASSERT_TRUE(a.ok() && b.ok());
+  std::vector<uint8_t> two = a.value();
+  two.insert(two.end(), b->begin(), b->end());
+  EXPECT_EQ(DecodeStill(two, kAv1, 64, 48).status().code(), StatusCode::kCorrupt);
+  std::vector<uint8_t> many;
+  for (int k = 0; k < 200; ++k) many.insert(many.end(), a->begin(), a->end());
+  const auto t0 = std::chrono::steady_clock::now();
+  EXPECT_EQ(DecodeStill(many, kAv1, 64, 48).status().code(), StatusCode::kCorrupt);
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 0.5)
+      << "refused before decoding";
+  const Image target = Picture(64, 48, 3);
+  auto coded = EncodeInter(Picture(64, 48, 4), target, 40);
+  ASSERT_TRUE(coded.ok());
+  std::vector<uint8_t> frames = coded->frame;
+  frames.insert(frames.end(), coded->frame.begin(), coded->frame.end());
+  EXPECT_EQ(DecodeInter(coded->setup, frames, Picture(64, 48, 4)).status().code(), StatusCode::kCorrupt);
+  EXPECT_TRUE(DecodeInter(coded->setup, coded->frame, Picture(64, 48, 4)).ok());
 }
 
 TEST(StillImageTest, TruncatedAndMutatedAv1NeverCrashes) {

@@ -133,10 +133,46 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   return out;
 }
 
+// Whether `data` is a sequence of complete OBUs, each with its size, that
+// holds exactly one frame: a picture, never a clip. libaom decodes every
+// frame it is given, so without this one packet could hold thousands of
+// small frames and cost seconds.
+bool HoldsOneFrame(const std::vector<uint8_t>& data) {
+  size_t pos = 0, frames = 0;
+  while (pos < data.size()) {
+    const uint8_t header = data[pos++];
+    const int type = (header >> 3) & 15;
+    const bool extension = header & 4, has_size = header & 2;
+    if ((header & 0x81) != 0 || !has_size) return false;  // forbidden bit, reserved bit; sizes required
+    if (extension) {
+      if (pos >= data.size()) return false;
+      ++pos;
+    }
+    uint64_t size = 0;
+    int shift = 0;
+    for (;;) {  // leb128, at most 8 bytes
+      if (pos >= data.size() || shift > 56) return false;
+      const uint8_t b = data[pos++];
+      size |= uint64_t(b & 0x7f) << shift;
+      shift += 7;
+      if (!(b & 0x80)) break;
+    }
+    if (size > data.size() - pos) return false;
+    pos += size_t(size);
+    switch (type) {
+      case 1: case 2: case 4: case 5: case 15: break;  // sequence header, delimiter, tile group, metadata, padding
+      case 3: case 6: ++frames; break;                 // frame header, frame
+      default: return false;
+    }
+  }
+  return frames == 1;
+}
+
 // A decoder that has decoded `data`, a sequence header and a frame of
 // width x height. The size is read from the sequence header first, so data
 // of the wrong size is refused before the decoder allocates anything for it.
 Result<AomCodec> Av1DecoderOf(const std::vector<uint8_t>& data, int width, int height, const std::string& what) {
+  if (!HoldsOneFrame(data)) return Corrupt(what + " is not one AV1 picture");
   aom_codec_stream_info_t info{};
   if (aom_codec_peek_stream_info(aom_codec_av1_dx(), data.data(), data.size(), &info) != AOM_CODEC_OK)
     return Corrupt(what + " is not AV1");
@@ -289,6 +325,7 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
     if (!first.ok()) return Corrupt("update set-up: " + first.status().message());
   }
   KNOTCAST_RETURN_IF_ERROR(SetReference(dec, reference));
+  if (!HoldsOneFrame(frame)) return Corrupt("update picture is not one AV1 frame");
   if (aom_codec_decode(dec, frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
     return Corrupt("update picture does not decode");
   aom_codec_iter_t it = nullptr;
