@@ -1194,6 +1194,17 @@ TEST(RoundTripTest, EncoderRefusesBadConfigAndFrames) {
     c.expected_duration_s = d;
     EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << d;
   }
+  for (double l : {-1.0, std::numeric_limits<double>::quiet_NaN(), 1e7}) {
+    c = ec;
+    c.knot_rd_lambda = l;
+    EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << "lambda " << l;
+    c = ec;
+    c.min_update_interval_s = l;
+    EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << "update interval " << l;
+  }
+  c = ec;
+  c.keyframe_codec = static_cast<KeyframeCodec>(7);
+  EXPECT_FALSE(Encoder::Create(c, &truth).ok());
   c = ec;
   c.stream.width = 8;
   EXPECT_FALSE(Encoder::Create(c, &truth).ok());
