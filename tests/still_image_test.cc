@@ -208,6 +208,28 @@ Image Shifted(const Image& a, int dx) {
   return b;
 }
 
+TEST(StillImageTest, ShrinkIsTheRoundedMeanOfEachBlock) {
+  // Both sides shrink the picture they hold for a small update: integers
+  // only, checked against the definition, partial blocks at odd sides.
+  const Image pic = Picture(61, 47, 12);
+  for (int scale : {1, 2, 3, 4}) {
+    const Image small = Shrink(pic, scale);
+    ASSERT_EQ(small.width, ScaledSize(61, scale));
+    ASSERT_EQ(small.height, ScaledSize(47, scale));
+    for (int y = 0; y < small.height; ++y)
+      for (int x = 0; x < small.width; ++x)
+        for (int c = 0; c < 3; ++c) {
+          int sum = 0, n = 0;
+          for (int yy = y * scale; yy < std::min(47, (y + 1) * scale); ++yy)
+            for (int xx = x * scale; xx < std::min(61, (x + 1) * scale); ++xx) sum += pic.row(yy)[3 * xx + c], ++n;
+          ASSERT_EQ(small.row(y)[3 * x + c], (sum + n / 2) / n) << "scale " << scale << " at " << x << "," << y;
+        }
+    const Image back = EnlargePicture(small, 61, 47);
+    EXPECT_EQ(back.width, 61);
+    EXPECT_EQ(back.height, 47);
+  }
+}
+
 TEST(StillImageTest, InterPictureCostsWhatTheReferenceGotWrong) {
   const Image target = Picture(240, 176, 21);
   const Image near = Shifted(target, 1), far = Picture(240, 176, 22);
