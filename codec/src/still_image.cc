@@ -52,12 +52,18 @@ void FillAomImage(const Image& image, aom_image_t* img) {
   }
 }
 
-// The decoded frame as BGR, refused unless it is width x height, 8-bit 4:2:0.
-Result<Image> ImageFromAom(const aom_image_t* img, int width, int height) {
+// Refuses a decoded frame unless it is width x height, 8-bit 4:2:0.
+Status CheckAomFrame(const aom_image_t* img, int width, int height) {
   if (!img) return Corrupt("picture does not decode");
   if (int64_t(img->d_w) != width || int64_t(img->d_h) != height) return Corrupt("picture has the wrong size");
   if (img->fmt != AOM_IMG_FMT_I420 || img->bit_depth != 8 || img->monochrome)
     return Corrupt("picture is not 8-bit 4:2:0");
+  return Status::Ok();
+}
+
+// The decoded frame as BGR, refused as CheckAomFrame() does.
+Result<Image> ImageFromAom(const aom_image_t* img, int width, int height) {
+  KNOTCAST_RETURN_IF_ERROR(CheckAomFrame(img, width, height));
   const int ew = width + width % 2, eh = height + height % 2;
   const int cw = (width + 1) / 2, ch = (height + 1) / 2;
   cv::Mat yuv(eh * 3 / 2, ew, CV_8UC1);
@@ -97,38 +103,58 @@ void DropTemporalDelimiter(std::vector<uint8_t>* d) {
 
 int QuantiserOf(int quality) { return std::clamp(63 - (63 * (std::clamp(quality, 1, 100) - 1) + 49) / 99, 0, 63); }
 
-Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
+// An AV1 encoder of one thread at a fixed quantiser; `adjust` sets what its
+// use needs beyond that.
+template <typename Adjust>
+Result<AomCodec> StartAv1Encoder(unsigned usage, int width, int height, int quantiser, int speed, Adjust adjust) {
   aom_codec_enc_cfg_t cfg;
-  if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_ALL_INTRA) != AOM_CODEC_OK)
+  if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, usage) != AOM_CODEC_OK)
     return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
-  cfg.g_w = static_cast<unsigned>(image.width);
-  cfg.g_h = static_cast<unsigned>(image.height);
+  cfg.g_w = static_cast<unsigned>(width);
+  cfg.g_h = static_cast<unsigned>(height);
   cfg.g_threads = 1;
   cfg.g_lag_in_frames = 0;
-  cfg.g_limit = 1;  // one frame: the reduced still-picture header
   cfg.rc_end_usage = AOM_Q;
-  cfg.g_timebase = {1, 30};
-  const int quantiser = QuantiserOf(quality);
   cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
+  cfg.g_timebase = {1, 30};
+  adjust(&cfg);
   AomCodec enc(new aom_codec_ctx_t{});
   if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
     delete enc.release();  // nothing to destroy
     return Status(StatusCode::kInternal, "AV1 encoder does not start");
   }
-  if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, kAv1Speed) != AOM_CODEC_OK ||
+  if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, speed) != AOM_CODEC_OK ||
       aom_codec_control(enc.get(), AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
     return Status(StatusCode::kInternal, "AV1 encoder refuses its settings");
+  return enc;
+}
+
+// Codes `img` (with `flags`), then with `flush` flushes the encoder (the
+// last frame it codes), and appends what comes out to `out` without its
+// leading temporal delimiter.
+Status EncodeFrame(aom_codec_ctx_t* enc, const aom_image_t* img, aom_codec_pts_t pts, aom_enc_frame_flags_t flags,
+                   bool flush, std::vector<uint8_t>* out) {
+  std::vector<uint8_t> coded;
+  for (int pass = 0; pass < (flush ? 2 : 1); ++pass) {  // the frame, then the flush
+    if (aom_codec_encode(enc, pass == 0 ? img : nullptr, pts, 1, pass == 0 ? flags : 0) != AOM_CODEC_OK)
+      return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(enc));
+    DrainAom(enc, &coded);
+  }
+  DropTemporalDelimiter(&coded);
+  out->insert(out->end(), coded.begin(), coded.end());
+  return Status::Ok();
+}
+
+Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
+  auto enc = StartAv1Encoder(AOM_USAGE_ALL_INTRA, image.width, image.height, QuantiserOf(quality), kAv1Speed,
+                             [](aom_codec_enc_cfg_t* cfg) { cfg->g_limit = 1; });  // one frame: the still-picture header
+  if (!enc.ok()) return enc.status();
   std::unique_ptr<aom_image_t, AomImageDeleter> img(
-      aom_img_alloc(nullptr, AOM_IMG_FMT_I420, cfg.g_w, cfg.g_h, 32));
+      aom_img_alloc(nullptr, AOM_IMG_FMT_I420, unsigned(image.width), unsigned(image.height), 32));
   if (!img) return Status(StatusCode::kInternal, "AV1 encoder: out of memory");
   FillAomImage(image, img.get());
   std::vector<uint8_t> out;
-  for (int pass = 0; pass < 2; ++pass) {  // the frame, then the flush
-    if (aom_codec_encode(enc.get(), pass == 0 ? img.get() : nullptr, 0, 1, 0) != AOM_CODEC_OK)
-      return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(enc.get()));
-    DrainAom(enc.get(), &out);
-  }
-  DropTemporalDelimiter(&out);
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(enc.value().get(), img.get(), 0, 0, true, &out));
   if (out.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
   return out;
 }
@@ -200,32 +226,6 @@ Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height)
   return out;
 }
 
-// The update coder's settings: realtime, one thread, error resilient, no
-// keyframes but the setup, fixed quantiser.
-Result<AomCodec> InterEncoder(int width, int height, int quantiser) {
-  aom_codec_enc_cfg_t cfg;
-  if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, AOM_USAGE_REALTIME) != AOM_CODEC_OK)
-    return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
-  cfg.g_w = static_cast<unsigned>(width);
-  cfg.g_h = static_cast<unsigned>(height);
-  cfg.g_threads = 1;
-  cfg.g_lag_in_frames = 0;
-  cfg.g_error_resilient = 1;
-  cfg.kf_mode = AOM_KF_DISABLED;
-  cfg.rc_end_usage = AOM_Q;
-  cfg.rc_min_quantizer = cfg.rc_max_quantizer = static_cast<unsigned>(quantiser);
-  cfg.g_timebase = {1, 30};
-  AomCodec enc(new aom_codec_ctx_t{});
-  if (aom_codec_enc_init(enc.get(), aom_codec_av1_cx(), &cfg, 0) != AOM_CODEC_OK) {
-    delete enc.release();
-    return Status(StatusCode::kInternal, "AV1 encoder does not start");
-  }
-  if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, kAv1InterSpeed) != AOM_CODEC_OK ||
-      aom_codec_control(enc.get(), AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
-    return Status(StatusCode::kInternal, "AV1 encoder refuses its settings");
-  return enc;
-}
-
 // The reference both sides predict from, in every reference slot: whichever
 // slot the frame header names, it holds this picture.
 template <typename Ctx>
@@ -242,10 +242,6 @@ Status SetReference(Ctx* ctx, const Image& reference) {
   aom_img_free(&ref.img);
   return st;
 }
-
-}  // namespace
-
-namespace {
 
 // libaom copies a reference into its frame buffers only at sides that are
 // multiples of 8 (its buffers' alignment): inter pictures are coded at the
@@ -280,7 +276,12 @@ Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& ta
   if (int64_t(target_picture.width) * target_picture.height > kMaxInterPixels)
     return InvalidArgument("update: picture too large");
   const Image reference = PadTo8(reference_picture), target = PadTo8(target_picture);
-  auto enc = InterEncoder(target.width, target.height, QuantiserOf(quality));
+  // Realtime, error resilient, no keyframes but the set-up.
+  auto enc = StartAv1Encoder(AOM_USAGE_REALTIME, target.width, target.height, QuantiserOf(quality), kAv1InterSpeed,
+                             [](aom_codec_enc_cfg_t* cfg) {
+                               cfg->g_error_resilient = 1;
+                               cfg->kf_mode = AOM_KF_DISABLED;
+                             });
   if (!enc.ok()) return enc.status();
   aom_codec_ctx_t* e = enc.value().get();
   std::unique_ptr<aom_image_t, AomImageDeleter> img(
@@ -292,20 +293,12 @@ Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& ta
     for (int y = 0; y < h; ++y) std::memset(img->planes[p] + y * img->stride[p], 128, size_t(w));
   }
   InterPicture out;
-  if (aom_codec_encode(e, img.get(), 0, 1, AOM_EFLAG_FORCE_KF) != AOM_CODEC_OK)
-    return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(e));
-  DrainAom(e, &out.setup);
-  DropTemporalDelimiter(&out.setup);
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 0, AOM_EFLAG_FORCE_KF, false, &out.setup));
   KNOTCAST_RETURN_IF_ERROR(SetReference(e, reference));
   FillAomImage(target, img.get());
   constexpr aom_enc_frame_flags_t kOnlyLast = AOM_EFLAG_NO_REF_LAST2 | AOM_EFLAG_NO_REF_LAST3 | AOM_EFLAG_NO_REF_GF |
                                               AOM_EFLAG_NO_REF_ARF | AOM_EFLAG_NO_REF_BWD | AOM_EFLAG_NO_REF_ARF2;
-  for (int pass = 0; pass < 2; ++pass) {  // the frame, then the flush
-    if (aom_codec_encode(e, pass == 0 ? img.get() : nullptr, 1, 1, pass == 0 ? kOnlyLast : 0) != AOM_CODEC_OK)
-      return Status(StatusCode::kInternal, std::string("AV1 encoder failed: ") + aom_codec_error(e));
-    DrainAom(e, &out.frame);
-  }
-  DropTemporalDelimiter(&out.frame);
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 1, kOnlyLast, true, &out.frame));
   if (out.setup.empty() || out.frame.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
   return out;
 }
@@ -315,17 +308,17 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
   if (setup.empty() || frame.empty()) return Corrupt("update without picture data");
   if (reference_picture.empty() || int64_t(reference_picture.width) * reference_picture.height > kMaxInterPixels)
     return Corrupt("update: picture too large");
+  if (!HoldsOneFrame(frame)) return Corrupt("update picture is not one AV1 frame");
   const Image reference = PadTo8(reference_picture);
   auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up");
   if (!decoder.ok()) return decoder.status();
   aom_codec_ctx_t* dec = decoder.value().get();
   {
     aom_codec_iter_t it = nullptr;
-    auto first = ImageFromAom(aom_codec_get_frame(dec, &it), reference.width, reference.height);
-    if (!first.ok()) return Corrupt("update set-up: " + first.status().message());
+    const Status first = CheckAomFrame(aom_codec_get_frame(dec, &it), reference.width, reference.height);
+    if (!first.ok()) return Corrupt("update set-up: " + first.message());
   }
   KNOTCAST_RETURN_IF_ERROR(SetReference(dec, reference));
-  if (!HoldsOneFrame(frame)) return Corrupt("update picture is not one AV1 frame");
   if (aom_codec_decode(dec, frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
     return Corrupt("update picture does not decode");
   aom_codec_iter_t it = nullptr;
