@@ -26,6 +26,23 @@ std::vector<IntPoint> BorderKnots(int width, int height, int per_edge) {
   return k;
 }
 
+namespace {
+
+// A view of `image` with these knots (1/8 pixel): their mesh and their
+// positions in pixels.
+View MakeView(Image image, std::vector<IntPoint> knots) {
+  View v;
+  v.image = std::move(image);
+  v.knots = std::move(knots);
+  v.mesh = Triangulate(v.knots);
+  v.knots_px.resize(v.knots.size());
+  for (size_t i = 0; i < v.knots.size(); ++i)
+    v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
+  return v;
+}
+
+}  // namespace
+
 ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limits)
     : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {
   SetTone(Tone{});
@@ -152,16 +169,10 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
                              std::max<int>(1, static_cast<int>(kf.image_scale())), stream_.width, stream_.height);
   if (!image.ok()) return image.status();
 
-  View v;
-  v.image = std::move(image.value());
-  v.knots = BorderKnots(stream_.width, stream_.height, static_cast<int>(kf.border_per_edge()));
-  border_count_ = static_cast<int>(v.knots.size());
-  v.knots.insert(v.knots.end(), tracked->begin(), tracked->end());
-  v.mesh = Triangulate(v.knots);
-  v.knots_px.resize(v.knots.size());
-  for (size_t i = 0; i < v.knots.size(); ++i)
-    v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
-  view_ = std::move(v);
+  std::vector<IntPoint> knots = BorderKnots(stream_.width, stream_.height, static_cast<int>(kf.border_per_edge()));
+  border_count_ = static_cast<int>(knots.size());
+  knots.insert(knots.end(), tracked->begin(), tracked->end());
+  view_ = MakeView(std::move(image.value()), std::move(knots));
   view_id_ = kf.view_id();
   has_view_ = true;
   quant_step_ = static_cast<int>(kf.quant_step());
@@ -248,6 +259,10 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
   if (!has_view_) return Corrupt("view update before any keyframe");
   if (u.view_id() != view_id_) return Corrupt("view update names a view the receiver does not show");
   if (span_pending()) return Corrupt("view update in the middle of a span");
+  if (u.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("view update scale out of range");
+  const int scale = std::max<int>(1, static_cast<int>(u.image_scale()));
+  if (scale > 1 && std::min(ScaledSize(stream_.width, scale), ScaledSize(stream_.height, scale)) < 8)
+    return Corrupt("view update scale leaves too small a picture");
   const std::vector<uint8_t> setup = u.setup().empty() ? update_setup_
                                                        : std::vector<uint8_t>(u.setup().begin(), u.setup().end());
   if (setup.empty()) return Corrupt("view update without the AV1 set-up it needs");
@@ -257,25 +272,15 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
         next.ApplyMotion(reinterpret_cast<const uint8_t*>(u.motion().data()), u.motion().size(), false));
     if (next.span_pending()) return Corrupt("view update's knot packet spans more than its frame");
   }
-  if (u.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("view update scale out of range");
-  const int scale = std::max<int>(1, static_cast<int>(u.image_scale()));
-  if (scale > 1 && std::min(ScaledSize(stream_.width, scale), ScaledSize(stream_.height, scale)) < 8)
-    return Corrupt("view update scale leaves too small a picture");
   auto image = DecodeInter(setup, std::vector<uint8_t>(u.image().begin(), u.image().end()),
                            scale > 1 ? Shrink(next.picture(), scale) : next.picture());
   if (!image.ok()) return image.status();
   if (scale > 1) image = EnlargePicture(image.value(), stream_.width, stream_.height);
   // The view's knots must lie in the picture (the mesh's hull is its corners).
   const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
-  View v;
-  v.image = std::move(image.value());
-  v.knots = next.current_;
-  for (IntPoint& k : v.knots) k = IntPoint{std::clamp(k.x, 0, lx), std::clamp(k.y, 0, ly)};
-  v.mesh = Triangulate(v.knots);
-  v.knots_px.resize(v.knots.size());
-  for (size_t i = 0; i < v.knots.size(); ++i)
-    v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
-  next.view_ = std::move(v);
+  std::vector<IntPoint> knots = next.current_;
+  for (IntPoint& k : knots) k = IntPoint{std::clamp(k.x, 0, lx), std::clamp(k.y, 0, ly)};
+  next.view_ = MakeView(std::move(image.value()), std::move(knots));
   next.current_ = next.view_.knots;
   next.current_px_ = next.view_.knots_px;
   next.anchors_.clear();  // the in-betweening starts again from the new view

@@ -71,8 +71,7 @@ class ReceiverState {
   void tone(int32_t gain[3], int32_t offset[3]) const {
     for (int c = 0; c < 3; ++c) gain[c] = tone_.gain[c], offset[c] = tone_.offset[c];
   }
-  // Whether the receiver holds the AV1 set-up view updates decode with.
-  bool has_update_setup() const { return !update_setup_.empty(); }
+  // The AV1 set-up view updates decode with; empty when none was received since the keyframe.
   const std::vector<uint8_t>& update_setup() const { return update_setup_; }
   // What the next knot packet may predict from: the previous motion and up
   // to `basis_count` directions of the motion subspace.
