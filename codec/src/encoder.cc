@@ -6,6 +6,7 @@
 #include <cmath>
 #include <cstring>
 #include <numeric>
+#include <optional>
 #include <opencv2/core.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -38,13 +39,25 @@ int AnalysisStep(int width, int height) { return std::max(2, std::min(width, hei
 // A knot is held when holding it is this much better than moving it, and its
 // triangles are sampled on a grid about this many samples across the picture.
 constexpr double kGateMargin = 0.97;
+constexpr int kGateSamplesAcross = 100;
 // A new tone is sent when it lowers the mean absolute error of the picture
 // by at least this much (grey levels, on the samples it was fitted to).
 constexpr double kToneWorthGrey = 0.5;
-constexpr int kGateSamplesAcross = 100;
 
 cv::Mat Wrap(const FrameView& f) {
   return cv::Mat(f.height, f.width, CV_8UC3, const_cast<uint8_t*>(f.data), static_cast<size_t>(f.stride));
+}
+
+// Copies the frame's rows into `out`, a picture of its size.
+void CopyFrame(const FrameView& frame, Image* out) {
+  for (int y = 0; y < frame.height; ++y)
+    std::memcpy(out->row(y), frame.data + y * frame.stride, static_cast<size_t>(frame.width) * 3);
+}
+
+Image ImageOf(const FrameView& frame) {
+  Image out(frame.width, frame.height);
+  CopyFrame(frame, &out);
+  return out;
 }
 
 // Mean absolute difference over all channels on a sparse grid, grey levels.
@@ -61,25 +74,24 @@ double MeanAbsError(const Image& a, const FrameView& b, int step) {
   return n ? double(sum) / n : 0.0;
 }
 
-// The tone that takes the picture shown (itself `shown_gain`, `shown_offset`
-// of the warped view) to the frame, per channel by least squares on a sparse
-// grid, refitted without the worst quarter of the samples (what moved or was
-// never seen), composed with the tone shown and quantised. Returns the mean
-// absolute error of the kept samples before and after.
+// The tone that takes the picture shown (itself `shown` of the warped view)
+// to the frame, per channel by least squares on a sparse grid, refitted
+// without the worst quarter of the samples (what moved or was never seen),
+// composed with the tone shown and quantised. Also the mean absolute error
+// of the kept samples before and after.
 struct ToneFit {
-  int32_t gain[3], offset[3];
+  Tone tone;
   double before = 0, after = 0;
 };
-ToneFit FitTone(const Image& shown, const FrameView& frame, int step, const int32_t shown_gain[3],
-                const int32_t shown_offset[3]) {
+ToneFit FitTone(const Image& picture, const FrameView& frame, int step, const Tone& shown) {
   ToneFit fit{};
   std::vector<int> a, b, r;
   for (int c = 0; c < 3; ++c) {
     a.clear(), b.clear();
-    for (int y = 0; y < shown.height; y += step) {
-      const uint8_t* p = shown.row(y);
+    for (int y = 0; y < picture.height; y += step) {
+      const uint8_t* p = picture.row(y);
       const uint8_t* q = frame.data + y * frame.stride;
-      for (int x = 0; x < shown.width; x += step) a.push_back(p[3 * x + c]), b.push_back(q[3 * x + c]);
+      for (int x = 0; x < picture.width; x += step) a.push_back(p[3 * x + c]), b.push_back(q[3 * x + c]);
     }
     const size_t n = a.size();
     std::vector<uint8_t> use(n, 1);
@@ -100,17 +112,17 @@ ToneFit FitTone(const Image& shown, const FrameView& frame, int step, const int3
       for (size_t i = 0; i < n; ++i) use[i] = r[i] <= cut;
     }
     // Composed with the tone shown: frame ~ g (g1 w + o1) + o.
-    const double g1 = (128.0 + shown_gain[c]) / 128.0, o1 = shown_offset[c];
-    fit.gain[c] = static_cast<int32_t>(std::clamp(std::lround((g * g1 - 1.0) * 128.0), -long(kMaxToneGain), long(kMaxToneGain)));
-    fit.offset[c] = static_cast<int32_t>(std::clamp(std::lround(g * o1 + o), -long(kMaxToneOffset), long(kMaxToneOffset)));
+    const double g1 = (128.0 + shown.gain[c]) / 128.0, o1 = shown.offset[c];
+    fit.tone.gain[c] = static_cast<int32_t>(std::clamp(std::lround((g * g1 - 1.0) * 128.0), -long(kMaxToneGain), long(kMaxToneGain)));
+    fit.tone.offset[c] = static_cast<int32_t>(std::clamp(std::lround(g * o1 + o), -long(kMaxToneOffset), long(kMaxToneOffset)));
     // The errors on the kept samples, of the picture shown and of the new tone applied to the view.
-    const double gq = (128.0 + fit.gain[c]) / 128.0;
+    const double gq = (128.0 + fit.tone.gain[c]) / 128.0;
     double eb = 0, ea = 0, k = 0;
     for (size_t i = 0; i < n; ++i) {
       if (!use[i]) continue;
       const double w = (a[i] - o1) / g1;  // the untoned view
       eb += std::abs(b[i] - a[i]);
-      ea += std::abs(b[i] - std::clamp(gq * w + fit.offset[c], 0.0, 255.0));
+      ea += std::abs(b[i] - std::clamp(gq * w + fit.tone.offset[c], 0.0, 255.0));
       ++k;
     }
     fit.before += k > 0 ? eb / k / 3 : 0;
@@ -186,6 +198,9 @@ class EncoderImpl final : public Encoder {
     KnotSet knots;
   };
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+  // Whether refreshes within a shot are view updates: not with periodic knot
+  // refreshes, which could not repair a receiver that lost one.
+  bool UpdatesOn() const { return config_.view_updates && config_.knot_refresh_s <= 0; }
   // Seconds of the stream after `now` by its expected duration (0 at the
   // last frame); infinite when that is unknown (live) or passed by more than
   // a second (the guess was wrong).
@@ -226,8 +241,7 @@ class EncoderImpl final : public Encoder {
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
-  bool tone_pending_ = false;   // the next knot packet sets this tone
-  int32_t tone_gain_[3] = {0, 0, 0}, tone_offset_[3] = {0, 0, 0};
+  std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
   RecordFraming framing_;      // what each record costs in a .kc file
 };
 
@@ -273,9 +287,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   std::vector<IntPoint> sorted(q.size());
   for (size_t i = 0; i < q.size(); ++i) sorted[i] = q[order_[i]];
 
-  Image picture(st.width, st.height);
-  for (int y = 0; y < st.height; ++y)
-    std::memcpy(picture.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
+  const Image picture = ImageOf(frame);
 
   wire::Packet packet;
   wire::Keyframe* kf = packet.mutable_keyframe();
@@ -326,7 +338,6 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
 }
 
 Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame, const KnotSet& set) {
-  const StreamInfo& st = config_.stream;
   Motion motion;
   const std::vector<uint8_t> record = MakeMotion(set, 1, false, &motion);
   // The picture the receiver will predict from: the view warped to this frame's knots.
@@ -335,11 +346,8 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // At the last keyframe's scale: where the budget made the views small,
   // a full-size update would cost what a small one does not need.
   const int scale = std::max(1, picture_hint_.scale);
-  Image target(st.width, st.height);
-  for (int y = 0; y < st.height; ++y)
-    std::memcpy(target.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
   const Image reference = Shrink(trial.picture(), scale);
-  target = Shrink(target, scale);
+  const Image target = Shrink(ImageOf(frame), scale);
   const std::vector<uint8_t> coded_motion = EncodeMotion(motion);
   // The quality of the last keyframe (an update restores the picture to what
   // a view looked like: measured better than spending the whole budget on
@@ -462,6 +470,10 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
     have_best = true;
   };
+  // The tone every candidate sets: the one fitted last, or for a refresh the
+  // whole tone shown (what it corrects may have been lost).
+  std::optional<Tone> tone = pending_tone_;
+  if (!tone && refresh && !receiver_.tone().identity()) tone = receiver_.tone();
   std::vector<int32_t> xs(n), ys(n);
   for (int global = 0; global < 3; ++global) {  // none, a shared step, a shared affine motion
     Motion m;
@@ -469,17 +481,9 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     m.span = span;
     m.view_id = receiver_.view_id();
     m.steps.resize(n);
-    // A refresh restores the whole tone too: what it corrects may have been lost.
-    int32_t shown_gain[3], shown_offset[3];
-    receiver_.tone(shown_gain, shown_offset);
-    const bool toned = std::any_of(shown_gain, shown_gain + 3, [](int32_t v) { return v != 0; }) ||
-                       std::any_of(shown_offset, shown_offset + 3, [](int32_t v) { return v != 0; });
-    if (tone_pending_) {
+    if (tone) {
       m.tone = true;
-      std::copy(tone_gain_, tone_gain_ + 3, m.gain), std::copy(tone_offset_, tone_offset_ + 3, m.offset);
-    } else if (refresh && toned) {
-      m.tone = true;
-      std::copy(shown_gain, shown_gain + 3, m.gain), std::copy(shown_offset, shown_offset + 3, m.offset);
+      std::copy(tone->gain, tone->gain + 3, m.gain), std::copy(tone->offset, tone->offset + 3, m.offset);
     }
     if (global == 1 && n > 0) {
       for (size_t i = 0; i < n; ++i) xs[i] = QuantiseMotion(want[i].x, step), ys[i] = QuantiseMotion(want[i].y, step);
@@ -724,19 +728,13 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
     }
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
   }
-  if (!still) tone_pending_ = false;
+  if (!still) pending_tone_.reset();
   if (config_.tone_compensation) {
     // The next packet's tone: the picture now shown against the frame it stands for.
     const FrameView last = held_.back().image.view();
     const int step = AnalysisStep(last.width, last.height);
-    int32_t g[3], o[3];
-    receiver_.tone(g, o);
-    const ToneFit fit = FitTone(receiver_.SampledPicture(step), last, step, g, o);
-    const bool differs = !std::equal(fit.gain, fit.gain + 3, g) || !std::equal(fit.offset, fit.offset + 3, o);
-    if (differs && fit.before - fit.after > kToneWorthGrey) {
-      tone_pending_ = true;
-      std::copy(fit.gain, fit.gain + 3, tone_gain_), std::copy(fit.offset, fit.offset + 3, tone_offset_);
-    }
+    const ToneFit fit = FitTone(receiver_.SampledPicture(step), last, step, receiver_.tone());
+    if (fit.tone != receiver_.tone() && fit.before - fit.after > kToneWorthGrey) pending_tone_ = fit.tone;
   }
   for (Held& h : held_) spare_images_.push_back(std::move(h.image));
   held_.clear();
@@ -766,7 +764,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kTrackingLost;
   } else if (refresh_requested_ && updates_since_key_ > 0) {
     reason = KeyframeReason::kRequested;
-  } else if (since_key >= (config_.view_updates && config_.knot_refresh_s <= 0 ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
+  } else if (since_key >= (UpdatesOn() ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
              last_error_ > keyframe_error_) {
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
@@ -774,7 +772,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // In the last interval of a stream of known length, what is left of the
     // whole budget is what a refresh may spend.
     // An update costs what the warp got wrong, less than a keyframe.
-    const bool update = config_.view_updates && config_.knot_refresh_s <= 0;
+    const bool update = UpdatesOn();
     const double picture_bits = 8.0 * (update && last_update_bytes_ > 0 ? last_update_bytes_
                                                                          : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
@@ -790,9 +788,9 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
 
   std::vector<EncodedFrame> out;
-  if (reason == KeyframeReason::kRefresh && config_.view_updates && config_.knot_refresh_s <= 0) {
+  if (reason == KeyframeReason::kRefresh && UpdatesOn()) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the update end their span early
-    tone_pending_ = false;  // the update gives the picture the frame's own colours
+    pending_tone_.reset();  // the update gives the picture the frame's own colours
     auto update = MakeViewUpdate(frame, set.value());
     if (!update.ok()) return update.status();
     if (!update->empty()) {
@@ -825,7 +823,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
     updates_since_key_ = 0;
-    tone_pending_ = false;
+    pending_tone_.reset();
     ++views_;
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
@@ -837,8 +835,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     } else {
       h.image = Image(st.width, st.height);
     }
-    for (int y = 0; y < st.height; ++y)
-      std::memcpy(h.image.row(y), frame.data + y * frame.stride, static_cast<size_t>(st.width) * 3);
+    CopyFrame(frame, &h.image);
     h.knots = std::move(set.value());
     held_.push_back(std::move(h));
     if (held_.size() >= size_t(packet_interval_)) KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));

@@ -28,6 +28,13 @@ std::vector<IntPoint> BorderKnots(int width, int height, int per_edge) {
 
 namespace {
 
+Tone ToneOf(const Motion& m) {
+  Tone t;
+  std::copy(m.gain, m.gain + 3, t.gain);
+  std::copy(m.offset, m.offset + 3, t.offset);
+  return t;
+}
+
 // A view of `image` with these knots (1/8 pixel): their mesh and their
 // positions in pixels.
 View MakeView(Image image, std::vector<IntPoint> knots) {
@@ -234,11 +241,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
       moved[i] = IntPoint{span_to_[i].x - span_from_[i].x, span_to_[i].y - span_from_[i].y};
     history_.Add(moved, motion->span);
   }
-  if (motion->tone) {
-    Tone t;
-    for (int c = 0; c < 3; ++c) t.gain[c] = motion->gain[c], t.offset[c] = motion->offset[c];
-    SetTone(t);
-  }
+  if (motion->tone) SetTone(ToneOf(*motion));
   span_total_ = motion->span;
   span_done_ = 0;
   // A refresh's span starts from wherever this receiver is, which after a

@@ -5,6 +5,7 @@
 #ifndef KNOTCAST_CODEC_RECEIVER_STATE_H_
 #define KNOTCAST_CODEC_RECEIVER_STATE_H_
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -25,6 +26,18 @@ constexpr double kMaxMeshCover = 6.0;
 // RBF in time: a span whose blend weights leave [-0.25, 1.25] is in-betweened
 // linearly instead (equal spans give -0.09..0.69).
 constexpr double kMaxInbetweenOvershoot = 0.25;
+
+// The tone of a picture (knot_coding.h Motion::tone): (128 + gain) / 128 x
+// the warped view + offset, per channel B, G, R; identity until a packet sets one.
+struct Tone {
+  int32_t gain[3] = {0, 0, 0};
+  int32_t offset[3] = {0, 0, 0};
+  bool identity() const { return *this == Tone{}; }
+  bool operator==(const Tone& o) const {
+    return std::equal(gain, gain + 3, o.gain) && std::equal(offset, offset + 3, o.offset);
+  }
+  bool operator!=(const Tone& o) const { return !(*this == o); }
+};
 
 struct View {
   Image image;
@@ -67,10 +80,8 @@ class ReceiverState {
   int quant_step() const { return quant_step_; }
   uint32_t frame_number() const { return frame_number_; }
   uint32_t sequence_gaps() const { return sequence_gaps_; }
-  // The tone packets have set (gain in 1/128 about 1, offset in grey levels, B G R).
-  void tone(int32_t gain[3], int32_t offset[3]) const {
-    for (int c = 0; c < 3; ++c) gain[c] = tone_.gain[c], offset[c] = tone_.offset[c];
-  }
+  // The tone packets have set.
+  const Tone& tone() const { return tone_; }
   // The AV1 set-up view updates decode with; empty when none was received since the keyframe.
   const std::vector<uint8_t>& update_setup() const { return update_setup_; }
   // What the next knot packet may predict from: the previous motion and up
@@ -118,17 +129,7 @@ class ReceiverState {
   bool knots_in_sync_ = true;
   MotionHistory history_;  // the knots' motion of each knot packet since the view or the last refresh
   std::vector<uint8_t> update_setup_;  // the AV1 set-up of view updates, as received since the keyframe
-  // The tone of the picture (knot_coding.h Motion::tone), as lookup tables
-  // per channel; identity until a packet sets one.
-  struct Tone {
-    int32_t gain[3] = {0, 0, 0};
-    int32_t offset[3] = {0, 0, 0};
-    bool identity() const {
-      for (int c = 0; c < 3; ++c)
-        if (gain[c] != 0 || offset[c] != 0) return false;
-      return true;
-    }
-  };
+  // The tone of the picture, and as lookup tables per channel.
   Tone tone_;
   uint8_t tone_table_[3][256];
   void SetTone(const Tone& tone);
