@@ -372,12 +372,13 @@ struct EveryFramePipeline {
   std::unique_ptr<Tracker> tracker;
   std::unique_ptr<Encoder> encoder;
   std::unique_ptr<Decoder> decoder;
-  EveryFramePipeline() {
+  explicit EveryFramePipeline(const std::function<void(EncoderConfig*)>& tweak = {}) {
     tracker = PlainTracker();
     if (!tracker) return;
     EncoderConfig ec;
     ec.stream = Stream();
     ec.packet_interval = 1;
+    if (tweak) tweak(&ec);
     auto e = Encoder::Create(ec, tracker.get());
     auto d = Decoder::Create(Stream());
     if (e.ok()) encoder = std::move(e.value());
@@ -479,20 +480,17 @@ TEST(RoundTripTest, KnotRefreshRestoresALostTone) {
     cv::multiply(Frames()[t], cv::Scalar::all(1.0 - 0.25 * std::clamp((t - 20) / 10.0, 0.0, 1.0)), g);
     frames.push_back(g);
   }
-  const std::unique_ptr<Tracker> tracker = PlainTracker();
-  ASSERT_TRUE(tracker);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  ec.target_kbps = 0;
-  ec.knot_refresh_s = 1.0;
-  ec.refresh_error = 1e9;
-  auto enc = Encoder::Create(ec, tracker.get());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(enc.ok() && dec.ok());
+  EveryFramePipeline p([](EncoderConfig* c) {
+    c->target_kbps = 0;
+    c->knot_refresh_s = 1.0;
+    c->refresh_error = 1e9;
+  });
+  ASSERT_TRUE(p.ok());
+  Encoder* enc = p.encoder.get();
+  Decoder* dec = p.decoder.get();
   int lost_at = -1, exact_at = -1;
   for (int t = 0; t < kFrames; ++t) {
-    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    const EncodedFrame e = Single(enc->Encode(ViewOf(frames[t])));
     ASSERT_FALSE(HasFailure());
     wire::Packet p;
     const bool parsed = !e.packet.empty() && p.ParseFromArray(e.packet.data(), int(e.packet.size()));
@@ -504,11 +502,11 @@ TEST(RoundTripTest, KnotRefreshRestoresALostTone) {
     }
     if (exact_at < 0 && sets_tone) {  // every tone before the first refresh after the ramp is lost
       if (lost_at < 0) lost_at = t;
-      dec.value()->DecodeLost();
+      dec->DecodeLost();
       continue;
     }
-    ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
-    const bool same = dec.value()->picture().pixels == enc.value()->reconstruction().pixels;
+    ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+    const bool same = dec->picture().pixels == enc->reconstruction().pixels;
     if (lost_at >= 0 && exact_at < 0 && t > 31 && parsed && p.body_case() == wire::Packet::kKnotRefresh) {
       EXPECT_TRUE(same) << "frame " << t << ": the refresh must restore knots and tone";
       exact_at = t;
@@ -523,30 +521,27 @@ TEST(RoundTripTest, LostViewUpdateIsRepairedByTheRequestedKeyframe) {
   // A decoder that loses a view update shows the old view; a knot refresh
   // could not put that right, so the request after it brings a keyframe.
   const std::vector<cv::Mat> frames = OpeningFrames(90);
-  const std::unique_ptr<Tracker> tracker = PlainTracker();
-  ASSERT_TRUE(tracker);
-  EncoderConfig ec;
-  ec.stream = Stream();
-  ec.packet_interval = 1;
-  ec.target_kbps = 0;
-  ec.keyframe_quality = 60;
-  auto enc = Encoder::Create(ec, tracker.get());
-  auto dec = Decoder::Create(Stream());
-  ASSERT_TRUE(enc.ok() && dec.ok());
+  EveryFramePipeline p([](EncoderConfig* c) {
+    c->target_kbps = 0;
+    c->keyframe_quality = 60;
+  });
+  ASSERT_TRUE(p.ok());
+  Encoder* enc = p.encoder.get();
+  Decoder* dec = p.decoder.get();
   int lost_at = -1, requested_at = -1, keyframe_at = -1;
   for (int t = 0; t < int(frames.size()); ++t) {
     if (lost_at >= 0 && requested_at < 0 && t == lost_at + 3) {
-      EXPECT_FALSE(dec.value()->knots_in_sync());
-      enc.value()->RequestKnotRefresh();
+      EXPECT_FALSE(dec->knots_in_sync());
+      enc->RequestKnotRefresh();
       requested_at = t;
     }
-    const EncodedFrame e = Single(enc.value()->Encode(ViewOf(frames[t])));
+    const EncodedFrame e = Single(enc->Encode(ViewOf(frames[t])));
     ASSERT_FALSE(HasFailure());
     if (e.view_update && lost_at < 0) {
       lost_at = t;
-      dec.value()->DecodeLost();
+      dec->DecodeLost();
     } else {
-      const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
+      const Status st = dec->Decode(e.packet.data(), e.packet.size());
       if (e.keyframe != KeyframeReason::kNone) {
         EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       }
@@ -556,10 +551,10 @@ TEST(RoundTripTest, LostViewUpdateIsRepairedByTheRequestedKeyframe) {
       keyframe_at = t;
     }
     if (lost_at >= 0 && t > lost_at && keyframe_at < 0) {
-      EXPECT_NE(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+      EXPECT_NE(dec->picture().pixels, enc->reconstruction().pixels) << "frame " << t;
     }
     if (keyframe_at >= 0) {
-      EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+      EXPECT_EQ(dec->picture().pixels, enc->reconstruction().pixels) << "frame " << t;
     }
   }
   ASSERT_GE(lost_at, 0) << "no view update in the clip";
