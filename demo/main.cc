@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstdlib>
 #include <map>
+#include <initializer_list>
 #include <set>
 #include <string>
 #include <vector>
@@ -104,6 +105,17 @@ struct Args {
 
 // Parses argv into positionals, --key value options and flags; false on an
 // unknown option or a missing value.
+// What encode, demo and bench take from encode's options (EncodeOptionsFrom).
+const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
+const std::set<std::string> kEncodeValueOptions = {
+    "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
+    "--keyframe-codec", "--rd-lambda"};
+
+std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
+  names.insert(more);
+  return names;
+}
+
 bool Parse(int argc, char** argv, int first, const std::set<std::string>& with_value,
            const std::set<std::string>& flag_names, Args* a, std::string* error) {
   for (int i = first; i < argc; ++i) {
@@ -214,9 +226,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"-o", "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
-              "--rd-lambda", "--stats"},
-             {"--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"-o", "--stats"}), kEncodeFlags, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
@@ -278,9 +288,7 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
-                                  "--rd-lambda", "--out", "--roi", "--json"},
-             {"--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--out", "--roi", "--json"}), kEncodeFlags, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
@@ -363,9 +371,11 @@ int Demo(int argc, char** argv) {
 int Bench(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp", "--keyframe-codec",
-              "--rd-lambda"},
-             {"--json", "--no-face", "--no-history", "--no-view-updates", "--no-tone"}, &a, &err))
+  // Encode's options but --packet-interval (bench takes --packet-rate).
+  if (!Parse(argc, argv, 2,
+             {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
+              "--keyframe-codec", "--rd-lambda"},
+             With(kEncodeFlags, {"--json"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
   if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");
