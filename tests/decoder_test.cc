@@ -18,9 +18,12 @@
 #include "knotcast.pb.h"
 #include "receiver_state.h"
 #include "still_image.h"
+#include "synthetic_clip.h"
 
 namespace knotcast {
 namespace {
+
+using testing::MeanAbsDiff;
 
 using Clock = std::chrono::steady_clock;
 
@@ -104,12 +107,6 @@ std::unique_ptr<Decoder> NewDecoder(const StreamInfo& s = Stream()) {
   auto d = Decoder::Create(s);
   EXPECT_TRUE(d.ok()) << d.status().message();
   return d.ok() ? std::move(d).value() : nullptr;
-}
-
-double MeanAbsDiff(const Image& a, const Image& b) {
-  double sum = 0;
-  for (size_t i = 0; i < a.pixels.size(); ++i) sum += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
-  return sum / double(a.pixels.size());
 }
 
 bool AllZero(const Image& img) {

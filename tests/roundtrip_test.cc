@@ -29,6 +29,7 @@ namespace {
 using testing::ClipConfig;
 using testing::GroundTruthKnots;
 using testing::MatOf;
+using testing::MeanAbsDiff;
 using testing::SyntheticClip;
 using testing::ViewOf;
 
@@ -600,12 +601,6 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
     }
   }
   EXPECT_TRUE(differed) << "losing a moving frame's packet should show until the next keyframe";
-}
-
-double MeanAbsDiff(const Image& a, const Image& b) {
-  double sum = 0;
-  for (size_t i = 0; i < a.pixels.size(); ++i) sum += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
-  return sum / a.pixels.size();
 }
 
 // An encoder on the synthetic clip's ground-truth knots and a decoder for

@@ -2,6 +2,7 @@
 // size search, and hostile AV1 data (wrong size, wrong format, truncated,
 // mutated) refused without a crash.
 #include "still_image.h"
+#include "synthetic_clip.h"
 
 #include <aom/aom_encoder.h>
 #include <aom/aomcx.h>
@@ -15,6 +16,8 @@
 
 namespace knotcast {
 namespace {
+
+using testing::MeanAbsDiff;
 
 // Smooth gradients with a few edges: something like a picture, so that the
 // size of a coded picture falls with its quality the way it does on video.
@@ -30,12 +33,6 @@ Image Picture(int w, int h, uint32_t seed) {
         img.row(y)[3 * x + c] = static_cast<uint8_t>(std::clamp(40 + (x * (c + 2)) / 3 + y / (c + 1) + disc, 0, 255));
     }
   return img;
-}
-
-double MeanAbsDiff(const Image& a, const Image& b) {
-  double s = 0;
-  for (size_t i = 0; i < a.pixels.size(); ++i) s += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
-  return s / double(a.pixels.size());
 }
 
 constexpr uint32_t kAv1 = static_cast<uint32_t>(StillCodec::kAv1);

@@ -193,6 +193,12 @@ Result<KnotSet> GroundTruthKnots::Reseed(const FrameView& frame) {
   return Report();
 }
 
+double MeanAbsDiff(const Image& a, const Image& b) {
+  double sum = 0;
+  for (size_t i = 0; i < a.pixels.size(); ++i) sum += std::abs(int(a.pixels[i]) - int(b.pixels[i]));
+  return sum / double(a.pixels.size());
+}
+
 double Ssim(const cv::Mat& a, const cv::Mat& b) {
   cv::Mat ga, gb;
   cv::cvtColor(a, ga, cv::COLOR_BGR2GRAY);

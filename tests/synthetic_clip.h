@@ -111,6 +111,8 @@ class GroundTruthKnots : public KnotSource {
 // over all channels of two 8-bit BGR pictures.
 double Ssim(const cv::Mat& a, const cv::Mat& b);
 double Psnr(const cv::Mat& a, const cv::Mat& b);
+// Mean absolute difference of two pictures of one size, over all channels.
+double MeanAbsDiff(const Image& a, const Image& b);
 
 }  // namespace knotcast::testing
 
