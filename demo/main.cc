@@ -76,6 +76,10 @@ const char* kEncodeHelp =
     "  --no-view-updates a refresh within a shot is a keyframe, not an AV1 inter picture predicted from\n"
     "                    what the receiver shows\n"
     "  --no-tone         knot packets never correct the picture's colours (gain and offset per channel)\n"
+    "  --view-memory N   views the decoder keeps, 1..64 (default 16): a stored view of the same knots is\n"
+    "                    shown again for a few bits instead of sending a new one; recorded in the stream\n"
+    "  --view-candidates N  stored views nearest the frame's knot configuration whose warp error the\n"
+    "                    encoder measures at each knot packet, 0..64 (default 2; 0: never switch)\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
 const char* kDecodeHelp =
@@ -109,7 +113,7 @@ struct Args {
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
     "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-    "--keyframe-codec", "--rd-lambda"};
+    "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates"};
 
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
@@ -220,7 +224,9 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
          NumberOption(a, "--packet-rate", 0.5, 1000, &o->packet_rate, err) &&
-         NumberOption(a, "--step", 1, 64, &o->quant_step, err);
+         NumberOption(a, "--step", 1, 64, &o->quant_step, err) &&
+         NumberOption(a, "--view-memory", 1, 64, &o->view_memory, err) &&
+         NumberOption(a, "--view-candidates", 0, 64, &o->view_candidates, err);
 }
 
 int Encode(int argc, char** argv) {
@@ -338,8 +344,9 @@ int Demo(int argc, char** argv) {
               es->kbps(), static_cast<unsigned long long>(es->bytes), static_cast<unsigned long long>(es->keyframe_bytes),
               static_cast<unsigned long long>(es->update_bytes), static_cast<unsigned long long>(es->param_bytes),
               es->param_frames() ? es->param_bytes * 8.0 / es->param_frames() : 0.0);
-  std::printf("  keyframes       %zu, view updates %zu\n  knots           %zu (border included)\n", es->keyframes,
-              es->updates, es->knots);
+  std::printf("  keyframes       %zu, view updates %zu, view switches %zu (%zu views reused)\n"
+              "  knots           %zu (border included)\n",
+              es->keyframes, es->updates, es->switches, es->views_reused, es->knots);
   std::printf("  full frame      SSIM %.4f  PSNR %.2f dB   (frozen first frame: SSIM %.4f  PSNR %.2f dB)\n", full->ssim,
               full->psnr, frozen_full->ssim, frozen_full->psnr);
   if (!roi.whole())
@@ -374,7 +381,7 @@ int Bench(int argc, char** argv) {
   // Encode's options but --packet-interval (bench takes --packet-rate).
   if (!Parse(argc, argv, 2,
              {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
-              "--keyframe-codec", "--rd-lambda"},
+              "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates"},
              With(kEncodeFlags, {"--json"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;

@@ -3,6 +3,7 @@
 #include <chrono>
 #include <cstdio>
 #include <fstream>
+#include <set>
 
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
@@ -54,6 +55,8 @@ JsonObject EncodeStats::Json() const {
       .Add("keyframe_bytes", double(keyframe_bytes))
       .Add("updates", double(updates))
       .Add("update_bytes", double(update_bytes))
+      .Add("switches", double(switches))
+      .Add("views_reused", double(views_reused))
       .Add("param_bytes", double(param_bytes))
       .Add("param_bits_per_frame", param_frames ? param_bytes * 8.0 / param_frames : 0.0)
       .Add("knots", double(knots))
@@ -68,6 +71,7 @@ JsonObject EncodeStats::Json() const {
     JsonObject o;
     o.Add("frame", double(i)).Add("bytes", double(per_frame[i].bytes)).Add("keyframe", KeyframeReasonName(per_frame[i].keyframe));
     if (per_frame[i].view_update) o.Add("view_update", 1.0);
+    if (per_frame[i].view_switch) o.Add("view_switch", 1.0);
     o.Add("error", per_frame[i].error).Add("knots", double(per_frame[i].knots));
     pf.push_back(o);
   }
@@ -110,6 +114,8 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.keyframe_codec = opt.keyframe_codec;
   ec.view_updates = opt.view_updates;
   ec.tone_compensation = opt.tone;
+  ec.view_candidates = opt.view_candidates;
+  info.view_memory = static_cast<uint32_t>(opt.view_memory);
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;
   ec.expected_duration_s = src.expected_frames() / info.fps();
@@ -131,11 +137,19 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.fps_den = info.fps_den;
   st.warning = tracker.value()->warning();
   RecordFraming framing(info.version);
+  std::set<uint32_t> reused_slot;  // slots whose present view was shown again
   auto store = [&](const std::vector<EncodedFrame>& records) -> Status {
     for (const EncodedFrame& e : records) {
       KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
       const size_t framed = framing.Add(e.packet);
-      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update});
+      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update, e.view_switch, e.view_id});
+      if (e.view_switch) {
+        ++st.switches;
+        // A view is reused when it is shown again; count each slot's view once
+        // (a slot that takes a new view counts again).
+        if (!reused_slot.count(e.view_id)) reused_slot.insert(e.view_id), ++st.views_reused;
+      }
+      if (e.keyframe != KeyframeReason::kNone || e.view_update) reused_slot.erase(e.view_id);
       if (e.keyframe != KeyframeReason::kNone) {
         ++st.keyframes;
         st.keyframe_bytes += framed;

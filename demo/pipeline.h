@@ -27,6 +27,8 @@ struct EncodeOptions {
   KeyframeCodec keyframe_codec = EncoderConfig().keyframe_codec;
   bool view_updates = true;  // EncoderConfig::view_updates
   bool tone = true;          // EncoderConfig::tone_compensation
+  int view_memory = int(StreamInfo().view_memory);  // StreamInfo::view_memory
+  int view_candidates = EncoderConfig().view_candidates;
   bool quiet = false;
 };
 
@@ -42,6 +44,8 @@ struct FrameStat {
   double error = 0;
   size_t knots = 0;  // knots of the view shown, border knots included
   bool view_update = false;
+  bool view_switch = false;
+  uint32_t view_id = 0;
 };
 
 struct EncodeStats {
@@ -53,6 +57,8 @@ struct EncodeStats {
   size_t keyframes = 0;
   size_t updates = 0;  // view updates (EncodedFrame::view_update)
   uint64_t keyframe_bytes = 0, param_bytes = 0, update_bytes = 0;
+  size_t switches = 0;     // records that show a stored view again (EncodedFrame::view_switch)
+  size_t views_reused = 0; // distinct views shown again after another was shown
   // Frames whose record is a knot packet or empty: not keyframes, not updates.
   size_t param_frames() const { return frames - keyframes - updates; }
   size_t knots = 0;              // most knots in any view, border knots included

@@ -88,6 +88,8 @@ Status ValidateStreamInfo(const StreamInfo& s) {
   if (s.inbetween != InbetweenKind::kLinear && s.inbetween != InbetweenKind::kRbfTime)
     return Unsupported("unknown in-betweening kind");
   if (s.version < 1 || s.version > kBitstreamVersion) return Unsupported("unknown bitstream version");
+  if (s.view_memory < 1 || s.view_memory > uint32_t(kMaxViews))
+    return Corrupt("view memory of " + std::to_string(s.view_memory) + " views is out of range");
   return Status::Ok();
 }
 
@@ -101,6 +103,7 @@ std::vector<uint8_t> EncodeStreamHeader(const StreamInfo& s) {
   h.set_frame_count(s.frame_count);
   h.set_warp(static_cast<uint32_t>(s.warp));
   h.set_inbetween(static_cast<uint32_t>(s.inbetween));
+  if (s.version >= 5) h.set_view_memory(s.view_memory);
   std::string bytes = h.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -123,6 +126,7 @@ Result<StreamInfo> DecodeStreamHeader(const uint8_t* data, size_t size) {
   s.warp = static_cast<WarpKind>(h.warp());
   s.inbetween = static_cast<InbetweenKind>(h.inbetween());
   s.version = h.version();
+  s.view_memory = s.version >= 5 ? h.view_memory() : 1;
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(s));
   return s;
 }

@@ -1,5 +1,7 @@
 #include "knotcast/decoder.h"
 
+#include <algorithm>
+
 #include "knotcast/container.h"
 #include "receiver_state.h"
 
@@ -29,6 +31,8 @@ Result<std::unique_ptr<Decoder>> Decoder::Create(const StreamInfo& stream, const
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(stream));
   if (stream.width > config.max_width || stream.height > config.max_height)
     return InvalidArgument("stream is larger than this decoder accepts");
+  if (stream.view_memory > uint32_t(std::max(config.max_views, 1)))
+    return InvalidArgument("stream keeps more views than this decoder accepts");
   return std::unique_ptr<Decoder>(new DecoderImpl(stream, config));
 }
 

@@ -167,6 +167,7 @@ class EncoderImpl final : public Encoder {
                                                int(kMaxQuantStep));
     quant_step_ = base_step_;
     packet_interval_ = PacketInterval(c);
+    slot_shown_.assign(receiver_.view_memory(), 0);
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
   }
@@ -190,8 +191,16 @@ class EncoderImpl final : public Encoder {
               std::vector<EncodedFrame>* out, bool view_update = false);
   Status EmitSpan(std::vector<EncodedFrame>* out);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
-  static std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh);
+  std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
+  std::vector<uint8_t> CodeMotion(const Motion& m) const { return EncodeMotion(m, kBitstreamVersion, shown_view_); }
+  // The slot a new view goes in (view memory): an empty one, else the one
+  // shown least recently, views of other knots first; with `new_knots` (a
+  // keyframe) every view counts as one of other knots.
+  uint32_t NewSlot(bool new_knots) const;
+  // The stored view of the same knots that the frame's knots warp best, when
+  // it beats the view shown by switch_gain; -1 when none does.
+  int ChooseView(const KnotSet& knots, const FrameView& target);
 
   struct Held {  // a frame waiting for the end of its span
     Image image;
@@ -242,6 +251,9 @@ class EncoderImpl final : public Encoder {
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
   std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
+  uint32_t shown_view_ = 0;    // the view the receiver shows before the packet being made
+  std::vector<uint64_t> slot_shown_;  // per slot of the view memory, when it was last shown (records emitted)
+  uint64_t records_ = 0;              // records emitted
   RecordFraming framing_;      // what each record costs in a .kc file
 };
 
@@ -291,7 +303,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
 
   wire::Packet packet;
   wire::Keyframe* kf = packet.mutable_keyframe();
-  kf->set_view_id(0);
+  kf->set_view_id(NewSlot(true));
   kf->set_border_per_edge(static_cast<uint32_t>(config_.border_per_edge));
   kf->set_knot_count(static_cast<uint32_t>(sorted.size()));
   const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly);
@@ -338,6 +350,7 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
 }
 
 Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame, const KnotSet& set) {
+  shown_view_ = receiver_.view_id();
   Motion motion;
   const std::vector<uint8_t> record = MakeMotion(set, 1, false, &motion);
   // The picture the receiver will predict from: the view warped to this frame's knots.
@@ -348,7 +361,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   const int scale = std::max(1, picture_hint_.scale);
   const Image reference = Shrink(trial.picture(), scale);
   const Image target = Shrink(ImageOf(frame), scale);
-  const std::vector<uint8_t> coded_motion = EncodeMotion(motion);
+  const std::vector<uint8_t> coded_motion = CodeMotion(motion);
   // The quality of the last keyframe (an update restores the picture to what
   // a view looked like: measured better than spending the whole budget on
   // fewer, larger updates), or the highest below it that fits the budget, in
@@ -387,6 +400,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   wire::Packet packet;
   wire::ViewUpdate* u = packet.mutable_view_update();
   u->set_view_id(receiver_.view_id());
+  u->set_stored_as(NewSlot(false));
   u->set_motion(coded_motion.data(), coded_motion.size());
   if (best.setup != receiver_.update_setup()) u->set_setup(best.setup.data(), best.setup.size());
   u->set_image(best.frame.data(), best.frame.size());
@@ -466,7 +480,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     predict(m);
     for (size_t i = 0; i < n; ++i)
       m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base[i].x, step), QuantiseMotion(want[i].y - base[i].y, step)};
-    std::vector<uint8_t> coded = EncodeMotion(m);
+    std::vector<uint8_t> coded = CodeMotion(m);
     if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
     have_best = true;
   };
@@ -560,8 +574,82 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
   return MotionRecord(best, refresh);
 }
 
-std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m, bool refresh) {
-  return MotionRecord(EncodeMotion(m), refresh);
+std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m, bool refresh) const {
+  return MotionRecord(CodeMotion(m), refresh);
+}
+
+uint32_t EncoderImpl::NewSlot(bool new_knots) const {
+  const uint32_t n = receiver_.view_memory();
+  for (uint32_t i = 0; i < n; ++i)
+    if (!receiver_.stored_view(i)) return i;
+  uint32_t best = 0;
+  std::pair<bool, uint64_t> best_key{true, UINT64_MAX};
+  for (uint32_t i = 0; i < n; ++i) {
+    const std::pair<bool, uint64_t> key{!new_knots && receiver_.CanSwitchTo(i), slot_shown_[i]};
+    if (key < best_key) best_key = key, best = i;
+  }
+  return best;
+}
+
+namespace {
+
+// How far apart two configurations of the same tracked knots are in the
+// paper's barycentric coordinates: each centred on its centroid and scaled
+// to unit RMS radius, the RMS distance between corresponding knots.
+double ConfigurationDistance(const std::vector<Knot>& a, const std::vector<Knot>& b, size_t first) {
+  auto normalise = [first](const std::vector<Knot>& k) {
+    const size_t n = k.size() - first;
+    double cx = 0, cy = 0;
+    for (size_t i = first; i < k.size(); ++i) cx += k[i].x, cy += k[i].y;
+    cx /= n, cy /= n;
+    double r = 0;
+    for (size_t i = first; i < k.size(); ++i) r += (k[i].x - cx) * (k[i].x - cx) + (k[i].y - cy) * (k[i].y - cy);
+    r = std::sqrt(r / n) + 1e-9;
+    std::vector<double> out;
+    out.reserve(2 * n);
+    for (size_t i = first; i < k.size(); ++i) out.push_back((k[i].x - cx) / r), out.push_back((k[i].y - cy) / r);
+    return out;
+  };
+  if (a.size() != b.size() || a.size() <= first) return std::numeric_limits<double>::infinity();
+  const std::vector<double> na = normalise(a), nb = normalise(b);
+  double d = 0;
+  for (size_t i = 0; i < na.size(); ++i) d += (na[i] - nb[i]) * (na[i] - nb[i]);
+  return std::sqrt(d / (na.size() / 2));
+}
+
+}  // namespace
+
+int EncoderImpl::ChooseView(const KnotSet& set, const FrameView& target) {
+  if (config_.view_candidates <= 0 || receiver_.view_memory() < 2 || !receiver_.has_view()) return -1;
+  const View& shown = receiver_.view();
+  const size_t border = static_cast<size_t>(receiver_.border_count());
+  if (shown.knots_px.size() != border + order_.size()) return -1;
+  // The frame's knots as the packet will send them, near enough.
+  const StreamInfo& st = config_.stream;
+  const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
+  std::vector<Knot> knots(shown.knots_px.begin(), shown.knots_px.begin() + border);
+  for (size_t i = 0; i < order_.size(); ++i) {
+    const Knot& k = set.knots[order_[i]];
+    knots.push_back(Knot{QuantiseCoordinate(k.x, lx) / float(kSubpixel), QuantiseCoordinate(k.y, ly) / float(kSubpixel)});
+  }
+  std::vector<std::pair<double, uint32_t>> nearest;
+  for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
+    if (id != shown_view_ && receiver_.CanSwitchTo(id))
+      nearest.emplace_back(ConfigurationDistance(receiver_.stored_view(id)->knots_px, knots, border), id);
+  if (nearest.empty()) return -1;
+  const size_t keep = std::min(nearest.size(), size_t(config_.view_candidates));
+  std::partial_sort(nearest.begin(), nearest.begin() + keep, nearest.end());
+  // Analysis by synthesis decides: each candidate warped to the knots.
+  const int grid = AnalysisStep(target.width, target.height);
+  auto error = [&](const View& v) { return MeasureWarpError(v.image, v.knots_px, knots, v.mesh, target, grid).mean(); };
+  const double shown_error = error(shown);
+  double best_error = shown_error * (1.0 - config_.switch_gain);
+  int best = -1;
+  for (size_t c = 0; c < keep; ++c) {
+    const double e = error(*receiver_.stored_view(nearest[c].second));
+    if (e < best_error) best_error = e, best = static_cast<int>(nearest[c].second);
+  }
+  return best;
 }
 
 std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded, bool refresh) {
@@ -691,6 +779,8 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
   const int step = AnalysisStep(frame.width, frame.height);
   e.error = MeanAbsError(receiver_.SampledPicture(step), frame, step);
   e.knots = receiver_.knots().size();
+  e.view_id = receiver_.view_id();
+  slot_shown_[e.view_id] = ++records_;
   if (reason != KeyframeReason::kNone || view_update) keyframe_error_ = e.error;
   last_error_ = e.error;
   out->push_back(std::move(e));
@@ -705,6 +795,17 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
   const uint32_t span = static_cast<uint32_t>(held_.size());
   const bool refresh = refresh_requested_ || (config_.knot_refresh_s > 0 &&
                                               (frame_index_ + 1 - last_knot_refresh_) / fps_ >= config_.knot_refresh_s);
+  // The receiver switches first, so that the packet is made for the view it
+  // will show; the switch is undone when the packet is refused.
+  shown_view_ = receiver_.view_id();
+  std::optional<ReceiverState> before_switch;
+  const int switch_to = ChooseView(held_.back().knots, held_.back().image.view());
+  const bool switched = switch_to >= 0;
+  if (switched) {
+    before_switch = receiver_;
+    receiver_.SwitchTo(static_cast<uint32_t>(switch_to));
+    incident_.clear();  // another mesh
+  }
   Motion motion;
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, refresh, &motion);
   if (ChooseSteps(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
@@ -714,7 +815,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
            std::any_of(m.subspace.begin(), m.subspace.end(), [](int32_t c) { return c != 0; }) ||
            std::any_of(m.steps.begin(), m.steps.end(), [](const IntPoint& p) { return p.x != 0 || p.y != 0; });
   };
-  const bool still = !refresh && !moves(motion);
+  const bool still = !refresh && !switched && !moves(motion);
   if (refresh) refresh_requested_ = false, last_knot_refresh_ = frame_index_ + 1 - span;
   for (uint32_t j = 0; j < span; ++j) {
     std::vector<uint8_t> record = (j == 0 && !still) ? packet : std::vector<uint8_t>();
@@ -724,7 +825,10 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
       // motion, or a zoom that leaves the view too far behind): hold the
       // picture instead and start a new view next frame.
       force_keyframe_ = true;
+      if (before_switch) receiver_ = std::move(*before_switch), incident_.clear();
       st = Emit({}, KeyframeReason::kNone, held_[j].image.view(), out);
+    } else if (st.ok() && j == 0 && switched) {
+      out->back().view_switch = true;
     }
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
   }
@@ -872,6 +976,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
     return InvalidArgument("keyframe_codec must be kWebP or kAv1");
   if (!(config.min_update_interval_s >= 0 && config.min_update_interval_s <= 3600))
     return InvalidArgument("min_update_interval_s must be 0..3600");
+  if (config.view_candidates < 0 || config.view_candidates > kMaxViews) return InvalidArgument("view_candidates must be 0..64");
+  if (!(config.switch_gain >= 0 && config.switch_gain < 1)) return InvalidArgument("switch_gain must be in [0, 1)");
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
   if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))

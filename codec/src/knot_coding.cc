@@ -22,6 +22,7 @@ int BitsFor(int32_t limit) {
 struct MotionModels {
   BitModel span[kGolombModels];
   BitModel view[kGolombModels];
+  BitModel view_switch{0.05};  // version 5: the packet shows another stored view (seldom)
   BitModel any_motion{0.5};
   BitModel global{0.6};
   BitModel global_zero{0.5};
@@ -187,12 +188,18 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
   return knots;
 }
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version, uint32_t shown_view) {
   RangeEncoder rc;
   MotionModels m;
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
   rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
-  rc.EncodeGolomb(m.view, std::min<uint32_t>(motion.view_id, kMaxViews - 1));
+  const uint32_t view = std::min<uint32_t>(motion.view_id, kMaxViews - 1);
+  if (version >= 5) {
+    rc.EncodeBit(m.view_switch, view != shown_view);
+    if (view != shown_view) rc.EncodeGolomb(m.view, view);
+  } else {
+    rc.EncodeGolomb(m.view, view);
+  }
   if (version >= 4) {
     rc.EncodeBit(m.tone, motion.tone);
     if (motion.tone)
@@ -242,7 +249,7 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version) {
   return rc.Finish();
 }
 
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version) {
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version, uint32_t shown_view) {
   RangeDecoder rc(data, size);
   MotionModels m;
   Motion motion;
@@ -250,8 +257,11 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint
   uint32_t span;
   if (!rc.DecodeGolomb(m.span, &span) || span >= kMaxSpan) return Corrupt("motion packet: span out of range");
   motion.span = span + 1;
-  if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews))
+  if (version >= 5 && !rc.DecodeBit(m.view_switch)) {
+    motion.view_id = shown_view;
+  } else if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews)) {
     return Corrupt("motion packet: view out of range");
+  }
   if (version >= 4 && (motion.tone = rc.DecodeBit(m.tone)))
     for (int c = 0; c < 3; ++c)
       if (!DecodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude, kMaxToneGain, &motion.gain[c]) ||

@@ -44,7 +44,8 @@ struct MotionReference {
 
 struct Motion {
   uint32_t sequence = 0;          // frame number mod 2^kSequenceBits
-  uint32_t view_id = 0;           // the view whose knots move, < kMaxViews
+  uint32_t view_id = 0;           // the view shown from this packet on, < kMaxViews; from version 5 it
+                                  // may be another view of the same knots in the receiver's memory
   uint32_t span = 1;              // frames until the knots arrive where this packet puts them, 1..kMaxSpan;
                                   // the receiver in-betweens the frames before (empty records)
   std::vector<IntPoint> steps;    // per knot residual, in quantiser steps
@@ -85,8 +86,11 @@ bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 
 // `version` is the stream's bitstream version: before 3 a packet has no
 // velocity or subspace fields, before 4 no tone.
-std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion);
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion);
+// From version 5 the view is coded as whether it differs from `shown_view`,
+// the view the receiver shows before the packet (and which one when it does).
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion, uint32_t shown_view = 0);
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion,
+                            uint32_t shown_view = 0);
 
 }  // namespace knotcast
 

@@ -37,22 +37,49 @@ Tone ToneOf(const Motion& m) {
 
 // A view of `image` with these knots (1/8 pixel): their mesh and their
 // positions in pixels.
-View MakeView(Image image, std::vector<IntPoint> knots) {
-  View v;
+std::shared_ptr<const View> MakeView(Image image, std::vector<IntPoint> knots, uint32_t family) {
+  auto view = std::make_shared<View>();
+  View& v = *view;
+  v.family = family;
   v.image = std::move(image);
   v.knots = std::move(knots);
   v.mesh = Triangulate(v.knots);
   v.knots_px.resize(v.knots.size());
   for (size_t i = 0; i < v.knots.size(); ++i)
     v.knots_px[i] = Knot{v.knots[i].x / float(kSubpixel), v.knots[i].y / float(kSubpixel)};
-  return v;
+  return view;
 }
 
 }  // namespace
 
 ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limits)
-    : stream_(stream), limits_(limits), picture_(stream.width, stream.height) {
+    : stream_(stream),
+      limits_(limits),
+      memory_(stream.version >= 5 ? std::clamp<uint32_t>(stream.view_memory, 1, kMaxViews) : 1),
+      view_(std::make_shared<View>()),
+      picture_(stream.width, stream.height) {
   SetTone(Tone{});
+}
+
+void ReceiverState::StartFrame() {
+  if (!fading_) return;
+  Invalidate();  // the blend changes every frame
+  if (frame_number_ - fade_start_ >= kDissolveFrames) fading_.reset();
+}
+
+void ReceiverState::Store(uint32_t slot, std::shared_ptr<const View> view) {
+  memory_[slot] = view;
+  view_ = std::move(view);
+  view_id_ = slot;
+  fading_.reset();  // a new picture shows at once: it is what the frame looks like
+}
+
+void ReceiverState::SwitchTo(uint32_t id) {
+  fading_ = view_;
+  fade_start_ = frame_number_;
+  view_ = memory_[id];
+  view_id_ = id;
+  Invalidate();
 }
 
 void ReceiverState::SetTone(const Tone& tone) {
@@ -76,6 +103,7 @@ void ReceiverState::ApplyTone(Image* out, int grid) const {
 }
 
 Status ReceiverState::Apply(const uint8_t* data, size_t size) {
+  StartFrame();
   if (size == 0) {
     if (span_pending()) StepSpan();
     ++frame_number_;
@@ -121,6 +149,7 @@ MotionReference ReceiverState::Reference(size_t basis_count) const {
 // hold. Records in the middle of a span are empty, so losing one costs
 // nothing; any other lost record may have moved the knots.
 void ReceiverState::Hold() {
+  StartFrame();
   if (span_pending()) {
     StepSpan();
   } else {
@@ -162,7 +191,7 @@ void ReceiverState::StepSpan() {
 
 Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   const auto& kf = *static_cast<const wire::Keyframe*>(keyframe_ptr);
-  if (kf.view_id() >= uint32_t(kMaxViews)) return Corrupt("keyframe names a view beyond the limit");
+  if (kf.view_id() >= memory_.size()) return Corrupt("keyframe names a view beyond the stream's view memory");
   if (kf.border_per_edge() < 2 || kf.border_per_edge() > uint32_t(kMaxBorderPerEdge))
     return Corrupt("keyframe border knot count out of range");
   if (kf.knot_count() > uint32_t(std::min(limits_.max_knots, kMaxKnots)))
@@ -179,12 +208,11 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   std::vector<IntPoint> knots = BorderKnots(stream_.width, stream_.height, static_cast<int>(kf.border_per_edge()));
   border_count_ = static_cast<int>(knots.size());
   knots.insert(knots.end(), tracked->begin(), tracked->end());
-  view_ = MakeView(std::move(image.value()), std::move(knots));
-  view_id_ = kf.view_id();
+  Store(kf.view_id(), MakeView(std::move(image.value()), std::move(knots), families_++));
   has_view_ = true;
   quant_step_ = static_cast<int>(kf.quant_step());
-  current_ = view_.knots;
-  current_px_ = view_.knots_px;
+  current_ = view_->knots;
+  current_px_ = view_->knots_px;
   span_total_ = span_done_ = 0;
   knots_in_sync_ = true;
   refresh_span_ = false;
@@ -192,7 +220,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   history_.Clear();
   update_setup_.clear();  // the first update of a view brings its own: one lost with an update is not needed
   SetTone(Tone{});        // the new picture has the colours of its frame
-  picture_ = view_.image;
+  picture_ = view_->image;
   picture_valid_ = true;
   sampled_grid_ = 0;
   return Status::Ok();
@@ -201,9 +229,13 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
 Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
   const size_t tracked = current_.size() - border_count_;
-  auto motion = DecodeMotion(data, size, tracked, stream_.version);
+  auto motion = DecodeMotion(data, size, tracked, stream_.version, view_id_);
   if (!motion.ok()) return motion.status();
-  if (motion->view_id != view_id_) return Corrupt("parameter packet names a view the receiver does not show");
+  // Version 5: a packet may show another stored view of the same knots.
+  const bool switching = motion->view_id != view_id_;
+  if (switching && (stream_.version < 5 || !CanSwitchTo(motion->view_id)))
+    return Corrupt("parameter packet names a view the receiver does not hold for these knots");
+  const View& view = switching ? *memory_[motion->view_id] : *view_;
   // A refresh must not depend on the history: after a loss that is what differs.
   if (refresh && UsesHistory(*motion)) return Corrupt("knot refresh predicts from the history");
   const MotionReference ref = Reference(motion->subspace.size());
@@ -220,7 +252,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   // not without bound: the warp's fixed-point arithmetic relies on it.
   const int64_t lx = int64_t(stream_.width) * kSubpixel, ly = int64_t(stream_.height) * kSubpixel;
   // A refresh moves the view's own knots; other packets the knots as they are.
-  std::vector<IntPoint> next = refresh ? view_.knots : current_;
+  std::vector<IntPoint> next = refresh ? view.knots : current_;
   for (size_t i = 0; i < tracked; ++i) {
     IntPoint& k = next[border_count_ + i];
     const IntPoint pred = PredictDisplacement(*motion, ref, i, k, centre(), quant_step_);
@@ -230,7 +262,8 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
     if (x < -lx || x > 2 * lx || y < -ly || y > 2 * ly) return Corrupt("parameter packet moves a knot far outside the picture");
     k = IntPoint{int32_t(x), int32_t(y)};
   }
-  KNOTCAST_RETURN_IF_ERROR(CheckFolding(current_, next));
+  KNOTCAST_RETURN_IF_ERROR(CheckFolding(view, current_, next));
+  if (switching) SwitchTo(motion->view_id);
   span_from_.assign(current_.begin() + border_count_, current_.end());
   span_to_.assign(next.begin() + border_count_, next.end());
   if (refresh) {
@@ -261,6 +294,8 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
   if (stream_.version < 4) return Corrupt("view update in a stream older than version 4");
   if (!has_view_) return Corrupt("view update before any keyframe");
   if (u.view_id() != view_id_) return Corrupt("view update names a view the receiver does not show");
+  const uint32_t slot = stream_.version >= 5 ? u.stored_as() : u.view_id();
+  if (slot >= memory_.size()) return Corrupt("view update stores beyond the stream's view memory");
   if (span_pending()) return Corrupt("view update in the middle of a span");
   if (u.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("view update scale out of range");
   const int scale = std::max<int>(1, static_cast<int>(u.image_scale()));
@@ -283,11 +318,11 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
   const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
   std::vector<IntPoint> knots = next.current_;
   for (IntPoint& k : knots) k = IntPoint{std::clamp(k.x, 0, lx), std::clamp(k.y, 0, ly)};
-  next.view_ = MakeView(std::move(image.value()), std::move(knots));
-  next.current_ = next.view_.knots;
-  next.current_px_ = next.view_.knots_px;
+  next.Store(slot, MakeView(std::move(image.value()), std::move(knots), view_->family));
+  next.current_ = next.view_->knots;
+  next.current_px_ = next.view_->knots_px;
   next.anchors_.clear();  // the in-betweening starts again from the new view
-  next.picture_ = next.view_.image;
+  next.picture_ = next.view_->image;
   next.picture_valid_ = true;
   next.sampled_grid_ = 0;
   next.update_setup_ = setup;
@@ -346,11 +381,12 @@ void ReceiverState::PlanInbetween(bool restart) {
 // Every frame of a span draws each triangle within the box that holds its
 // corners at both ends of the span. A mesh folded over and over would make
 // one small packet cost seconds to draw, so the boxes' total is capped.
-Status ReceiverState::CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const {
+Status ReceiverState::CheckFolding(const View& view, const std::vector<IntPoint>& from,
+                                   const std::vector<IntPoint>& to) const {
   const int64_t w = int64_t(stream_.width) * kSubpixel, h = int64_t(stream_.height) * kSubpixel;
   const double limit = kMaxMeshCover * double(w) * double(h);
   double total = 0;
-  for (const Triangle& t : view_.mesh) {
+  for (const Triangle& t : view.mesh) {
     int64_t x0 = w, y0 = h, x1 = 0, y1 = 0;
     for (const std::vector<IntPoint>* side : {&from, &to})
       for (uint16_t v : {t.a, t.b, t.c}) {
@@ -367,9 +403,7 @@ Status ReceiverState::CheckFolding(const std::vector<IntPoint>& from, const std:
 
 const Image& ReceiverState::picture() {
   if (!picture_valid_) {
-    std::memcpy(picture_.pixels.data(), view_.image.pixels.data(), picture_.pixels.size());
-    Render(&picture_, 1);
-    ApplyTone(&picture_, 1);
+    Draw(&picture_, 1);
     picture_valid_ = true;
   }
   return picture_;
@@ -378,19 +412,40 @@ const Image& ReceiverState::picture() {
 const Image& ReceiverState::SampledPicture(int grid) {
   if (picture_valid_ || grid <= 1) return picture();
   if (sampled_grid_ != grid) {
-    sampled_ = view_.image;  // uncovered pixels show the view, as in picture()
-    Render(&sampled_, grid);
-    ApplyTone(&sampled_, grid);
+    if (sampled_.width != picture_.width || sampled_.height != picture_.height) sampled_ = Image(picture_.width, picture_.height);
+    Draw(&sampled_, grid);
     sampled_grid_ = grid;
   }
   return sampled_;
 }
 
-void ReceiverState::Render(Image* out, int grid) const {
+void ReceiverState::Draw(Image* out, int grid) const {
+  std::memcpy(out->pixels.data(), view_->image.pixels.data(), out->pixels.size());
+  Render(*view_, out, grid);
+  if (fading_) {
+    // The switch's frame shows 1 part of the new view in kDissolveFrames + 1,
+    // each frame after it one part more (integers: both sides agree).
+    Image old = fading_->image;
+    Render(*fading_, &old, grid);
+    const uint32_t parts = kDissolveFrames + 1;
+    const uint32_t a = std::clamp<uint32_t>(frame_number_ - fade_start_, 1, kDissolveFrames);
+    const int step = std::max(1, grid);
+    for (int y = 0; y < out->height; y += step) {
+      uint8_t* row = out->row(y);
+      const uint8_t* from = old.row(y);
+      for (int x = 0; x < out->width; x += step)
+        for (int c = 0; c < 3; ++c)
+          row[3 * x + c] = static_cast<uint8_t>((row[3 * x + c] * a + from[3 * x + c] * (parts - a) + parts / 2) / parts);
+    }
+  }
+  ApplyTone(out, grid);
+}
+
+void ReceiverState::Render(const View& view, Image* out, int grid) const {
   // The spline exists for any knots that are not all on one line; the mesh
   // is drawn in the rare case they are, so a picture is always there.
-  if (stream_.warp == WarpKind::kThinPlateSpline && WarpTps(view_.image, view_.knots_px, current_px_, out, grid)) return;
-  WarpMesh(view_.image, view_.knots_px, current_px_, view_.mesh, out, grid);
+  if (stream_.warp == WarpKind::kThinPlateSpline && WarpTps(view.image, view.knots_px, current_px_, out, grid)) return;
+  WarpMesh(view.image, view.knots_px, current_px_, view.mesh, out, grid);
 }
 
 }  // namespace knotcast

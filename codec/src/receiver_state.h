@@ -7,6 +7,7 @@
 
 #include <algorithm>
 #include <cstdint>
+#include <memory>
 #include <vector>
 
 #include "knotcast/decoder.h"
@@ -39,11 +40,19 @@ struct Tone {
   bool operator!=(const Tone& o) const { return !(*this == o); }
 };
 
+// A switch between two stored views cross-dissolves over this many frames
+// after the switching one (bitstream version 5 on).
+constexpr uint32_t kDissolveFrames = 3;
+
 struct View {
   Image image;
   std::vector<IntPoint> knots;  // 1/8 pixel: border knots first, then tracked ones
   std::vector<Knot> knots_px;
   std::vector<Triangle> mesh;
+  // Views of one family share their knots, one for one: a keyframe starts a
+  // family and the view updates after it join it. A knot packet may switch
+  // to any stored view of the family shown.
+  uint32_t family = 0;
 };
 
 // The fixed border knots of a width x height picture in 1/8 pixel: the four
@@ -71,8 +80,22 @@ class ReceiverState {
   // `grid`; other pixels are unspecified. Cheaper than picture().
   const Image& SampledPicture(int grid);
   bool has_view() const { return has_view_; }
-  const View& view() const { return view_; }
+  const View& view() const { return *view_; }
   uint32_t view_id() const { return view_id_; }
+  // The view memory: slot `id`'s view, or null when the slot is empty.
+  const View* stored_view(uint32_t id) const { return id < memory_.size() ? memory_[id].get() : nullptr; }
+  uint32_t view_memory() const { return static_cast<uint32_t>(memory_.size()); }
+  // Whether a knot packet may switch to slot `id`: it holds a view of the
+  // family shown (the same knots).
+  bool CanSwitchTo(uint32_t id) const {
+    const View* v = stored_view(id);
+    return has_view_ && v && v->family == view_->family && v->knots.size() == view_->knots.size();
+  }
+  // Shows stored view `id` from this frame on, cross-dissolving from the
+  // view shown: what a knot packet naming it does first. The encoder calls
+  // it before making that packet, so that the packet is made for the view it
+  // will show. CanSwitchTo(id) must hold.
+  void SwitchTo(uint32_t id);
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   bool span_pending() const { return span_done_ < span_total_; }
   int border_count() const { return border_count_; }
@@ -94,13 +117,22 @@ class ReceiverState {
   Status ApplyViewUpdate(const void* update);
   void StepSpan();  // shows the next frame of the span under way
   void PlanInbetween(bool restart);  // anchors and weights of the span just begun
-  Status CheckFolding(const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
-  void Render(Image* out, int grid) const;  // the view through the stream's warp at the current knots
+  Status CheckFolding(const View& view, const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
+  // `view` through the stream's warp at the current knots into `out`, which holds its image.
+  void Render(const View& view, Image* out, int grid) const;
+  // What the receiver shows, into `out` (uncovered pixels: the view's own).
+  void Draw(Image* out, int grid) const;
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
+  void StartFrame();  // a frame begins: the dissolve under way moves on
+  void Store(uint32_t slot, std::shared_ptr<const View> view);
 
   StreamInfo stream_;
   DecoderConfig limits_;
-  View view_;
+  std::vector<std::shared_ptr<const View>> memory_;  // the view memory, stream_.view_memory slots
+  std::shared_ptr<const View> view_;  // the view shown (also in memory_)
+  std::shared_ptr<const View> fading_;  // the view a switch dissolves from, while it does
+  uint32_t fade_start_ = 0;             // frame of the switch
+  uint32_t families_ = 0;               // keyframes applied: the family of the next one
   bool has_view_ = false;
   uint32_t view_id_ = 0;
   int border_count_ = 0;

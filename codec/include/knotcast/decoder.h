@@ -16,6 +16,7 @@ struct DecoderConfig {
   int max_width = kMaxDimension;   // larger streams are refused, 16..kMaxDimension
   int max_height = kMaxDimension;
   int max_knots = kMaxKnots;       // larger views are refused as corrupt
+  int max_views = kMaxViews;       // streams whose view memory holds more are refused, 1..kMaxViews
 };
 
 class Decoder {

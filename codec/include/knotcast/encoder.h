@@ -69,6 +69,15 @@ struct EncoderConfig {
                                          // only, so with knot_refresh_s > 0 (a lossy stream without
                                          // feedback) updates are not used
   double min_update_interval_s = 1.0;    // view updates no closer than this
+  // The receiver keeps stream.view_memory views (bitstream version 5): a
+  // keyframe or view update takes an empty slot, else the one shown least
+  // recently (a view of other knots first: only views of the knots shown can
+  // be shown again). At each knot packet the encoder may switch to a stored
+  // view of the same knots: the views nearest the frame's knot configuration
+  // are candidates and the warp error decides.
+  int view_candidates = 2;               // stored views whose warp error is measured per knot packet, 0..64;
+                                         // 0: never switch views
+  double switch_gain = 0.04;             // a switch must lower the warp error by this fraction
   bool tone_compensation = true;         // knot packets carry a per-channel gain and offset of the picture
                                          // when it lowers the error (webcam exposure, white balance, fades;
                                          // bitstream version 4)
@@ -89,7 +98,9 @@ struct EncodedFrame {
   KeyframeReason keyframe = KeyframeReason::kNone;
   double error = 0;             // mean absolute error of what the receiver shows, grey levels
   size_t knots = 0;             // knots in the view, border knots included
-  bool view_update = false;     // the record replaces the view's picture (a refresh without a keyframe)
+  bool view_update = false;     // the record is a new view made from the view shown (a refresh without a keyframe)
+  bool view_switch = false;     // the record shows a view stored earlier again (no pixels sent)
+  uint32_t view_id = 0;         // the slot of the view the receiver shows after the record
 };
 
 // The packet interval an encoder with this config uses: config.packet_interval,

@@ -9,15 +9,16 @@ namespace knotcast {
 // Version of the bitstream this build writes; it reads this and older ones.
 // Version 2 added knot refresh packets; version 3 motion predicted from the
 // decoded history (the previous motion and the motion subspace), version 4
-// view updates (an AV1 inter frame predicted from the picture shown).
-constexpr uint32_t kBitstreamVersion = 4;
+// view updates (an AV1 inter frame predicted from the picture shown),
+// version 5 a memory of several views that knot packets switch between.
+constexpr uint32_t kBitstreamVersion = 5;
 
 // Hard limits: anything beyond them in a file or packet is corrupt.
 constexpr int kMaxDimension = 8192;        // width and height, pixels
 constexpr int kMinDimension = 16;
 constexpr int kMaxKnots = 1024;            // tracked knots of one view
 constexpr int kMaxBorderPerEdge = 64;
-constexpr int kMaxViews = 64;
+constexpr int kMaxViews = 64;             // views a receiver keeps (StreamInfo::view_memory)
 constexpr uint32_t kMaxQuantStep = 64;     // 1/8 pixel units: 8 px
 constexpr uint32_t kMaxPacketBytes = 16u << 20;
 constexpr uint32_t kMaxFrameCount = 100000000;
@@ -40,6 +41,8 @@ struct StreamInfo {
   WarpKind warp = WarpKind::kMesh;
   InbetweenKind inbetween = InbetweenKind::kLinear;
   uint32_t version = kBitstreamVersion;  // of the bitstream; an encoder writes only the current one
+  uint32_t view_memory = 16;  // views the receiver keeps, 1..kMaxViews (read as 1 before version 5): a view
+                              // seen before (a blink, a smile, a pose) is shown again without its pixels
 
   double fps() const { return fps_den ? double(fps_num) / fps_den : 0.0; }
 };
