@@ -80,6 +80,8 @@ const char* kEncodeHelp =
     "                    shown again for a few bits instead of sending a new one; recorded in the stream\n"
     "  --view-candidates N  stored views nearest the frame's knot configuration whose warp error the\n"
     "                    encoder measures at each knot packet, 0..64 (default 2; 0: never switch)\n"
+    "  --view-ranking nearest|rbf  how those are picked: nearest knot configuration (default) or the\n"
+    "                    paper's learned map (a Gaussian RBF network from configurations to views)\n"
     "  --stats FILE      write figures as JSON (frames, duration_s, bytes, kbps, keyframes, ...)\n";
 
 const char* kDecodeHelp =
@@ -113,7 +115,7 @@ struct Args {
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
     "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-    "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates"};
+    "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates", "--view-ranking"};
 
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
@@ -209,6 +211,8 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   if (!ChoiceOption(a, "--keyframe-codec", {{"av1", KeyframeCodec::kAv1}, {"webp", KeyframeCodec::kWebP}},
                     &o->keyframe_codec, err) ||
       !ChoiceOption(a, "--warp", {{"mesh", WarpKind::kMesh}, {"tps", WarpKind::kThinPlateSpline}}, &o->warp, err) ||
+      !ChoiceOption(a, "--view-ranking", {{"nearest", knotcast::ViewRanking::kNearest}, {"rbf", knotcast::ViewRanking::kRbf}},
+                    &o->view_ranking, err) ||
       !ChoiceOption(a, "--inbetween", {{"linear", InbetweenKind::kLinear}, {"rbf", InbetweenKind::kRbfTime}},
                     &o->inbetween, err, &o->inbetween_given))
     return false;
@@ -381,7 +385,7 @@ int Bench(int argc, char** argv) {
   // Encode's options but --packet-interval (bench takes --packet-rate).
   if (!Parse(argc, argv, 2,
              {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
-              "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates"},
+              "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates", "--view-ranking"},
              With(kEncodeFlags, {"--json"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;

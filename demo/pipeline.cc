@@ -115,6 +115,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.view_updates = opt.view_updates;
   ec.tone_compensation = opt.tone;
   ec.view_candidates = opt.view_candidates;
+  ec.view_ranking = opt.view_ranking;
   info.view_memory = static_cast<uint32_t>(opt.view_memory);
   ec.quant_step = opt.quant_step;
   ec.packet_interval = opt.packet_interval;

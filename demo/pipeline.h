@@ -29,6 +29,7 @@ struct EncodeOptions {
   bool tone = true;          // EncoderConfig::tone_compensation
   int view_memory = int(StreamInfo().view_memory);  // StreamInfo::view_memory
   int view_candidates = EncoderConfig().view_candidates;
+  ViewRanking view_ranking = EncoderConfig().view_ranking;
   bool quiet = false;
 };
 

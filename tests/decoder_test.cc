@@ -14,6 +14,7 @@
 #include <random>
 
 #include "big_webp.inc"
+#include "knotcast/container.h"
 #include "knot_coding.h"
 #include "knotcast.pb.h"
 #include "receiver_state.h"
@@ -237,6 +238,131 @@ TEST(DecoderTest, ViewUpdateInAnOlderStreamIsRefused) {
   const auto u = ViewUpdatePacket(shown, Picture(240, 176, 4), true);
   EXPECT_EQ(dec->Decode(u.data(), u.size()).code(), StatusCode::kCorrupt);
   EXPECT_EQ(dec->picture().pixels, shown.pixels);
+}
+
+// The view update `packet` storing its view in `slot` (version 5).
+std::vector<uint8_t> StoredAs(const std::vector<uint8_t>& packet, uint32_t slot) {
+  wire::Packet p;
+  EXPECT_TRUE(p.ParseFromArray(packet.data(), static_cast<int>(packet.size())));
+  p.mutable_view_update()->set_stored_as(slot);
+  return Serialize(p);
+}
+
+// A knot packet that moves nothing and shows view `to`, coded for a receiver showing `shown`.
+std::vector<uint8_t> SwitchPacket(uint32_t to, uint32_t shown, uint32_t sequence, size_t knots,
+                                  uint32_t version = kBitstreamVersion) {
+  Motion m;
+  m.sequence = sequence;
+  m.view_id = to;
+  m.steps.assign(knots, IntPoint{});
+  const auto bytes = EncodeMotion(m, version, shown);
+  wire::Packet p;
+  p.set_params(bytes.data(), bytes.size());
+  return Serialize(p);
+}
+
+TEST(DecoderTest, ViewMemorySwitchesBackWithACrossDissolve) {
+  // A keyframe in slot 0, an update stored in slot 1, then a knot packet
+  // naming slot 0: the first view comes back without its pixels, blended in
+  // over the switch's frame and the kDissolveFrames - 1 after it, and exact
+  // from then on.
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  const KeyframeSpec k = GoodSpec();
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image first = dec->picture();
+  Image next = Picture(240, 176, 9), expected;
+  for (uint8_t& v : next.pixels) v = uint8_t(255 - v);
+  const auto update = StoredAs(ViewUpdatePacket(first, next, true, 0, 0, &expected), 1);
+  ASSERT_TRUE(dec->Decode(update.data(), update.size()).ok());
+  const Image second = dec->picture();
+  EXPECT_EQ(second.pixels, expected.pixels);
+  const auto back = SwitchPacket(0, 1, 2, k.knots.size());
+  ASSERT_TRUE(dec->Decode(back.data(), back.size()).ok());
+  double before = MeanAbsDiff(second, first);
+  for (uint32_t f = 0; f <= kDissolveFrames; ++f) {
+    if (f > 0) {
+      ASSERT_TRUE(dec->Decode(nullptr, 0).ok());
+    }
+    const double d = MeanAbsDiff(dec->picture(), first);
+    EXPECT_LT(d, before) << "frame " << f << " of the dissolve";
+    if (f < kDissolveFrames) {
+      EXPECT_GT(d, 1.0) << "frame " << f << " should still blend";
+    }
+    before = d;
+  }
+  EXPECT_LT(before, 0.5) << "the first view, warped to its own knots, after the dissolve";
+  // And forward again to the update's view.
+  const auto forward = SwitchPacket(1, 0, 2 + kDissolveFrames + 1, k.knots.size());
+  ASSERT_TRUE(dec->Decode(forward.data(), forward.size()).ok());
+  for (uint32_t f = 0; f < kDissolveFrames; ++f) ASSERT_TRUE(dec->Decode(nullptr, 0).ok());
+  EXPECT_LT(MeanAbsDiff(dec->picture(), second), 0.5);
+}
+
+TEST(DecoderTest, ViewMemoryRefusesWhatItDoesNotHold) {
+  auto dec = NewDecoder();  // a memory of 16 views
+  ASSERT_TRUE(dec);
+  const KeyframeSpec k = GoodSpec();
+  const auto key = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
+  const Image shown = dec->picture();
+  KeyframeSpec beyond = k;
+  beyond.view_id = 16;
+  Image next = Picture(240, 176, 9);
+  for (uint8_t& v : next.pixels) v = uint8_t(255 - v);
+  struct Case {
+    const char* what;
+    std::vector<uint8_t> packet;
+  } refused[] = {
+      {"a switch to an empty slot", SwitchPacket(5, 0, 1, k.knots.size())},
+      {"a switch beyond the memory", SwitchPacket(16, 0, 1, k.knots.size())},
+      {"a keyframe beyond the memory", Keyframe(beyond)},
+      {"an update stored beyond the memory", StoredAs(ViewUpdatePacket(shown, next, true), 16)},
+  };
+  for (const Case& c : refused) {
+    EXPECT_EQ(dec->Decode(c.packet.data(), c.packet.size()).code(), StatusCode::kCorrupt) << c.what;
+    EXPECT_EQ(dec->picture().pixels, shown.pixels) << c.what;
+  }
+  // A view of other knots (another keyframe's) cannot be switched to.
+  KeyframeSpec other = GoodSpec(2);
+  other.knots.resize(20);
+  other.view_id = 1;
+  const auto key2 = Keyframe(other);
+  ASSERT_TRUE(dec->Decode(key2.data(), key2.size()).ok());
+  const Image shown2 = dec->picture();
+  const auto to_first = SwitchPacket(0, 1, 6, other.knots.size());
+  EXPECT_EQ(dec->Decode(to_first.data(), to_first.size()).code(), StatusCode::kCorrupt);
+  EXPECT_EQ(dec->picture().pixels, shown2.pixels);
+
+  // Before version 5 a knot packet names the only view there is.
+  StreamInfo v4 = Stream();
+  v4.version = 4;
+  auto old = NewDecoder(v4);
+  ASSERT_TRUE(old);
+  ASSERT_TRUE(old->Decode(key.data(), key.size()).ok());
+  const auto named = SwitchPacket(1, 0, 1, k.knots.size(), 4);
+  EXPECT_EQ(old->Decode(named.data(), named.size()).code(), StatusCode::kCorrupt);
+  KeyframeSpec second_slot = k;
+  second_slot.view_id = 1;
+  const auto key3 = Keyframe(second_slot);
+  EXPECT_EQ(old->Decode(key3.data(), key3.size()).code(), StatusCode::kCorrupt) << "a version 4 memory holds one view";
+
+  // The stream's memory is range-checked and bounded by the decoder's limit.
+  StreamInfo big = Stream();
+  big.view_memory = kMaxViews + 1;
+  EXPECT_FALSE(ValidateStreamInfo(big).ok());
+  big.view_memory = 0;
+  EXPECT_FALSE(ValidateStreamInfo(big).ok());
+  wire::StreamHeader h;
+  h.set_version(5), h.set_width(240), h.set_height(176), h.set_fps_num(30), h.set_fps_den(1), h.set_view_memory(0);
+  const std::string hb = h.SerializeAsString();
+  EXPECT_EQ(DecodeStreamHeader(reinterpret_cast<const uint8_t*>(hb.data()), hb.size()).status().code(), StatusCode::kCorrupt);
+  big.view_memory = 32;
+  DecoderConfig limits;
+  limits.max_views = 16;
+  EXPECT_EQ(Decoder::Create(big, limits).status().code(), StatusCode::kInvalidArgument);
+  EXPECT_TRUE(Decoder::Create(big).ok());
 }
 
 TEST(DecoderTest, MutatedViewUpdatesNeverCrash) {

@@ -70,7 +70,7 @@ double Mse(const cv::Mat& a, const cv::Mat& b) {
 }
 
 struct RunResult {
-  size_t frames = 0, keyframes = 0, updates = 0;
+  size_t frames = 0, keyframes = 0, updates = 0, switches = 0;
   uint64_t bytes = 0, param_bytes = 0;  // all records; knot packets (not keyframes, not view updates)
   std::vector<size_t> update_sizes, refresh_sizes;  // of each view update, each refresh keyframe
   double ssim = 0, psnr = 0;                // decoded vs source, mean over frames
@@ -87,8 +87,10 @@ struct RunResult {
 RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source, EncoderConfig config,
                           WarpKind warp = WarpKind::kMesh) {
   RunResult out;
+  const uint32_t view_memory = config.stream.view_memory;  // what a test may set in the stream
   config.stream = Stream();
   config.stream.warp = warp;
+  config.stream.view_memory = view_memory;
   auto enc = Encoder::Create(config, source);
   EXPECT_TRUE(enc.ok()) << enc.status().message();
   if (!enc.ok()) return out;
@@ -112,6 +114,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       out.bytes += framed;
       if (e.keyframe == KeyframeReason::kNone && !e.view_update) out.param_bytes += framed;
       if (e.view_update) ++out.updates, out.update_sizes.push_back(framed);
+      out.switches += e.view_switch;
       if (e.keyframe == KeyframeReason::kRefresh) out.refresh_sizes.push_back(framed);
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
@@ -434,6 +437,55 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   EXPECT_LT(biggest_update, keyframed.refresh_sizes[0] * 3 / 4);
   EXPECT_GT(updated.ssim, keyframed.ssim - 0.005);
   EXPECT_GT(updated.psnr, keyframed.psnr - 0.2);
+}
+
+// The synthetic clip, moving gently (a head held fairly still), with a dark
+// ellipse (a mouth) that opens at once and closes again every second: two
+// appearances that alternate.
+std::vector<cv::Mat> BlinkingFrames(int count) {
+  testing::ClipConfig c;
+  c.frames = count;
+  c.shift_x = 2.0, c.shift_y = 1.0, c.rotation_deg = 0.5, c.bump_amplitude = 1.5;
+  const SyntheticClip clip(c);
+  std::vector<cv::Mat> f;
+  for (int t = 0; t < count; ++t) {
+    cv::Mat m = clip.Frame(t);
+    if ((t / 30) % 2 == 1)
+      cv::ellipse(m, cv::Point(120, 96), cv::Size(30, 22), 0, 0, 360, cv::Scalar(40, 30, 90), -1, cv::LINE_AA);
+    f.push_back(m);
+  }
+  return f;
+}
+
+TEST(RoundTripTest, ViewMemoryShowsARecurringAppearanceAgain) {
+  // The mouth opens, closes, opens and closes. With a memory of views the
+  // first opening is sent as a view update and the rest are switches to the
+  // stored views, a few bits each; with a memory of one view every change
+  // is another update. The decoder follows the encoder byte for byte
+  // through the switches' cross-dissolves (EncodeAndDecode).
+  const std::vector<cv::Mat> frames = BlinkingFrames(150);
+  auto run = [&](uint32_t memory) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.stream.view_memory = memory;
+    return TrackAndRoundTrip(frames, ec);
+  };
+  const RunResult remembered = run(16), forgotten = run(1);
+  ASSERT_FALSE(HasFailure());
+  Report("view-memory-16", remembered);
+  Report("view-memory-1", forgotten);
+  uint64_t remembered_bytes = 0, forgotten_bytes = 0;
+  for (size_t b : remembered.update_sizes) remembered_bytes += b;
+  for (size_t b : forgotten.update_sizes) forgotten_bytes += b;
+  std::printf("memory 16: %zu updates (%llu B), %zu switches; memory 1: %zu updates (%llu B), %zu switches\n",
+              remembered.updates, (unsigned long long)remembered_bytes, remembered.switches, forgotten.updates,
+              (unsigned long long)forgotten_bytes, forgotten.switches);
+  EXPECT_EQ(remembered.keyframes, 1u);
+  EXPECT_GE(forgotten.updates, 3u) << "each change should need a refresh without a memory";
+  EXPECT_EQ(forgotten.switches, 0u);
+  EXPECT_GE(remembered.switches, 2u);
+  EXPECT_LE(remembered.updates, forgotten.updates - 2);
+  EXPECT_LT(remembered.bytes, forgotten.bytes * 3 / 4);
+  EXPECT_GT(remembered.ssim, forgotten.ssim - 0.01);
 }
 
 TEST(RoundTripTest, ToneFollowsExposureDrift) {

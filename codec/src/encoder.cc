@@ -13,6 +13,7 @@
 #include "knot_coding.h"
 #include "knotcast.pb.h"
 #include "knotcast/container.h"
+#include "knotcast/rbf.h"
 #include "receiver_state.h"
 #include "still_image.h"
 #include "warp.h"
@@ -189,7 +190,11 @@ class EncoderImpl final : public Encoder {
   std::vector<uint8_t> MakeMotion(const KnotSet& knots, uint32_t span, bool refresh, Motion* chosen);
   Status Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
               std::vector<EncodedFrame>* out, bool view_update = false);
-  Status EmitSpan(std::vector<EncodedFrame>* out);
+  // With `refresh_growth` > 0 a refresh is wanted because the error grew by
+  // that much: the span switches to a stored view only if it undoes half of
+  // the growth (else a view update follows).
+  Status EmitSpan(std::vector<EncodedFrame>* out, double refresh_growth = 0);
+  void HoldFrame(const FrameView& frame, KnotSet knots);  // the frame waits for the end of its span
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
@@ -198,9 +203,17 @@ class EncoderImpl final : public Encoder {
   // shown least recently, views of other knots first; with `new_knots` (a
   // keyframe) every view counts as one of other knots.
   uint32_t NewSlot(bool new_knots) const;
-  // The stored view of the same knots that the frame's knots warp best, when
-  // it beats the view shown by switch_gain; -1 when none does.
-  int ChooseView(const KnotSet& knots, const FrameView& target);
+  // The stored view of the same knots (other than the one shown) that warps
+  // best to `target` at these knots (pixels, border knots first), among the
+  // view_candidates nearest them in configuration; id -1 when there is none.
+  struct ViewChoice {
+    int id = -1;
+    double error = 0, shown_error = 0;  // mean absolute warp error of it and of the view shown
+  };
+  ViewChoice ChooseView(const std::vector<Knot>& knots, const FrameView& target);
+  // The stored views' ranks for ViewRanking::kRbf: the learned map's score of each slot.
+  std::vector<double> RbfScores(const std::vector<double>& configuration) const;
+  bool CanSwitch() const;  // the memory holds another view of the knots shown
 
   struct Held {  // a frame waiting for the end of its span
     Image image;
@@ -252,6 +265,15 @@ class EncoderImpl final : public Encoder {
   MotionReference reference_;  // what the knot packet being made predicts from
   std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
   uint32_t shown_view_ = 0;    // the view the receiver shows before the packet being made
+  bool switch_tried_ = false;  // a wanted refresh tried a switch and found none: the next is an update
+  bool last_span_switched_ = false;
+  // What the RBF ranking learns from: the configurations at which the warp
+  // error chose a view (slot), the last kMaxChoiceExamples, of the knots shown.
+  struct ChoiceExample {
+    std::vector<double> configuration;
+    uint32_t slot;
+  };
+  std::vector<ChoiceExample> choice_examples_;
   std::vector<uint64_t> slot_shown_;  // per slot of the view memory, when it was last shown (records emitted)
   uint64_t records_ = 0;              // records emitted
   RecordFraming framing_;      // what each record costs in a .kc file
@@ -400,7 +422,12 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   wire::Packet packet;
   wire::ViewUpdate* u = packet.mutable_view_update();
   u->set_view_id(receiver_.view_id());
-  u->set_stored_as(NewSlot(false));
+  const uint32_t slot = NewSlot(false);
+  u->set_stored_as(slot);
+  // What the map learned of the view the slot held no longer holds.
+  choice_examples_.erase(std::remove_if(choice_examples_.begin(), choice_examples_.end(),
+                                        [slot](const ChoiceExample& e) { return e.slot == slot; }),
+                         choice_examples_.end());
   u->set_motion(coded_motion.data(), coded_motion.size());
   if (best.setup != receiver_.update_setup()) u->set_setup(best.setup.data(), best.setup.size());
   u->set_image(best.frame.data(), best.frame.size());
@@ -596,60 +623,91 @@ namespace {
 // How far apart two configurations of the same tracked knots are in the
 // paper's barycentric coordinates: each centred on its centroid and scaled
 // to unit RMS radius, the RMS distance between corresponding knots.
-double ConfigurationDistance(const std::vector<Knot>& a, const std::vector<Knot>& b, size_t first) {
-  auto normalise = [first](const std::vector<Knot>& k) {
-    const size_t n = k.size() - first;
-    double cx = 0, cy = 0;
-    for (size_t i = first; i < k.size(); ++i) cx += k[i].x, cy += k[i].y;
-    cx /= n, cy /= n;
-    double r = 0;
-    for (size_t i = first; i < k.size(); ++i) r += (k[i].x - cx) * (k[i].x - cx) + (k[i].y - cy) * (k[i].y - cy);
-    r = std::sqrt(r / n) + 1e-9;
-    std::vector<double> out;
-    out.reserve(2 * n);
-    for (size_t i = first; i < k.size(); ++i) out.push_back((k[i].x - cx) / r), out.push_back((k[i].y - cy) / r);
-    return out;
-  };
-  if (a.size() != b.size() || a.size() <= first) return std::numeric_limits<double>::infinity();
-  const std::vector<double> na = normalise(a), nb = normalise(b);
-  double d = 0;
-  for (size_t i = 0; i < na.size(); ++i) d += (na[i] - nb[i]) * (na[i] - nb[i]);
-  return std::sqrt(d / (na.size() / 2));
+std::vector<double> Configuration(const std::vector<Knot>& k, size_t first) {
+  const size_t n = k.size() > first ? k.size() - first : 0;
+  std::vector<double> out;
+  if (n == 0) return out;
+  double cx = 0, cy = 0;
+  for (size_t i = first; i < k.size(); ++i) cx += k[i].x, cy += k[i].y;
+  cx /= n, cy /= n;
+  double r = 0;
+  for (size_t i = first; i < k.size(); ++i) r += (k[i].x - cx) * (k[i].x - cx) + (k[i].y - cy) * (k[i].y - cy);
+  r = std::sqrt(r / n) + 1e-9;
+  out.reserve(2 * n);
+  for (size_t i = first; i < k.size(); ++i) out.push_back((k[i].x - cx) / r), out.push_back((k[i].y - cy) / r);
+  return out;
 }
+
+double ConfigurationDistance(const std::vector<double>& a, const std::vector<double>& b) {
+  if (a.size() != b.size() || a.empty()) return std::numeric_limits<double>::infinity();
+  double d = 0;
+  for (size_t i = 0; i < a.size(); ++i) d += (a[i] - b[i]) * (a[i] - b[i]);
+  return std::sqrt(d / (a.size() / 2));
+}
+
+constexpr size_t kMaxChoiceExamples = 200;
 
 }  // namespace
 
-int EncoderImpl::ChooseView(const KnotSet& set, const FrameView& target) {
-  if (config_.view_candidates <= 0 || receiver_.view_memory() < 2 || !receiver_.has_view()) return -1;
+bool EncoderImpl::CanSwitch() const {
+  if (config_.view_candidates <= 0 || !receiver_.has_view()) return false;
+  for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
+    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id)) return true;
+  return false;
+}
+
+std::vector<double> EncoderImpl::RbfScores(const std::vector<double>& configuration) const {
+  const uint32_t slots = receiver_.view_memory();
+  const size_t border = static_cast<size_t>(receiver_.border_count());
+  RbfSamples samples;
+  samples.dims = static_cast<int>(configuration.size());
+  samples.outputs = static_cast<int>(slots);
+  auto add = [&](const std::vector<double>& x, uint32_t slot) {
+    samples.x.insert(samples.x.end(), x.begin(), x.end());
+    for (uint32_t o = 0; o < slots; ++o) samples.y.push_back(o == slot ? 1.0 : 0.0);
+  };
+  for (uint32_t id = 0; id < slots; ++id)
+    if (receiver_.CanSwitchTo(id)) add(Configuration(receiver_.stored_view(id)->knots_px, border), id);
+  for (const ChoiceExample& e : choice_examples_)
+    if (e.configuration.size() == configuration.size()) add(e.configuration, e.slot);
+  RbfSettings settings;
+  settings.kernel = RbfKernel::kGaussian;
+  settings.polynomial = RbfPolynomial::kNone;
+  settings.lambda = 1e-3;  // smoothing: examples at one configuration may disagree
+  std::vector<double> scores(slots, 0.0);
+  auto model = RbfModel::Fit(samples, settings);
+  if (model.ok()) model->Evaluate(configuration.data(), scores.data());
+  return scores;
+}
+
+EncoderImpl::ViewChoice EncoderImpl::ChooseView(const std::vector<Knot>& knots, const FrameView& target) {
+  ViewChoice choice;
   const View& shown = receiver_.view();
   const size_t border = static_cast<size_t>(receiver_.border_count());
-  if (shown.knots_px.size() != border + order_.size()) return -1;
-  // The frame's knots as the packet will send them, near enough.
-  const StreamInfo& st = config_.stream;
-  const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
-  std::vector<Knot> knots(shown.knots_px.begin(), shown.knots_px.begin() + border);
-  for (size_t i = 0; i < order_.size(); ++i) {
-    const Knot& k = set.knots[order_[i]];
-    knots.push_back(Knot{QuantiseCoordinate(k.x, lx) / float(kSubpixel), QuantiseCoordinate(k.y, ly) / float(kSubpixel)});
-  }
-  std::vector<std::pair<double, uint32_t>> nearest;
+  const std::vector<double> here = Configuration(knots, border);
+  const bool rbf = config_.view_ranking == ViewRanking::kRbf;
+  const std::vector<double> scores = rbf ? RbfScores(here) : std::vector<double>();
+  std::vector<std::pair<double, uint32_t>> ranked;  // lower first
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
-    if (id != shown_view_ && receiver_.CanSwitchTo(id))
-      nearest.emplace_back(ConfigurationDistance(receiver_.stored_view(id)->knots_px, knots, border), id);
-  if (nearest.empty()) return -1;
-  const size_t keep = std::min(nearest.size(), size_t(config_.view_candidates));
-  std::partial_sort(nearest.begin(), nearest.begin() + keep, nearest.end());
+    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id))
+      ranked.emplace_back(rbf ? -scores[id] : ConfigurationDistance(Configuration(receiver_.stored_view(id)->knots_px, border), here), id);
+  if (ranked.empty() || config_.view_candidates <= 0) return choice;
+  const size_t keep = std::min(ranked.size(), size_t(config_.view_candidates));
+  std::partial_sort(ranked.begin(), ranked.begin() + keep, ranked.end());
   // Analysis by synthesis decides: each candidate warped to the knots.
   const int grid = AnalysisStep(target.width, target.height);
   auto error = [&](const View& v) { return MeasureWarpError(v.image, v.knots_px, knots, v.mesh, target, grid).mean(); };
-  const double shown_error = error(shown);
-  double best_error = shown_error * (1.0 - config_.switch_gain);
-  int best = -1;
+  choice.shown_error = error(shown);
   for (size_t c = 0; c < keep; ++c) {
-    const double e = error(*receiver_.stored_view(nearest[c].second));
-    if (e < best_error) best_error = e, best = static_cast<int>(nearest[c].second);
+    const double e = error(*receiver_.stored_view(ranked[c].second));
+    if (choice.id < 0 || e < choice.error) choice.error = e, choice.id = static_cast<int>(ranked[c].second);
   }
-  return best;
+  if (rbf) {  // what the error chose here, for the map to learn
+    const uint32_t best = choice.error < choice.shown_error ? static_cast<uint32_t>(choice.id) : receiver_.view_id();
+    if (choice_examples_.size() >= kMaxChoiceExamples) choice_examples_.erase(choice_examples_.begin());
+    choice_examples_.push_back(ChoiceExample{here, best});
+  }
+  return choice;
 }
 
 std::vector<uint8_t> EncoderImpl::MotionRecord(const std::vector<uint8_t>& coded, bool refresh) {
@@ -790,25 +848,39 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
 // The held-back frames go out as one span: the first record carries the
 // knots of the last frame, the others are empty and in-betweened. A span that
 // moves nothing is all empty records.
-Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out) {
+Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out, double refresh_growth) {
+  last_span_switched_ = false;
   if (held_.empty()) return Status::Ok();
   const uint32_t span = static_cast<uint32_t>(held_.size());
   const bool refresh = refresh_requested_ || (config_.knot_refresh_s > 0 &&
                                               (frame_index_ + 1 - last_knot_refresh_) / fps_ >= config_.knot_refresh_s);
-  // The receiver switches first, so that the packet is made for the view it
-  // will show; the switch is undone when the packet is refused.
   shown_view_ = receiver_.view_id();
-  std::optional<ReceiverState> before_switch;
-  const int switch_to = ChooseView(held_.back().knots, held_.back().image.view());
-  const bool switched = switch_to >= 0;
-  if (switched) {
-    before_switch = receiver_;
-    receiver_.SwitchTo(static_cast<uint32_t>(switch_to));
-    incident_.clear();  // another mesh
-  }
   Motion motion;
   std::vector<uint8_t> packet = MakeMotion(held_.back().knots, span, refresh, &motion);
   if (ChooseSteps(held_.back().image.view(), refresh, &motion)) packet = MotionRecord(motion, refresh);
+  // A stored view of the same knots may show the span's last frame better at
+  // the knots the packet sends: the same packet then names it, and the
+  // receiver switches (undone here when the packet is refused). Not with a
+  // refresh, which codes the knots from the view's own.
+  std::optional<ReceiverState> before_switch;
+  if (!refresh && CanSwitch()) {
+    ReceiverState trial = receiver_;
+    if (trial.Apply(packet.data(), packet.size()).ok()) {
+      const ViewChoice c = ChooseView(trial.SpanEndPx(), held_.back().image.view());
+      double limit = (1.0 - config_.switch_gain) * c.shown_error;
+      if (refresh_growth > 0) limit = std::min(limit, c.shown_error - 0.5 * refresh_growth);
+      if (c.id >= 0 && c.error < limit) {
+        before_switch = receiver_;
+        receiver_.SwitchTo(static_cast<uint32_t>(c.id));
+        incident_.clear();  // another mesh
+        // The knots' steps again, for the view the packet will show.
+        packet = MakeMotion(held_.back().knots, span, false, &motion);
+        if (ChooseSteps(held_.back().image.view(), false, &motion)) packet = MotionRecord(motion, false);
+      }
+    }
+  }
+  const bool switched = before_switch.has_value();
+  last_span_switched_ = switched;
   // A refresh is sent even when it moves nothing: it is what puts a receiver right.
   auto moves = [](const Motion& m) {
     return m.tone || m.affine || m.global.x != 0 || m.global.y != 0 || m.velocity != 0 || m.acceleration != 0 ||
@@ -869,7 +941,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   } else if (refresh_requested_ && updates_since_key_ > 0) {
     reason = KeyframeReason::kRequested;
   } else if (since_key >= (UpdatesOn() ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
-             last_error_ > keyframe_error_) {
+             last_error_ > keyframe_error_ && !receiver_.dissolving()) {
+    // (The error of a switch's cross-dissolve passes by itself.)
     // Refresh only when the budget can pay for a picture like the last one;
     // the more it holds beyond that, the smaller the growth of the error that
     // is worth a refresh (unspent bits buy nothing).
@@ -892,12 +965,23 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
 
   std::vector<EncodedFrame> out;
+  if (reason == KeyframeReason::kRefresh && UpdatesOn() && !switch_tried_ && CanSwitch()) {
+    // A stored view may be what the frame needs: this frame ends the span,
+    // which switches when that undoes half the error's growth; if it does
+    // not, the next frame is the update.
+    HoldFrame(frame, std::move(set.value()));
+    KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out, std::max(last_error_ - keyframe_error_, 1e-6)));
+    switch_tried_ = !last_span_switched_;
+    ++frame_index_;
+    return out;
+  }
   if (reason == KeyframeReason::kRefresh && UpdatesOn()) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the update end their span early
     pending_tone_.reset();  // the update gives the picture the frame's own colours
     auto update = MakeViewUpdate(frame, set.value());
     if (!update.ok()) return update.status();
     if (!update->empty()) {
+      switch_tried_ = false;
       last_keyframe_ = frame_index_;
       last_update_bytes_ = update->size();
       ++views_;
@@ -920,7 +1004,9 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     auto packet = MakeKeyframe(frame, set.value(), first);
     if (!packet.ok()) return packet.status();
     generation_ = set->generation;
+    choice_examples_.clear();  // other knots
     force_keyframe_ = false;
+    switch_tried_ = false;
     incident_.clear();
     last_keyframe_ = frame_index_;
     last_knot_refresh_ = frame_index_;
@@ -932,20 +1018,24 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
   } else {
-    Held h;
-    if (!spare_images_.empty()) {
-      h.image = std::move(spare_images_.back());
-      spare_images_.pop_back();
-    } else {
-      h.image = Image(st.width, st.height);
-    }
-    CopyFrame(frame, &h.image);
-    h.knots = std::move(set.value());
-    held_.push_back(std::move(h));
+    HoldFrame(frame, std::move(set.value()));
     if (held_.size() >= size_t(packet_interval_)) KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
   }
   ++frame_index_;
   return out;
+}
+
+void EncoderImpl::HoldFrame(const FrameView& frame, KnotSet knots) {
+  Held h;
+  if (!spare_images_.empty()) {
+    h.image = std::move(spare_images_.back());
+    spare_images_.pop_back();
+  } else {
+    h.image = Image(frame.width, frame.height);
+  }
+  CopyFrame(frame, &h.image);
+  h.knots = std::move(knots);
+  held_.push_back(std::move(h));
 }
 
 Result<std::vector<EncodedFrame>> EncoderImpl::Flush() {
@@ -976,6 +1066,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
     return InvalidArgument("keyframe_codec must be kWebP or kAv1");
   if (!(config.min_update_interval_s >= 0 && config.min_update_interval_s <= 3600))
     return InvalidArgument("min_update_interval_s must be 0..3600");
+  if (config.view_ranking != ViewRanking::kNearest && config.view_ranking != ViewRanking::kRbf)
+    return InvalidArgument("view_ranking must be kNearest or kRbf");
   if (config.view_candidates < 0 || config.view_candidates > kMaxViews) return InvalidArgument("view_candidates must be 0..64");
   if (!(config.switch_gain >= 0 && config.switch_gain < 1)) return InvalidArgument("switch_gain must be in [0, 1)");
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");

@@ -74,6 +74,14 @@ void ReceiverState::Store(uint32_t slot, std::shared_ptr<const View> view) {
   fading_.reset();  // a new picture shows at once: it is what the frame looks like
 }
 
+std::vector<Knot> ReceiverState::SpanEndPx() const {
+  std::vector<Knot> out = current_px_;
+  if (span_pending())
+    for (size_t i = 0; i < span_to_.size(); ++i)
+      out[border_count_ + i] = Knot{span_to_[i].x / float(kSubpixel), span_to_[i].y / float(kSubpixel)};
+  return out;
+}
+
 void ReceiverState::SwitchTo(uint32_t id) {
   fading_ = view_;
   fade_start_ = frame_number_;

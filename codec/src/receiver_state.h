@@ -96,7 +96,10 @@ class ReceiverState {
   // it before making that packet, so that the packet is made for the view it
   // will show. CanSwitchTo(id) must hold.
   void SwitchTo(uint32_t id);
+  bool dissolving() const { return fading_ != nullptr; }  // a switch's cross-dissolve is under way
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
+  // Where the knots are at the end of the span under way (now, with none), in pixels.
+  std::vector<Knot> SpanEndPx() const;
   bool span_pending() const { return span_done_ < span_total_; }
   int border_count() const { return border_count_; }
   IntPoint centre() const { return IntPoint{(stream_.width - 1) * 4, (stream_.height - 1) * 4}; }  // 1/8 pixel

@@ -35,6 +35,14 @@ class KnotSource {
 // pictures and takes several times longer to encode.
 enum class KeyframeCodec : uint32_t { kWebP = 0, kAv1 = 1 };
 
+// How the encoder ranks the stored views before measuring the best few:
+// by the distance of their knot configuration from the frame's, in the
+// paper's barycentric (centred, scale-normalised) coordinates; or by the
+// paper's learned map, a Gaussian RBF network from configurations to views,
+// trained on each view's own configuration and on the views the warp error
+// chose at earlier packets.
+enum class ViewRanking : uint32_t { kNearest = 0, kRbf = 1 };
+
 struct EncoderConfig {
   StreamInfo stream;                     // width, height and frame rate: required
   double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
@@ -77,6 +85,7 @@ struct EncoderConfig {
   // are candidates and the warp error decides.
   int view_candidates = 2;               // stored views whose warp error is measured per knot packet, 0..64;
                                          // 0: never switch views
+  ViewRanking view_ranking = ViewRanking::kNearest;  // how the candidates are ranked
   double switch_gain = 0.04;             // a switch must lower the warp error by this fraction
   bool tone_compensation = true;         // knot packets carry a per-channel gain and offset of the picture
                                          // when it lowers the error (webcam exposure, white balance, fades;

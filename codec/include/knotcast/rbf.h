@@ -60,7 +60,7 @@ struct RbfSettings {
 
 // Hard limits on what Fit() takes: the dense solve is O(N^3).
 constexpr size_t kMaxRbfExamples = 8000;
-constexpr int kMaxRbfDims = 64;
+constexpr int kMaxRbfDims = 2048;  // a knot configuration has 2 per knot
 constexpr int kMaxRbfOutputs = 4096;
 
 class RbfModel {
