@@ -1,7 +1,7 @@
 // knotcast_keyframe_codecs: what a keyframe picture costs in WebP and in AV1
 // (the two still-image codecs of codec/src/still_image.h), at equal SSIM.
 //
-//   build/bin/knotcast_keyframe_codecs [--every N] [--json] INPUT...
+//   build/bin/knotcast_keyframe_codecs [--every N] [--jxl] [--json] INPUT...
 //
 // Every Nth frame (default 50) of each INPUT is coded by both codecs over a
 // ladder of qualities, exactly as the encoder codes a view (same settings,
@@ -10,6 +10,11 @@
 // bytes, straight lines between AV1's points, inside AV1's range only), and
 // the saving 1 - AV1 / WebP is reported by SSIM band, with the median encode
 // time of one picture per codec.
+//
+// --jxl also codes each picture as JPEG XL with Debian's libjxl-tools (cjxl
+// at effort 7 over a ladder of distances, djxl back to PNG): a candidate
+// keyframe codec, measured, not built in. It reports the bytes JPEG XL saves
+// against AV1 at equal SSIM the same way (negative: it needs more).
 #include <unistd.h>
 
 #include <algorithm>
@@ -64,7 +69,7 @@ int Fail(const std::string& m) {
 
 int main(int argc, char** argv) {
   int every = 50;
-  bool json = false;
+  bool json = false, jxl = false;
   std::vector<std::string> inputs;
   for (int i = 1; i < argc; ++i) {
     const std::string a = argv[i];
@@ -75,8 +80,10 @@ int main(int argc, char** argv) {
       every = int(v);
     } else if (a == "--json") {
       json = true;
+    } else if (a == "--jxl") {
+      jxl = true;
     } else if (a == "--help" || a == "-h") {
-      std::printf("usage: knotcast_keyframe_codecs [--every N] [--json] INPUT...\n");
+      std::printf("usage: knotcast_keyframe_codecs [--every N] [--jxl] [--json] INPUT...\n");
       return 0;
     } else if (!a.empty() && a[0] == '-') {
       return Fail("unknown option " + a);
@@ -85,10 +92,14 @@ int main(int argc, char** argv) {
     }
   }
   if (inputs.empty()) return Fail("give at least one INPUT video");
+  if (jxl && std::system("command -v cjxl >/dev/null && command -v djxl >/dev/null") != 0)
+    return Fail("--jxl needs cjxl and djxl (Debian package libjxl-tools)");
   char dir_template[] = "/tmp/knotcast_stills_XXXXXX";
   if (!mkdtemp(dir_template)) return Fail("cannot make a temporary directory");
   const std::string dir = dir_template;
-  const std::string ref_png = dir + "/ref.png", out_png = dir + "/out.png";
+  const std::string ref_png = dir + "/ref.png", out_png = dir + "/out.png", jxl_file = dir + "/out.jxl";
+  const double jxl_distance[] = {1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0};
+  std::vector<double> jxl_savings, jxl_ms;
 
   const int webp_q[] = {1, 5, 10, 20, 30, 45, 60, 75, 90};
   const int av1_q[] = {1, 10, 20, 30, 40, 50, 60, 70, 80, 90};
@@ -152,6 +163,38 @@ int main(int argc, char** argv) {
           ladders[c].push_back(Point{double(bytes->size()), q->ssim});
         }
       }
+      std::vector<Point> jxl_ladder;
+      for (size_t k = 0; jxl && error.empty() && k < std::size(jxl_distance); ++k) {
+        char cmd[1024];
+        std::snprintf(cmd, sizeof cmd, "cjxl -q -d %.2f -e 7 '%s' '%s' >/dev/null 2>&1", jxl_distance[k], ref_png.c_str(),
+                      jxl_file.c_str());
+        const auto t0 = std::chrono::steady_clock::now();
+        const int rc = std::system(cmd);
+        jxl_ms.push_back(std::chrono::duration<double, std::milli>(std::chrono::steady_clock::now() - t0).count());
+        std::snprintf(cmd, sizeof cmd, "djxl '%s' '%s' >/dev/null 2>&1", jxl_file.c_str(), out_png.c_str());
+        if (rc != 0 || std::system(cmd) != 0) {
+          error = "cjxl or djxl failed on " + ref_png;
+          break;
+        }
+        auto q = knotcast::demo::MeasureQuality(ref_png, out_png);
+        if (!q.ok()) {
+          error = q.status().message();
+          break;
+        }
+        FILE* f = std::fopen(jxl_file.c_str(), "rb");
+        if (!f) {
+          error = "cannot read " + jxl_file;
+          break;
+        }
+        std::fseek(f, 0, SEEK_END);
+        const long size = std::ftell(f);
+        std::fclose(f);
+        jxl_ladder.push_back(Point{double(size), q->ssim});
+      }
+      for (const Point& a : ladders[1]) {
+        const double j = BytesAt(jxl_ladder, a.ssim);
+        if (j > 0) jxl_savings.push_back(1.0 - j / a.bytes);
+      }
       if (!error.empty()) break;
       ++pictures;
       for (const Point& w : ladders[0]) {
@@ -170,6 +213,7 @@ int main(int argc, char** argv) {
   }
   std::remove(ref_png.c_str());
   std::remove(out_png.c_str());
+  std::remove(jxl_file.c_str());
   rmdir(dir.c_str());
   if (!error.empty()) return Fail(error);
   if (json) {
@@ -177,6 +221,7 @@ int main(int argc, char** argv) {
     j.Add("pictures", pictures).Add("median_saving", Median(all_savings)).Add("webp_ms", Median(webp_ms))
         .Add("av1_ms", Median(av1_ms));
     for (const Band& b : bands) j.Add(std::string("median_saving_") + b.name, Median(b.savings));
+    if (jxl) j.Add("jxl_saving_vs_av1", Median(jxl_savings)).Add("jxl_points", double(jxl_savings.size())).Add("jxl_ms", Median(jxl_ms));
     j.Add("points", rows);
     std::printf("%s\n", j.str().c_str());
   } else {
@@ -185,6 +230,10 @@ int main(int argc, char** argv) {
     for (const Band& b : bands)
       std::printf("  %-11s %3zu points  median saving %.1f %%\n", b.name, b.savings.size(), 100 * Median(b.savings));
     std::printf("  encode time of one picture (median): WebP %.1f ms, AV1 %.1f ms\n", Median(webp_ms), Median(av1_ms));
+    if (jxl)
+      std::printf("JPEG XL bytes saved against AV1 at equal SSIM (median over %zu AV1 points in its range): %.1f %%; "
+                  "cjxl %.1f ms a picture (a process, file I/O included)\n",
+                  jxl_savings.size(), 100 * Median(jxl_savings), Median(jxl_ms));
   }
   return 0;
 }

@@ -19,6 +19,7 @@
 #include "knotcast.pb.h"
 #include "receiver_state.h"
 #include "still_image.h"
+#include "warp.h"
 #include "synthetic_clip.h"
 
 namespace knotcast {
@@ -686,6 +687,59 @@ TEST(DecoderTest, RbfInTimeStaysWithinTheBoundsOnUnevenSpans) {
   send({0, 0}, 4);
   send({2400, 0}, 1);
   send({0, 0}, 16);
+}
+
+TEST(DecoderTest, FoldedMeshIsDrawnBackToFront) {
+  // Nine knots on a grid; the middle one pushed far to the right, past its
+  // neighbour, turns triangles over. The picture must be the reference
+  // warp (WarpMeshReference: the last triangle that holds a pixel wins) of
+  // the triangles sorted by area now over area in the view, turned-over
+  // ones first: what is in front covers what it hides. Before version 5 the
+  // mesh's own order is drawn.
+  KeyframeSpec spec = GoodSpec();
+  spec.quant_step = 8;
+  spec.knots.clear();
+  for (int y = 1; y <= 3; ++y)
+    for (int x = 1; x <= 3; ++x) spec.knots.push_back(IntPoint{x * 60 * kSubpixel, y * 44 * kSubpixel});
+  const auto key = Keyframe(spec);
+  Motion m;
+  m.sequence = 1;
+  m.steps.assign(spec.knots.size(), IntPoint{});
+  m.steps[4] = IntPoint{2 * 60 * kSubpixel / 8 * 3 / 2, 0};  // 90 px right: past the knot at x 180
+  wire::Packet p;
+  for (uint32_t version : {5u, 4u}) {
+    StreamInfo s = Stream();
+    s.version = version;
+    ReceiverState rs(s, DecoderConfig{});
+    ASSERT_TRUE(rs.Apply(key.data(), key.size()).ok());
+    const auto bytes = EncodeMotion(m, version);
+    p.set_params(bytes.data(), bytes.size());
+    const auto move = Serialize(p);
+    ASSERT_TRUE(rs.Apply(move.data(), move.size()).ok()) << "version " << version;
+    const View& view = rs.view();
+    std::vector<Knot> now(rs.knots().size());
+    for (size_t i = 0; i < now.size(); ++i) now[i] = Knot{rs.knots()[i].x / 8.0f, rs.knots()[i].y / 8.0f};
+    auto area = [](const std::vector<Knot>& k, const Triangle& t) {
+      return (double(k[t.b].x) - k[t.a].x) * (double(k[t.c].y) - k[t.a].y) -
+             (double(k[t.b].y) - k[t.a].y) * (double(k[t.c].x) - k[t.a].x);
+    };
+    std::vector<Triangle> order = view.mesh;
+    size_t turned = 0;
+    for (const Triangle& t : order) turned += area(now, t) < 0;
+    ASSERT_GT(turned, 0u) << "the move should turn triangles over";
+    if (version >= 5)
+      std::stable_sort(order.begin(), order.end(), [&](const Triangle& a, const Triangle& b) {
+        return area(now, a) / area(view.knots_px, a) < area(now, b) / area(view.knots_px, b);
+      });
+    Image expected = view.image;
+    WarpMeshReference(view.image, view.knots_px, now, order, &expected);
+    EXPECT_LT(MeanAbsDiff(rs.picture(), expected), 0.05) << "version " << version;
+    if (version >= 5) {
+      Image mesh_order = view.image;
+      WarpMeshReference(view.image, view.knots_px, now, view.mesh, &mesh_order);
+      EXPECT_GT(MeanAbsDiff(rs.picture(), mesh_order), 0.5) << "the order should show";
+    }
+  }
 }
 
 TEST(DecoderTest, KnotRefreshWithRbfInTimeIsExactFromItsSpanOn) {

@@ -449,11 +449,36 @@ void ReceiverState::Draw(Image* out, int grid) const {
   ApplyTone(out, grid);
 }
 
+// Where the mesh folds (a head turning: triangles on the far side shrink and
+// turn over), the triangles are drawn back to front, so that what is in
+// front covers what it hides rather than the order of the mesh deciding.
+// Depth is the triangle's area now over its area in the view: turned over
+// (negative) at the back, then squeezed, then stretched in front. Integer
+// areas, a stable order: both sides draw alike. A mesh that does not fold is
+// drawn as it is (bitstream version 5 on; before, always as it is).
+std::vector<Triangle> ReceiverState::DepthOrder(const View& view) const {
+  std::vector<std::pair<double, size_t>> depth(view.mesh.size());
+  bool folded = false;
+  for (size_t i = 0; i < view.mesh.size(); ++i) {
+    const Triangle& t = view.mesh[i];
+    const int64_t before = Orient(view.knots[t.a], view.knots[t.b], view.knots[t.c]);
+    const int64_t now = Orient(current_[t.a], current_[t.b], current_[t.c]);
+    folded |= now < 0;
+    depth[i] = {before > 0 ? double(now) / double(before) : 0.0, i};
+  }
+  if (!folded) return {};
+  std::stable_sort(depth.begin(), depth.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+  std::vector<Triangle> order(view.mesh.size());
+  for (size_t i = 0; i < depth.size(); ++i) order[i] = view.mesh[depth[i].second];
+  return order;
+}
+
 void ReceiverState::Render(const View& view, Image* out, int grid) const {
   // The spline exists for any knots that are not all on one line; the mesh
   // is drawn in the rare case they are, so a picture is always there.
   if (stream_.warp == WarpKind::kThinPlateSpline && WarpTps(view.image, view.knots_px, current_px_, out, grid)) return;
-  WarpMesh(view.image, view.knots_px, current_px_, view.mesh, out, grid);
+  const std::vector<Triangle> ordered = stream_.version >= 5 ? DepthOrder(view) : std::vector<Triangle>();
+  WarpMesh(view.image, view.knots_px, current_px_, ordered.empty() ? view.mesh : ordered, out, grid);
 }
 
 }  // namespace knotcast

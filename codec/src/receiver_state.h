@@ -123,6 +123,8 @@ class ReceiverState {
   Status CheckFolding(const View& view, const std::vector<IntPoint>& from, const std::vector<IntPoint>& to) const;
   // `view` through the stream's warp at the current knots into `out`, which holds its image.
   void Render(const View& view, Image* out, int grid) const;
+  // `view`'s triangles back to front where the mesh folds at the current knots; empty when it does not fold.
+  std::vector<Triangle> DepthOrder(const View& view) const;
   // What the receiver shows, into `out` (uncovered pixels: the view's own).
   void Draw(Image* out, int grid) const;
   void Invalidate() { picture_valid_ = false, sampled_grid_ = 0; }
