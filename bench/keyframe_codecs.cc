@@ -166,7 +166,7 @@ int main(int argc, char** argv) {
       std::vector<Point> jxl_ladder;
       for (size_t k = 0; jxl && error.empty() && k < std::size(jxl_distance); ++k) {
         char cmd[1024];
-        std::snprintf(cmd, sizeof cmd, "cjxl -q -d %.2f -e 7 '%s' '%s' >/dev/null 2>&1", jxl_distance[k], ref_png.c_str(),
+        std::snprintf(cmd, sizeof cmd, "cjxl -d %.2f -e 7 --num_threads=1 '%s' '%s' >/dev/null 2>&1", jxl_distance[k], ref_png.c_str(),
                       jxl_file.c_str());
         const auto t0 = std::chrono::steady_clock::now();
         const int rc = std::system(cmd);

@@ -488,6 +488,35 @@ TEST(RoundTripTest, ViewMemoryShowsARecurringAppearanceAgain) {
   EXPECT_GT(remembered.ssim, forgotten.ssim - 0.01);
 }
 
+TEST(RoundTripTest, ViewMemoryReturnsToASceneSeenBefore) {
+  // Two scenes, A then B then A again (a conversation cut between two
+  // people): the return to A is a knot refresh naming A's stored view, its
+  // knots relocated by the tracker, instead of a third keyframe. The decoder
+  // follows byte for byte; the pictures after the return are as good as a
+  // new keyframe's.
+  testing::ClipConfig ca, cb;
+  ca.frames = cb.frames = 120;
+  ca.shift_x = cb.shift_x = 2.0, ca.shift_y = cb.shift_y = 1.0, ca.rotation_deg = cb.rotation_deg = 0.5;
+  cb.seed = 7;
+  const SyntheticClip a(ca), b(cb);
+  std::vector<cv::Mat> frames;
+  for (int t = 0; t < 120; ++t) frames.push_back(t < 40 || t >= 80 ? a.Frame(t) : b.Frame(t));
+  auto run = [&](uint32_t memory) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.stream.view_memory = memory;
+    return TrackAndRoundTrip(frames, ec);
+  };
+  const RunResult remembered = run(16), forgotten = run(1);
+  ASSERT_FALSE(HasFailure());
+  Report("return-with-memory", remembered);
+  Report("return-without-memory", forgotten);
+  EXPECT_EQ(forgotten.keyframes, 3u);
+  EXPECT_EQ(remembered.keyframes, 2u) << "the return to A should reuse its view";
+  EXPECT_GE(remembered.switches, 1u);
+  EXPECT_LT(remembered.bytes, forgotten.bytes * 5 / 6);
+  EXPECT_GT(remembered.ssim, forgotten.ssim - 0.02);
+}
+
 TEST(RoundTripTest, ToneFollowsExposureDrift) {
   // The synthetic clip darkening to 70 % and turning warmer over three
   // seconds, as a webcam's exposure and white balance do: knot packets that

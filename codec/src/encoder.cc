@@ -195,6 +195,11 @@ class EncoderImpl final : public Encoder {
   // the growth (else a view update follows).
   Status EmitSpan(std::vector<EncodedFrame>* out, double refresh_growth = 0);
   void HoldFrame(const FrameView& frame, KnotSet knots);  // the frame waits for the end of its span
+  // A cut or lost tracking, to a scene a stored view shows well: the source
+  // relocates that view's knots in the frame and a knot refresh naming the
+  // view is sent instead of a keyframe. Whether it was; `relocated` when the
+  // source's knots were moved although it was not.
+  Result<bool> ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
@@ -996,7 +1001,16 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
   if (reason != KeyframeReason::kNone) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
-    if (!first && !new_set) {  // a new view starts from fresh knots
+    bool relocated = false;  // the source's knots were moved by a reuse that did not happen
+    if (reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) {
+      auto reused = ReuseView(frame, &out, &relocated);
+      if (!reused.ok()) return reused.status();
+      if (reused.value()) {
+        ++frame_index_;
+        return out;
+      }
+    }
+    if (!first && (!new_set || relocated)) {  // a new view starts from fresh knots
       set = source_->Reseed(frame);
       if (!set.ok()) return set.status();
       if (set->knots.size() > size_t(kMaxKnots)) return InvalidArgument("knot source returned too many knots");
@@ -1023,6 +1037,78 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
   ++frame_index_;
   return out;
+}
+
+Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {
+  if (config_.view_candidates <= 0 || receiver_.view_memory() < 2 || !receiver_.has_view()) return false;
+  // The stored view most like the frame, by the scene-cut measure (1/8-scale grey).
+  auto small_grey = [](const FrameView& f) {
+    cv::Mat small, grey;
+    cv::resize(Wrap(f), small, cv::Size(std::max(1, f.width / 8), std::max(1, f.height / 8)), 0, 0, cv::INTER_AREA);
+    cv::cvtColor(small, grey, cv::COLOR_BGR2GRAY);
+    return grey;
+  };
+  const cv::Mat here = small_grey(frame);
+  int best = -1;
+  double best_diff = config_.scene_cut_threshold / 2;  // a view of the same scene, clearly
+  for (uint32_t id = 0; id < receiver_.view_memory(); ++id) {
+    const View* v = receiver_.stored_view(id);
+    if (!v) continue;
+    const cv::Mat there = small_grey(v->image.view());
+    const double diff = cv::mean(cv::abs(here - there) + cv::abs(there - here))[0];
+    if (diff < best_diff) best_diff = diff, best = static_cast<int>(id);
+  }
+  if (best < 0) return false;
+  const uint32_t slot = static_cast<uint32_t>(best);
+  const View& view = *receiver_.stored_view(slot);
+  const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
+  auto set = source_->Relocate(view.image.view(), view_knots, frame);
+  if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
+  *relocated = true;
+  if (set->knots.size() != view_knots.size()) return false;
+  const size_t lost = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
+  if (4 * lost > view_knots.size()) return false;
+  // Good enough when it warps about as well as a new keyframe would look.
+  const StreamInfo& st = config_.stream;
+  const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
+  std::vector<Knot> knots(view.knots_px.begin(), view.knots_px.begin() + view.border);
+  for (const Knot& k : set->knots)
+    knots.push_back(Knot{QuantiseCoordinate(k.x, lx) / float(kSubpixel), QuantiseCoordinate(k.y, ly) / float(kSubpixel)});
+  const int grid = AnalysisStep(frame.width, frame.height);
+  const double error = MeasureWarpError(view.image, view.knots_px, knots, view.mesh, frame, grid).mean();
+  if (!(error <= keyframe_error_ + 0.5 * config_.refresh_error)) return false;
+
+  // The receiver shows the view first (as a decoder does on reading the
+  // refresh), then the refresh moves its own knots to the frame's.
+  ReceiverState before = receiver_;
+  shown_view_ = receiver_.view_id();
+  if (slot != receiver_.view_id()) {
+    if (receiver_.CanSwitchTo(slot)) {
+      receiver_.SwitchTo(slot);
+    } else {
+      receiver_.ShowAcross(slot);
+    }
+  }
+  order_.resize(view_knots.size());
+  std::iota(order_.begin(), order_.end(), size_t{0});
+  incident_.clear();
+  pending_tone_.reset();
+  Motion motion;
+  std::vector<uint8_t> packet = MakeMotion(set.value(), 1, true, &motion);
+  if (ChooseSteps(frame, true, &motion)) packet = MotionRecord(motion, true);
+  if (!Emit(packet, KeyframeReason::kNone, frame, out).ok()) {
+    receiver_ = std::move(before);  // refused: a keyframe instead
+    incident_.clear();
+    return false;
+  }
+  out->back().view_switch = true;
+  generation_ = set->generation;
+  choice_examples_.clear();
+  keyframe_error_ = out->back().error;
+  last_keyframe_ = last_knot_refresh_ = frame_index_;
+  refresh_requested_ = force_keyframe_ = switch_tried_ = false;
+  updates_since_key_ = 0;
+  return true;
 }
 
 void EncoderImpl::HoldFrame(const FrameView& frame, KnotSet knots) {

@@ -249,7 +249,14 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version, uint32
   return rc.Finish();
 }
 
-Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version, uint32_t shown_view) {
+Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view) {
+  auto m = DecodeMotion(data, size, 0, version, shown_view, /*header_only=*/true);
+  if (!m.ok()) return m.status();
+  return m->view_id;
+}
+
+Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version, uint32_t shown_view,
+                            bool header_only) {
   RangeDecoder rc(data, size);
   MotionModels m;
   Motion motion;
@@ -262,6 +269,7 @@ Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint
   } else if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews)) {
     return Corrupt("motion packet: view out of range");
   }
+  if (header_only) return motion;
   if (version >= 4 && (motion.tone = rc.DecodeBit(m.tone)))
     for (int c = 0; c < 3; ++c)
       if (!DecodeSignedOrZero(rc, m.tone_zero, m.tone_sign, m.tone_magnitude, kMaxToneGain, &motion.gain[c]) ||

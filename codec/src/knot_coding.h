@@ -90,7 +90,9 @@ bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 // the view the receiver shows before the packet (and which one when it does).
 std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion, uint32_t shown_view = 0);
 Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion,
-                            uint32_t shown_view = 0);
+                            uint32_t shown_view = 0, bool header_only = false);  // header_only: up to the view
+// The view a motion packet names, read before its knots (whose count depends on the view).
+Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view);
 
 }  // namespace knotcast
 

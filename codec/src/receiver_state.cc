@@ -37,10 +37,11 @@ Tone ToneOf(const Motion& m) {
 
 // A view of `image` with these knots (1/8 pixel): their mesh and their
 // positions in pixels.
-std::shared_ptr<const View> MakeView(Image image, std::vector<IntPoint> knots, uint32_t family) {
+std::shared_ptr<const View> MakeView(Image image, std::vector<IntPoint> knots, uint32_t family, int border) {
   auto view = std::make_shared<View>();
   View& v = *view;
   v.family = family;
+  v.border = border;
   v.image = std::move(image);
   v.knots = std::move(knots);
   v.mesh = Triangulate(v.knots);
@@ -80,6 +81,21 @@ std::vector<Knot> ReceiverState::SpanEndPx() const {
     for (size_t i = 0; i < span_to_.size(); ++i)
       out[border_count_ + i] = Knot{span_to_[i].x / float(kSubpixel), span_to_[i].y / float(kSubpixel)};
   return out;
+}
+
+void ReceiverState::ShowAcross(uint32_t id) {
+  view_ = memory_[id];
+  view_id_ = id;
+  fading_.reset();
+  border_count_ = view_->border;
+  current_ = view_->knots;
+  current_px_ = view_->knots_px;
+  span_total_ = span_done_ = 0;
+  refresh_span_ = false;
+  anchors_.clear();
+  history_.Clear();
+  SetTone(Tone{});  // the view's own colours
+  Invalidate();
 }
 
 void ReceiverState::SwitchTo(uint32_t id) {
@@ -216,7 +232,7 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
   std::vector<IntPoint> knots = BorderKnots(stream_.width, stream_.height, static_cast<int>(kf.border_per_edge()));
   border_count_ = static_cast<int>(knots.size());
   knots.insert(knots.end(), tracked->begin(), tracked->end());
-  Store(kf.view_id(), MakeView(std::move(image.value()), std::move(knots), families_++));
+  Store(kf.view_id(), MakeView(std::move(image.value()), std::move(knots), families_++, border_count_));
   has_view_ = true;
   quant_step_ = static_cast<int>(kf.quant_step());
   current_ = view_->knots;
@@ -236,6 +252,20 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
 
 Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh) {
   if (!has_view_) return Corrupt("parameter packet before any keyframe");
+  // Version 5: a knot refresh may name a stored view of other knots (a
+  // scene seen before); it is shown from its own knots, on a copy until the
+  // packet is known to be good.
+  if (refresh && stream_.version >= 5) {
+    auto named = PeekMotionView(data, size, stream_.version, view_id_);
+    if (!named.ok()) return named.status();
+    if (*named != view_id_ && stored_view(*named) && !CanSwitchTo(*named)) {
+      ReceiverState next = *this;
+      next.ShowAcross(*named);
+      KNOTCAST_RETURN_IF_ERROR(next.ApplyMotion(data, size, true));
+      *this = std::move(next);
+      return Status::Ok();
+    }
+  }
   const size_t tracked = current_.size() - border_count_;
   auto motion = DecodeMotion(data, size, tracked, stream_.version, view_id_);
   if (!motion.ok()) return motion.status();
@@ -326,7 +356,7 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
   const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
   std::vector<IntPoint> knots = next.current_;
   for (IntPoint& k : knots) k = IntPoint{std::clamp(k.x, 0, lx), std::clamp(k.y, 0, ly)};
-  next.Store(slot, MakeView(std::move(image.value()), std::move(knots), view_->family));
+  next.Store(slot, MakeView(std::move(image.value()), std::move(knots), view_->family, border_count_));
   next.current_ = next.view_->knots;
   next.current_px_ = next.view_->knots_px;
   next.anchors_.clear();  // the in-betweening starts again from the new view

@@ -53,6 +53,7 @@ struct View {
   // family and the view updates after it join it. A knot packet may switch
   // to any stored view of the family shown.
   uint32_t family = 0;
+  int border = 0;  // knots[0..border) are the fixed border knots
 };
 
 // The fixed border knots of a width x height picture in 1/8 pixel: the four
@@ -96,6 +97,11 @@ class ReceiverState {
   // it before making that packet, so that the packet is made for the view it
   // will show. CanSwitchTo(id) must hold.
   void SwitchTo(uint32_t id);
+  // Shows stored view `id` of other knots, its knots where they were in it:
+  // what a knot refresh naming it does first (bitstream version 5), before
+  // it moves them to the frame's. No dissolve: it is a cut back to a scene
+  // seen before. The encoder calls it before making that refresh.
+  void ShowAcross(uint32_t id);
   bool dissolving() const { return fading_ != nullptr; }  // a switch's cross-dissolve is under way
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
   // Where the knots are at the end of the span under way (now, with none), in pixels.

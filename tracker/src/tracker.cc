@@ -42,6 +42,7 @@ class TrackerImpl final : public Tracker {
 
   Result<KnotSet> Track(const FrameView& frame) override;
   Result<KnotSet> Reseed(const FrameView& frame) override;
+  Result<KnotSet> Relocate(const FrameView& view, const std::vector<Knot>& knots, const FrameView& frame) override;
   FaceBox face() const override { return face_; }
   const std::string& warning() const override { return warning_; }
 
@@ -174,6 +175,55 @@ Result<KnotSet> TrackerImpl::Reseed(const FrameView& frame) {
   cv::Mat grey;
   KNOTCAST_RETURN_IF_ERROR(Grey(frame, &grey));
   Seed(grey);
+  return Report();
+}
+
+Result<KnotSet> TrackerImpl::Relocate(const FrameView& view, const std::vector<Knot>& knots, const FrameView& frame) {
+  if (view.width != frame.width || view.height != frame.height) return InvalidArgument("tracker: view and frame differ in size");
+  cv::Mat view_grey, grey;
+  KNOTCAST_RETURN_IF_ERROR(Grey(view, &view_grey));
+  KNOTCAST_RETURN_IF_ERROR(Grey(frame, &grey));
+  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
+  const int win = std::clamp(config_.window | 1, 5, 63);
+  std::vector<cv::Mat> view_pyramid, pyramid;
+  cv::buildOpticalFlowPyramid(view_grey, view_pyramid, cv::Size(win, win), levels);
+  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(win, win), levels);
+  // Frame pixel centres to the tracking picture's.
+  const float f = float(scale_);
+  std::vector<cv::Point2f> from;
+  from.reserve(knots.size());
+  for (const Knot& k : knots) from.emplace_back((k.x + 0.5f) / f - 0.5f, (k.y + 0.5f) / f - 0.5f);
+  points_ = from;
+  repaired_.assign(from.size(), 0);
+  if (!from.empty()) {
+    const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
+    std::vector<cv::Point2f> next = from, back = from;
+    std::vector<uint8_t> ok_fwd, ok_back, lost(from.size(), 0);
+    std::vector<float> err;
+    cv::calcOpticalFlowPyrLK(view_pyramid, pyramid, from, next, ok_fwd, err, cv::Size(win, win), levels, crit,
+                             cv::OPTFLOW_USE_INITIAL_FLOW);
+    cv::calcOpticalFlowPyrLK(pyramid, view_pyramid, next, back, ok_back, err, cv::Size(win, win), levels, crit,
+                             cv::OPTFLOW_USE_INITIAL_FLOW);
+    for (size_t i = 0; i < from.size(); ++i) {
+      const bool inside = next[i].x >= 0 && next[i].y >= 0 && next[i].x <= grey.cols - 1 && next[i].y <= grey.rows - 1;
+      const double fb = std::hypot(back[i].x - from[i].x, back[i].y - from[i].y);
+      lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(next[i].x) ||
+                !std::isfinite(next[i].y);
+    }
+    RepairNeighbours(lost, &next);
+    for (size_t i = 0; i < from.size(); ++i) {
+      repaired_[i] = lost[i];
+      next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
+      next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
+    }
+    points_ = std::move(next);
+  }
+  // Tracking goes on from the frame, anchored to the view's picture.
+  seed_pyramid_ = std::move(view_pyramid);
+  seed_points_ = std::move(from);
+  pyramid_ = std::move(pyramid);
+  ++generation_;
+  seeded_ = true;
   return Report();
 }
 

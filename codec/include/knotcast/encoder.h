@@ -28,6 +28,15 @@ class KnotSource {
   virtual ~KnotSource() = default;
   virtual Result<KnotSet> Track(const FrameView& frame) = 0;
   virtual Result<KnotSet> Reseed(const FrameView& frame) = 0;
+  // A scene seen before: finds the knots of a stored view (`knots`, where
+  // they are in its picture `view`) in `frame` and tracks on from there, as
+  // if the view had been seeded; the result holds them in the same order,
+  // flagged repaired where they were not found, with a new generation. A
+  // source that cannot returns kUnsupported (the encoder then reseeds).
+  virtual Result<KnotSet> Relocate(const FrameView& view, const std::vector<Knot>& knots, const FrameView& frame) {
+    (void)view, (void)knots, (void)frame;
+    return Unsupported("this knot source cannot relocate a view's knots");
+  }
 };
 
 // How a keyframe's picture is coded: WebP, or one AV1 intra frame (libaom,

@@ -52,6 +52,9 @@ class Tracker : public KnotSource {
   // the set is replaced and KnotSet::generation changes.
   Result<KnotSet> Track(const FrameView& frame) override = 0;
   Result<KnotSet> Reseed(const FrameView& frame) override = 0;
+  // Pyramidal Lucas-Kanade from the view's picture to the frame, checked
+  // forwards and backwards; lost knots are repaired from their neighbours.
+  Result<KnotSet> Relocate(const FrameView& view, const std::vector<Knot>& knots, const FrameView& frame) override = 0;
 
   // The face found at the last seeding (empty if none).
   virtual FaceBox face() const = 0;
