@@ -249,6 +249,14 @@ std::vector<uint8_t> StoredAs(const std::vector<uint8_t>& packet, uint32_t slot)
   return Serialize(p);
 }
 
+// The view update `packet` predicting also from stored view `slot`.
+std::vector<uint8_t> WithExtraReference(const std::vector<uint8_t>& packet, uint32_t slot) {
+  wire::Packet p;
+  EXPECT_TRUE(p.ParseFromArray(packet.data(), static_cast<int>(packet.size())));
+  p.mutable_view_update()->set_extra_reference(slot + 1);
+  return Serialize(p);
+}
+
 // A knot packet that moves nothing and shows view `to`, coded for a receiver showing `shown`.
 std::vector<uint8_t> SwitchPacket(uint32_t to, uint32_t shown, uint32_t sequence, size_t knots,
                                   uint32_t version = kBitstreamVersion) {
@@ -320,6 +328,8 @@ TEST(DecoderTest, ViewMemoryRefusesWhatItDoesNotHold) {
       {"a switch beyond the memory", SwitchPacket(16, 0, 1, k.knots.size())},
       {"a keyframe beyond the memory", Keyframe(beyond)},
       {"an update stored beyond the memory", StoredAs(ViewUpdatePacket(shown, next, true), 16)},
+      {"an update predicting from an empty slot", WithExtraReference(StoredAs(ViewUpdatePacket(shown, next, true), 1), 5)},
+      {"an update predicting from the view it updates", WithExtraReference(StoredAs(ViewUpdatePacket(shown, next, true), 1), 0)},
   };
   for (const Case& c : refused) {
     EXPECT_EQ(dec->Decode(c.packet.data(), c.packet.size()).code(), StatusCode::kCorrupt) << c.what;

@@ -253,6 +253,45 @@ TEST(StillImageTest, InterPictureCostsWhatTheReferenceGotWrong) {
   EXPECT_GT(MeanAbsDiff(wrong.value(), right.value()), 5.0);
 }
 
+TEST(StillImageTest, InterPicturePredictsFromExtraReferencesToo) {
+  // The left half of the target is in the main reference, the right half
+  // in an extra one (another stored view): with both, the frame costs far
+  // less than from the main reference alone, and it decodes only against
+  // the same pictures in the same places.
+  auto blocks = [](uint32_t seed) {  // 4x4 blocks of random colours: costly to code from scratch
+    Image img(240, 176);
+    std::mt19937 rng(seed);
+    std::vector<uint8_t> colour(60 * 44 * 3);
+    for (uint8_t& v : colour) v = uint8_t(rng() & 255);
+    for (int y = 0; y < 176; ++y)
+      for (int x = 0; x < 240; ++x)
+        for (int c = 0; c < 3; ++c) img.row(y)[3 * x + c] = colour[3 * ((y / 4) * 60 + x / 4) + c];
+    return img;
+  };
+  const Image target = blocks(31), other = blocks(32);
+  Image main_ref = target, extra = other;
+  for (int y = 0; y < 176; ++y)
+    for (int x = 0; x < 240; ++x)
+      for (int c = 0; c < 3; ++c) {
+        if (x >= 120) main_ref.row(y)[3 * x + c] = other.row(y)[3 * x + c];
+        else extra.row(y)[3 * x + c] = other.row(y)[3 * x + c];
+        if (x >= 120) extra.row(y)[3 * x + c] = target.row(y)[3 * x + c];
+      }
+  auto alone = EncodeInter(main_ref, target, 50);
+  auto both = EncodeInter(main_ref, target, 50, {extra});
+  ASSERT_TRUE(alone.ok() && both.ok()) << both.status().message();
+  std::printf("main reference alone %zu bytes, with the extra one %zu\n", alone->frame.size(), both->frame.size());
+  EXPECT_LT(both->frame.size(), alone->frame.size() / 4);
+  auto right = DecodeInter(both->setup, both->frame, main_ref, {extra});
+  ASSERT_TRUE(right.ok()) << right.status().message();
+  EXPECT_LT(MeanAbsDiff(right.value(), target), 4.0);
+  auto without = DecodeInter(both->setup, both->frame, main_ref);
+  ASSERT_TRUE(without.ok());
+  EXPECT_GT(MeanAbsDiff(without.value(), right.value()), 5.0) << "the extra reference is what the frame predicts from";
+  EXPECT_FALSE(EncodeInter(main_ref, target, 50, {extra, extra}).ok()) << "at most one extra reference";
+  EXPECT_FALSE(DecodeInter(both->setup, both->frame, main_ref, {Picture(64, 48, 1)}).ok());
+}
+
 TEST(StillImageTest, InterPictureOfAnotherSizeOrBrokenIsRefused) {
   const Image target = Picture(96, 64, 23);
   auto coded = EncodeInter(Shifted(target, 2), target, 40);

@@ -388,6 +388,23 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   const int scale = std::max(1, picture_hint_.scale);
   const Image reference = Shrink(trial.picture(), scale);
   const Image target = Shrink(ImageOf(frame), scale);
+  // Another stored view of these knots may hold what the view shown lacks
+  // (an open mouth, closed eyes): the one that warps best to the frame is
+  // a second reference, block by block.
+  int extra_id = -1;
+  std::vector<Image> extra;
+  {
+    const std::vector<Knot> knots = trial.SpanEndPx();
+    const int grid = AnalysisStep(frame.width, frame.height);
+    double best = 0;
+    for (uint32_t id = 0; id < trial.view_memory(); ++id) {
+      if (id == trial.view_id() || !trial.CanSwitchTo(id)) continue;
+      const View& v = *trial.stored_view(id);
+      const double e = MeasureWarpError(v.image, v.knots_px, knots, v.mesh, frame, grid).mean();
+      if (extra_id < 0 || e < best) best = e, extra_id = static_cast<int>(id);
+    }
+    if (extra_id >= 0) extra.push_back(Shrink(trial.DrawStored(static_cast<uint32_t>(extra_id)), scale));
+  }
   const std::vector<uint8_t> coded_motion = CodeMotion(motion);
   // The quality of the last keyframe (an update restores the picture to what
   // a view looked like: measured better than spending the whole budget on
@@ -407,7 +424,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
   InterPicture best;
   for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
-    auto coded = EncodeInter(reference, target, q);
+    auto coded = EncodeInter(reference, target, q, extra);
     if (!coded.ok()) return coded.status();
     if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
       lo = q, best = std::move(coded.value());
@@ -419,7 +436,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     if (q <= lo || q >= hi) break;
   }
   if (lo == 0) {
-    auto coded = EncodeInter(reference, target, 1);
+    auto coded = EncodeInter(reference, target, 1, extra);
     if (!coded.ok()) return coded.status();
     best = std::move(coded.value()), lo = 1;
   }
@@ -436,6 +453,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   u->set_motion(coded_motion.data(), coded_motion.size());
   if (best.setup != receiver_.update_setup()) u->set_setup(best.setup.data(), best.setup.size());
   u->set_image(best.frame.data(), best.frame.size());
+  if (extra_id >= 0) u->set_extra_reference(static_cast<uint32_t>(extra_id) + 1);
   if (scale > 1) u->set_image_scale(static_cast<uint32_t>(scale));
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());

@@ -98,6 +98,14 @@ void ReceiverState::ShowAcross(uint32_t id) {
   Invalidate();
 }
 
+Image ReceiverState::DrawStored(uint32_t id) const {
+  const View& v = *memory_[id];
+  Image out = v.image;
+  Render(v, &out, 1);
+  ApplyTone(&out, 1);
+  return out;
+}
+
 void ReceiverState::SwitchTo(uint32_t id) {
   fading_ = view_;
   fade_start_ = frame_number_;
@@ -348,8 +356,15 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
         next.ApplyMotion(reinterpret_cast<const uint8_t*>(u.motion().data()), u.motion().size(), false));
     if (next.span_pending()) return Corrupt("view update's knot packet spans more than its frame");
   }
+  std::vector<Image> extra;
+  if (u.extra_reference() != 0) {
+    const uint32_t id = u.extra_reference() - 1;
+    if (stream_.version < 5 || id == next.view_id_ || !next.CanSwitchTo(id))
+      return Corrupt("view update predicts from a view the receiver does not hold for these knots");
+    extra.push_back(scale > 1 ? Shrink(next.DrawStored(id), scale) : next.DrawStored(id));
+  }
   auto image = DecodeInter(setup, std::vector<uint8_t>(u.image().begin(), u.image().end()),
-                           scale > 1 ? Shrink(next.picture(), scale) : next.picture());
+                           scale > 1 ? Shrink(next.picture(), scale) : next.picture(), extra);
   if (!image.ok()) return image.status();
   if (scale > 1) image = EnlargePicture(image.value(), stream_.width, stream_.height);
   // The view's knots must lie in the picture (the mesh's hull is its corners).

@@ -97,6 +97,9 @@ class ReceiverState {
   // it before making that packet, so that the packet is made for the view it
   // will show. CanSwitchTo(id) must hold.
   void SwitchTo(uint32_t id);
+  // Stored view `id` (CanSwitchTo) drawn at the current knots with the tone:
+  // what a view update may predict from besides the picture shown.
+  Image DrawStored(uint32_t id) const;
   // Shows stored view `id` of other knots, its knots where they were in it:
   // what a knot refresh naming it does first (bitstream version 5), before
   // it moves them to the frame's. No dissolve: it is a cut back to a scene

@@ -159,46 +159,53 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
   return out;
 }
 
-// Whether `data` is a sequence of complete OBUs, each with its size, that
-// holds exactly one frame: a picture, never a clip. libaom decodes every
-// frame it is given, so without this one packet could hold thousands of
-// small frames and cost seconds.
-bool HoldsOneFrame(const std::vector<uint8_t>& data) {
-  size_t pos = 0, frames = 0;
+// The frames in `data` when it is a sequence of complete OBUs, each with its
+// size; -1 when it is not. A picture holds exactly one frame, never a clip
+// (an update's set-up at most kMaxSetupFrames): libaom decodes every frame
+// it is given, so without this one packet could hold thousands of small
+// frames and cost seconds.
+int CountFrames(const std::vector<uint8_t>& data) {
+  size_t pos = 0;
+  int frames = 0;
   while (pos < data.size()) {
     const uint8_t header = data[pos++];
     const int type = (header >> 3) & 15;
     const bool extension = header & 4, has_size = header & 2;
-    if ((header & 0x81) != 0 || !has_size) return false;  // forbidden bit, reserved bit; sizes required
+    if ((header & 0x81) != 0 || !has_size) return -1;  // forbidden bit, reserved bit; sizes required
     if (extension) {
-      if (pos >= data.size()) return false;
+      if (pos >= data.size()) return -1;
       ++pos;
     }
     uint64_t size = 0;
     int shift = 0;
     for (;;) {  // leb128, at most 8 bytes
-      if (pos >= data.size() || shift > 56) return false;
+      if (pos >= data.size() || shift > 56) return -1;
       const uint8_t b = data[pos++];
       size |= uint64_t(b & 0x7f) << shift;
       shift += 7;
       if (!(b & 0x80)) break;
     }
-    if (size > data.size() - pos) return false;
+    if (size > data.size() - pos) return -1;
     pos += size_t(size);
     switch (type) {
       case 1: case 2: case 4: case 5: case 15: break;  // sequence header, delimiter, tile group, metadata, padding
       case 3: case 6: ++frames; break;                 // frame header, frame
-      default: return false;
+      default: return -1;
     }
+    if (frames > 64) return -1;
   }
-  return frames == 1;
+  return frames;
 }
+
+bool HoldsOneFrame(const std::vector<uint8_t>& data) { return CountFrames(data) == 1; }
 
 // A decoder that has decoded `data`, a sequence header and a frame of
 // width x height. The size is read from the sequence header first, so data
 // of the wrong size is refused before the decoder allocates anything for it.
-Result<AomCodec> Av1DecoderOf(const std::vector<uint8_t>& data, int width, int height, const std::string& what) {
-  if (!HoldsOneFrame(data)) return Corrupt(what + " is not one AV1 picture");
+Result<AomCodec> Av1DecoderOf(const std::vector<uint8_t>& data, int width, int height, const std::string& what,
+                              int max_frames = 1) {
+  const int frames = CountFrames(data);
+  if (frames < 1 || frames > max_frames) return Corrupt(what + (max_frames == 1 ? " is not one AV1 picture" : " holds too many AV1 frames"));
   aom_codec_stream_info_t info{};
   if (aom_codec_peek_stream_info(aom_codec_av1_dx(), data.data(), data.size(), &info) != AOM_CODEC_OK)
     return Corrupt(what + " is not AV1");
@@ -226,22 +233,38 @@ Result<Image> DecodeAv1(const std::vector<uint8_t>& data, int width, int height)
   return out;
 }
 
-// The reference both sides predict from, in every reference slot: whichever
-// slot the frame header names, it holds this picture.
+// The slot the extra reference goes in (the rest hold the main reference).
+constexpr int kExtraSlots[kMaxExtraReferences] = {7};
+
+// The references both sides predict from: the main one in every slot but
+// the extra references' (whichever slot the frame header names, it holds
+// what the other side put there). Sides padded to multiples of 8 already.
 template <typename Ctx>
-Status SetReference(Ctx* ctx, const Image& reference) {
-  av1_ref_frame_t ref{};
-  if (!aom_img_alloc(&ref.img, AOM_IMG_FMT_I420, unsigned(reference.width), unsigned(reference.height), 32))
-    return Status(StatusCode::kInternal, "AV1: out of memory");
-  FillAomImage(reference, &ref.img);
+Status SetReferences(Ctx* ctx, const Image& reference, const std::vector<Image>& extras) {
   Status st;
   for (int slot = 0; slot < 8 && st.ok(); ++slot) {
+    const Image* picture = &reference;
+    for (size_t k = 0; k < extras.size() && k < kMaxExtraReferences; ++k)
+      if (kExtraSlots[k] == slot) picture = &extras[k];
+    av1_ref_frame_t ref{};
+    if (!aom_img_alloc(&ref.img, AOM_IMG_FMT_I420, unsigned(picture->width), unsigned(picture->height), 32))
+      return Status(StatusCode::kInternal, "AV1: out of memory");
+    FillAomImage(*picture, &ref.img);
     ref.idx = slot;
     if (aom_codec_control(ctx, AV1_SET_REFERENCE, &ref) != AOM_CODEC_OK) st = Corrupt("AV1 reference not accepted");
+    aom_img_free(&ref.img);
   }
-  aom_img_free(&ref.img);
   return st;
 }
+
+Status CheckExtras(const Image& reference, const std::vector<Image>& extras) {
+  if (extras.size() > kMaxExtraReferences) return InvalidArgument("update: too many extra references");
+  for (const Image& e : extras)
+    if (e.width != reference.width || e.height != reference.height)
+      return InvalidArgument("update: an extra reference differs in size");
+  return Status::Ok();
+}
+
 
 // libaom copies a reference into its frame buffers only at sides that are
 // multiples of 8 (its buffers' alignment): inter pictures are coded at the
@@ -260,6 +283,12 @@ Image PadTo8(const Image& a) {
   return b;
 }
 
+std::vector<Image> PadAllTo8(const std::vector<Image>& pictures) {
+  std::vector<Image> out;
+  for (const Image& p : pictures) out.push_back(PadTo8(p));
+  return out;
+}
+
 Image Crop(const Image& a, int width, int height) {
   if (a.width == width && a.height == height) return a;
   Image b(width, height);
@@ -269,10 +298,12 @@ Image Crop(const Image& a, int width, int height) {
 
 }  // namespace
 
-Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& target_picture, int quality) {
+Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& target_picture, int quality,
+                                 const std::vector<Image>& extra_references) {
   if (target_picture.empty() || reference_picture.width != target_picture.width ||
       reference_picture.height != target_picture.height)
     return InvalidArgument("update: reference and target differ in size");
+  KNOTCAST_RETURN_IF_ERROR(CheckExtras(reference_picture, extra_references));
   if (int64_t(target_picture.width) * target_picture.height > kMaxInterPixels)
     return InvalidArgument("update: picture too large");
   const Image reference = PadTo8(reference_picture), target = PadTo8(target_picture);
@@ -294,31 +325,41 @@ Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& ta
   }
   InterPicture out;
   KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 0, AOM_EFLAG_FORCE_KF, false, &out.setup));
-  KNOTCAST_RETURN_IF_ERROR(SetReference(e, reference));
+  // After a keyframe every slot shares one buffer: flat frames that refresh
+  // the golden and then the altref slot alone give slot 7 one of its own,
+  // for the extra reference (measured: libaom then predicts from slots 0
+  // and 7).
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 1, AOM_EFLAG_NO_UPD_LAST | AOM_EFLAG_NO_UPD_ARF, false, &out.setup));
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 2, AOM_EFLAG_NO_UPD_LAST | AOM_EFLAG_NO_UPD_GF, false, &out.setup));
+  KNOTCAST_RETURN_IF_ERROR(SetReferences(e, reference, PadAllTo8(extra_references)));
   FillAomImage(target, img.get());
-  constexpr aom_enc_frame_flags_t kOnlyLast = AOM_EFLAG_NO_REF_LAST2 | AOM_EFLAG_NO_REF_LAST3 | AOM_EFLAG_NO_REF_GF |
-                                              AOM_EFLAG_NO_REF_ARF | AOM_EFLAG_NO_REF_BWD | AOM_EFLAG_NO_REF_ARF2;
-  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 1, kOnlyLast, true, &out.frame));
+  // The main reference as the last frame, the extra one behind golden or altref.
+  aom_enc_frame_flags_t flags = AOM_EFLAG_NO_REF_LAST2 | AOM_EFLAG_NO_REF_LAST3 | AOM_EFLAG_NO_REF_BWD | AOM_EFLAG_NO_REF_ARF2;
+  if (extra_references.empty()) flags |= AOM_EFLAG_NO_REF_GF | AOM_EFLAG_NO_REF_ARF;
+  KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 3, flags, true, &out.frame));
   if (out.setup.empty() || out.frame.empty()) return Status(StatusCode::kInternal, "AV1 encoder produced nothing");
   return out;
 }
 
 Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame,
-                          const Image& reference_picture) {
+                          const Image& reference_picture, const std::vector<Image>& extra_references) {
   if (setup.empty() || frame.empty()) return Corrupt("update without picture data");
   if (reference_picture.empty() || int64_t(reference_picture.width) * reference_picture.height > kMaxInterPixels)
     return Corrupt("update: picture too large");
+  if (!CheckExtras(reference_picture, extra_references).ok()) return Corrupt("update: bad extra references");
   if (!HoldsOneFrame(frame)) return Corrupt("update picture is not one AV1 frame");
   const Image reference = PadTo8(reference_picture);
-  auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up");
+  auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up", kMaxSetupFrames);
   if (!decoder.ok()) return decoder.status();
   aom_codec_ctx_t* dec = decoder.value().get();
   {
     aom_codec_iter_t it = nullptr;
     const Status first = CheckAomFrame(aom_codec_get_frame(dec, &it), reference.width, reference.height);
     if (!first.ok()) return Corrupt("update set-up: " + first.message());
+    while (aom_codec_get_frame(dec, &it)) {
+    }
   }
-  KNOTCAST_RETURN_IF_ERROR(SetReference(dec, reference));
+  KNOTCAST_RETURN_IF_ERROR(SetReferences(dec, reference, PadAllTo8(extra_references)));
   if (aom_codec_decode(dec, frame.data(), frame.size(), nullptr) != AOM_CODEC_OK)
     return Corrupt("update picture does not decode");
   aom_codec_iter_t it = nullptr;

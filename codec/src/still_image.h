@@ -80,9 +80,17 @@ constexpr int kAv1InterSpeed = 6;
 // is copied into all eight AV1 reference slots per update).
 constexpr int64_t kMaxInterPixels = int64_t(4096) * 4096;
 
-Result<InterPicture> EncodeInter(const Image& reference, const Image& target, int quality);
+// Up to kMaxExtraReferences more pictures both sides hold (another stored
+// view, warped alike) that the frame may predict from too, block by block.
+constexpr size_t kMaxExtraReferences = 1;
+// Frames an update's set-up may hold: the flat keyframe, and the frames that
+// give the extra reference's slot a buffer of its own.
+constexpr int kMaxSetupFrames = 3;
+Result<InterPicture> EncodeInter(const Image& reference, const Image& target, int quality,
+                                 const std::vector<Image>& extra_references = {});
 // `reference` is the picture the receiver shows; the result is what it shows next.
-Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame, const Image& reference);
+Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<uint8_t>& frame, const Image& reference,
+                          const std::vector<Image>& extra_references = {});
 
 }  // namespace knotcast
 
