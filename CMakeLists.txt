@@ -18,7 +18,7 @@ set(CMAKE_ARCHIVE_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/lib)
 
 include(GNUInstallDirs)
 
-find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio video objdetect features2d)
+find_package(OpenCV 4 REQUIRED COMPONENTS core imgproc imgcodecs videoio video objdetect features2d highgui)
 find_package(Protobuf REQUIRED)
 # libaom (AV1 keyframe pictures) ships a pkg-config file, no CMake package.
 find_package(PkgConfig REQUIRED)
@@ -29,6 +29,7 @@ add_compile_options(-Wall -Wextra)
 add_subdirectory(proto)
 add_subdirectory(codec)
 add_subdirectory(tracker)
+add_subdirectory(net)
 if(KNOTCAST_BUILD_DEMOS)
   add_subdirectory(demo)
 endif()

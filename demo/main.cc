@@ -12,6 +12,9 @@
 #include <initializer_list>
 #include <set>
 #include <string>
+#include <atomic>
+#include <chrono>
+#include <thread>
 #include <vector>
 
 #include <opencv2/core/utils/logger.hpp>
@@ -19,6 +22,7 @@
 
 #include "pipeline.h"
 #include "quality.h"
+#include "streaming.h"
 #include "video_io.h"
 
 namespace kd = knotcast::demo;
@@ -33,9 +37,32 @@ const char* kUsage =
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
     "         [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
-    "  demo [INPUT] [encode's options] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
+    "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE]\n"
+    "  recv --listen PORT -o OUT.y4m [--show] [--json FILE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
+    "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench --suite params [INPUT...] [--knots N] [--step S] [--kbps N] [--packet-rate R] [--json]\n"
     "Run `knotcast COMMAND --help` for details.\n";
+
+const char* kSendHelp =
+    "usage: knotcast send INPUT --to HOST:PORT [options]\n"
+    "Encodes INPUT at its frame rate (a live source) and streams it over UDP to a knotcast recv, in\n"
+    "datagrams of at most 1200 bytes; serves the receiver's keyframe and refresh requests and NACKs.\n"
+    "  --to HOST:PORT    the receiver (an IP address; use 127.0.0.1 for this machine)\n"
+    "  --impair SPEC     impair what is sent, e.g. loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,\n"
+    "                    jitter=20ms,rate=64kbit,seed=1 (every key optional)\n"
+    "  --json FILE       write the figures as JSON\n"
+    "  and encode's options (see encode --help)\n";
+
+const char* kRecvHelp =
+    "usage: knotcast recv --listen PORT -o OUT.y4m [--show] [--json FILE]\n"
+    "       knotcast recv --stdin -o OUT.y4m < IN.kc\n"
+    "Receives one stream from knotcast send and writes every frame it rebuilds (lost records are\n"
+    "concealed: the output never stops); ends when the sender says so or after 3 s of silence.\n"
+    "  --listen PORT     UDP port to listen on, 1..65535\n"
+    "  -o OUT            y4m, avi or mp4, written whole or not at all\n"
+    "  --show            also show the frames in a window, when a display exists\n"
+    "  --stdin           read a .kc file's packets from standard input instead of the network\n"
+    "  --json FILE       write the figures as JSON\n";
 
 const char* kBenchHelp =
     "usage: knotcast bench --suite params [INPUT...] [options]\n"
@@ -91,7 +118,8 @@ const char* kDecodeHelp =
 
 const char* kDemoHelp =
     "usage: knotcast demo [INPUT] [options]\n"
-    "Encodes INPUT (default: OpenCV's Megamind.avi from opencv-doc), decodes it, writes DIR/side_by_side.mp4\n"
+    "Streams INPUT (default: OpenCV's Megamind.avi from opencv-doc) at its frame rate from a sender to a\n"
+    "receiver over 127.0.0.1 (real UDP sockets, two threads), writes DIR/side_by_side.mp4\n"
     "(source | rebuilt) and prints a report: bitrate, SSIM and PSNR against the source (FFmpeg's filters,\n"
     "full frame and face), the frozen-first-frame baseline, keyframes, knots, encode and decode fps.\n"
     "  --kbps N          target bitrate (default 8)\n"
@@ -99,6 +127,8 @@ const char* kDemoHelp =
     "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp,\n"
     "  --no-view-updates, --no-tone\n"
     "                    as for encode (see encode --help)\n"
+    "  --impair SPEC     impair the loopback link (see send --help)\n"
+    "  --no-net          encode to a file and decode it, without the loopback sender and receiver\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
@@ -295,12 +325,130 @@ knotcast::Status WriteComparisons(const std::string& input, const std::string& d
   return frz.value()->Close();
 }
 
+// HOST:PORT, the port 1..65535.
+bool ParseHostPort(const std::string& s, std::string* host, int* port) {
+  const size_t colon = s.rfind(':');
+  if (colon == std::string::npos || colon == 0) return false;
+  *host = s.substr(0, colon);
+  if (host->size() > 2 && host->front() == '[' && host->back() == ']') *host = host->substr(1, host->size() - 2);
+  char* end = nullptr;
+  const long p = std::strtol(s.c_str() + colon + 1, &end, 10);
+  if (!end || *end || p < 1 || p > 65535) return false;
+  *port = int(p);
+  return true;
+}
+
+double Percentile(std::vector<double> v, double q) {
+  if (v.empty()) return 0;
+  std::sort(v.begin(), v.end());
+  return v[std::min(v.size() - 1, size_t(q * (v.size() - 1) + 0.5))];
+}
+
+kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
+  kd::JsonObject j;
+  j.Add("frames", double(r.frames)).Add("concealed", double(r.concealed)).Add("datagrams", double(r.datagrams))
+      .Add("dropped", double(r.dropped)).Add("duplicates", double(r.duplicates)).Add("reordered", double(r.reordered))
+      .Add("decode_errors", double(r.decode_errors)).Add("keyframe_requests", double(r.keyframe_requests))
+      .Add("refresh_requests", double(r.refresh_requests)).Add("nacks", double(r.nacks))
+      .Add("latency_p50_ms", 1000 * Percentile(r.latencies_s, 0.5)).Add("latency_p99_ms", 1000 * Percentile(r.latencies_s, 0.99))
+      .Add("longest_freeze_s", r.longest_freeze_s);
+  return j;
+}
+
+int Send(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json"}), kEncodeFlags, &a, &err))
+    return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kSendHelp, stdout), 0;
+  if (a.positional.size() != 1) return Fail("send takes one INPUT (see --help)");
+  if (!a.options.count("--to")) return Fail("send needs --to HOST:PORT");
+  knotcast::net::SenderConfig sc;
+  if (!ParseHostPort(a.options["--to"], &sc.host, &sc.port)) return Fail("--to must be HOST:PORT with a port 1..65535");
+  if (a.options.count("--impair")) {
+    auto imp = knotcast::net::ParseImpairment(a.options["--impair"]);
+    if (!imp.ok()) return Fail(imp.status());
+    sc.impairment = imp.value();
+  }
+  kd::EncodeOptions o;
+  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  auto r = kd::SendFile(a.positional[0], sc, o);
+  if (!r.ok()) return Fail(r.status());
+  std::printf("sent %zu frames: %.2f kbit/s of codec payload, %.2f kbit/s on the wire (UDP/IP included), %llu datagrams, "
+              "%llu lost to the impairment, %llu resent; requests: %llu keyframe, %llu refresh\n",
+              r->encode.frames, r->encode.kbps(), r->wire_kbps, (unsigned long long)r->net.datagrams,
+              (unsigned long long)r->net.impaired_lost, (unsigned long long)r->net.retransmitted,
+              (unsigned long long)r->net.keyframe_requests, (unsigned long long)r->net.refresh_requests);
+  if (a.options.count("--json")) {
+    kd::JsonObject j;
+    j.Add("frames", double(r->encode.frames)).Add("kbps", r->encode.kbps()).Add("wire_kbps", r->wire_kbps)
+        .Add("datagrams", double(r->net.datagrams)).Add("impaired_lost", double(r->net.impaired_lost))
+        .Add("retransmitted", double(r->net.retransmitted)).Add("keyframe_requests", double(r->net.keyframe_requests))
+        .Add("refresh_requests", double(r->net.refresh_requests));
+    auto s = kd::WriteTextFile(a.options["--json"], j.str());
+    if (!s.ok()) return Fail(s);
+  }
+  return 0;
+}
+
+int Recv(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"--listen", "-o", "--json"}, {"--show", "--stdin"}, &a, &err)) return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kRecvHelp, stdout), 0;
+  if (!a.positional.empty()) return Fail("recv takes no INPUT (see --help)");
+  if (!a.options.count("-o")) return Fail("recv needs -o OUT");
+  const std::string out = a.options["-o"];
+  if (a.flags.count("--stdin")) {
+    if (a.options.count("--listen")) return Fail("give --listen or --stdin, not both");
+    // The packets of a .kc file, through the decoder the network path uses.
+    char tmp[] = "/tmp/knotcast_stdin_XXXXXX";
+    const int fd = mkstemp(tmp);
+    if (fd < 0) return Fail("cannot make a temporary file");
+    std::vector<char> buf(1 << 16);
+    ssize_t n;
+    bool ok = true;
+    while ((n = read(0, buf.data(), buf.size())) > 0) ok = ok && write(fd, buf.data(), size_t(n)) == n;
+    close(fd);
+    auto ds = ok ? kd::DecodeFile(tmp, out) : knotcast::Result<kd::DecodeStats>(knotcast::IoError("cannot read stdin"));
+    unlink(tmp);
+    if (!ds.ok()) return Fail(ds.status());
+    std::printf("received %zu frames from stdin\n", ds->frames);
+    return 0;
+  }
+  knotcast::net::ReceiverConfig rc;
+  if (!NumberOption(a, "--listen", 1, 65535, &rc.port, &err)) return Fail(err);
+  if (!a.options.count("--listen")) return Fail("recv needs --listen PORT or --stdin");
+  auto r = kd::ReceiveToFile(rc, out, a.flags.count("--show") > 0);
+  if (!r.ok()) return Fail(r.status());
+  const auto& s = r->net;
+  std::printf("received %llu frames (%llu concealed), %llu datagrams, %llu dropped; latency p50 %.1f ms p99 %.1f ms; "
+              "longest freeze %.2f s\n",
+              (unsigned long long)s.frames, (unsigned long long)s.concealed, (unsigned long long)s.datagrams,
+              (unsigned long long)s.dropped, 1000 * Percentile(s.latencies_s, 0.5), 1000 * Percentile(s.latencies_s, 0.99),
+              s.longest_freeze_s);
+  if (a.options.count("--json")) {
+    auto w = kd::WriteTextFile(a.options["--json"], NetJson(s).str());
+    if (!w.ok()) return Fail(w);
+  }
+  return 0;
+}
+
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--out", "--roi", "--json"}), kEncodeFlags, &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--out", "--roi", "--json", "--impair"}),
+             With(kEncodeFlags, {"--no-net"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
+  const bool net = !a.flags.count("--no-net");
+  knotcast::net::SenderConfig sc;
+  if (a.options.count("--impair")) {
+    if (!net) return Fail("--impair needs the loopback link: drop --no-net");
+    auto imp = knotcast::net::ParseImpairment(a.options["--impair"]);
+    if (!imp.ok()) return Fail(imp.status());
+    sc.impairment = imp.value();
+  }
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];
   kd::EncodeOptions o;
@@ -311,14 +459,50 @@ int Demo(int argc, char** argv) {
   if (auto probe = kd::VideoSource::Open(input); !probe.ok()) return Fail(probe.status());  // before making anything
   if (mkdir(dir.c_str(), 0755) != 0 && errno != EEXIST) return Fail("cannot create " + dir);
   const std::string kc = dir + "/demo.kc", dec = dir + "/decoded.y4m", side = dir + "/side_by_side.mp4",
-                    frozen = dir + "/frozen.y4m";
+                    frozen = dir + "/frozen.y4m", file_dec = dir + "/decoded_from_file.y4m";
 
-  std::printf("knotcast demo: %s at %.1f kbit/s\n", input.c_str(), o.kbps);
-  auto es = kd::EncodeFile(input, kc, o);
-  if (!es.ok()) return Fail(es.status());
+  std::printf("knotcast demo: %s at %.1f kbit/s%s\n", input.c_str(), o.kbps,
+              net ? ", streamed over 127.0.0.1 in real time" : "");
+  knotcast::Result<kd::EncodeStats> es = kd::EncodeStats();
+  knotcast::Result<kd::DecodeStats> ds = kd::DecodeStats();
+  kd::SendResult sent;
+  kd::ReceiveResult got;
+  kd::Agreement agree;
+  if (net) {
+    // The receiver on its own thread, on a free port; the sender here.
+    std::atomic<int> port{0};
+    std::atomic<bool> stop{false};
+    knotcast::Result<kd::ReceiveResult> received = knotcast::IoError("receiver did not run");
+    knotcast::net::ReceiverConfig rc;
+    std::atomic<bool> receiver_done{false};
+    std::thread receiver([&] {
+      received = kd::ReceiveToFile(rc, dec, false, &port, &stop);
+      receiver_done = true;
+    });
+    while (port.load() == 0 && !receiver_done.load()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    sc.port = port.load();
+    auto s = sc.port > 0 ? kd::SendFile(input, sc, o, kc) : knotcast::Result<kd::SendResult>(knotcast::IoError("no port"));
+    if (!s.ok()) stop = true;
+    receiver.join();
+    if (!s.ok()) return Fail(s.status());
+    if (!received.ok()) return Fail(received.status());
+    sent = s.value();
+    got = received.value();
+    es = sent.encode;
+    // The same stream decoded from its file: what the network output should equal.
+    auto fd = kd::DecodeFile(kc, file_dec);
+    if (!fd.ok()) return Fail(fd.status());
+    ds = fd.value();
+    auto g = kd::CompareVideos(file_dec, dec);
+    if (!g.ok()) return Fail(g.status());
+    agree = g.value();
+  } else {
+    es = kd::EncodeFile(input, kc, o);
+    if (!es.ok()) return Fail(es.status());
+    ds = kd::DecodeFile(kc, dec);
+    if (!ds.ok()) return Fail(ds.status());
+  }
   if (!es->warning.empty()) std::printf("note: %s\n", es->warning.c_str());
-  auto ds = kd::DecodeFile(kc, dec);
-  if (!ds.ok()) return Fail(ds.status());
   auto cs = WriteComparisons(input, dec, side, frozen);
   if (!cs.ok()) return Fail(cs);
   if (roi.whole() && es->face.width > 0) {
@@ -359,11 +543,35 @@ int Demo(int argc, char** argv) {
   else
     std::printf("  face            none found (give --roi x,y,w,h)\n");
   std::printf("  speed           encode %.0f fps, decode %.0f fps (one thread, codec only)\n", enc_fps, dec_fps);
+  if (net) {
+    const auto& r = got.net;
+    const double sent_total = double(sent.net.datagrams + sent.net.impaired_lost);
+    std::printf("  network         %.2f kbit/s on the wire (UDP/IP included), %llu datagrams, %.1f %% lost, %llu resent\n",
+                sent.wire_kbps, (unsigned long long)sent.net.datagrams,
+                sent_total > 0 ? 100.0 * sent.net.impaired_lost / sent_total : 0.0, (unsigned long long)sent.net.retransmitted);
+    std::printf("  receiver        %llu frames, %llu concealed, longest freeze %.2f s; requests %llu keyframe, %llu refresh;"
+                " added latency p50 %.1f ms, p99 %.1f ms\n",
+                (unsigned long long)r.frames, (unsigned long long)r.concealed, r.longest_freeze_s,
+                (unsigned long long)r.keyframe_requests, (unsigned long long)r.refresh_requests,
+                1000 * Percentile(r.latencies_s, 0.5), 1000 * Percentile(r.latencies_s, 0.99));
+    size_t longest = 0;
+    for (size_t run : agree.unequal_runs) longest = std::max(longest, run);
+    std::printf("  against file    %zu of %zu frames equal to decoding %s; longest run of differing frames %zu (%.2f s)\n",
+                agree.equal, agree.frames, kc.c_str(), longest, longest * double(es->fps_den) / std::max(1u, es->fps_num));
+  }
   std::printf("  output          %s (source | rebuilt), %s\n", side.c_str(), dec.c_str());
 
   if (a.options.count("--json")) {
     kd::JsonObject j;
     j.Add("input", input).Add("encode", es->Json()).Add("decode_fps", dec_fps).Add("encode_fps", enc_fps);
+    if (net) {
+      kd::JsonObject n = NetJson(got.net);
+      n.Add("wire_kbps", sent.wire_kbps).Add("sent_datagrams", double(sent.net.datagrams))
+          .Add("impaired_lost", double(sent.net.impaired_lost)).Add("retransmitted", double(sent.net.retransmitted))
+          .Add("frames_equal_to_file", double(agree.equal)).Add("frames_compared", double(agree.frames))
+          .Add("longest_differing_run", double(agree.longest_unequal_run));
+      j.Add("network", n);
+    }
     j.Add("ssim", full->ssim).Add("psnr", full->psnr).Add("frozen_ssim", frozen_full->ssim).Add("frozen_psnr", frozen_full->psnr);
     if (!roi.whole()) {
       kd::JsonObject r;
@@ -465,6 +673,8 @@ int main(int argc, char** argv) {
     if (cmd == "encode") return Encode(argc, argv);
     if (cmd == "decode") return Decode(argc, argv);
     if (cmd == "demo") return Demo(argc, argv);
+    if (cmd == "send") return Send(argc, argv);
+    if (cmd == "recv") return Recv(argc, argv);
     if (cmd == "bench") return Bench(argc, argv);
     if (cmd == "-h" || cmd == "--help" || cmd == "help") return std::fputs(kUsage, stdout), 0;
   } catch (const std::exception& e) {

@@ -91,7 +91,8 @@ JsonObject DecodeStats::Json() const {
 
 int DefaultKnots(double kbps) { return kbps > 0 && kbps < 8 ? 48 : 96; }
 
-Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt) {
+Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt,
+                               const LiveRecords& live) {
   auto source = VideoSource::Open(input);
   if (!source.ok()) return source.status();
   VideoSource& src = *source.value();
@@ -128,8 +129,14 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.stream = info;
   auto encoder = Encoder::Create(ec, tracker->get());
   if (!encoder.ok()) return encoder.status();
-  auto writer = ContainerWriter::Create(output, info);
-  if (!writer.ok()) return writer.status();
+  std::unique_ptr<ContainerWriter> writer;
+  if (!output.empty()) {
+    auto w = ContainerWriter::Create(output, info);
+    if (!w.ok()) return w.status();
+    writer = std::move(w.value());
+  } else if (!live) {
+    return InvalidArgument("no output");
+  }
 
   EncodeStats st;
   st.width = info.width;
@@ -141,7 +148,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   std::set<uint32_t> reused_slot;  // slots whose present view was shown again
   auto store = [&](const std::vector<EncodedFrame>& records) -> Status {
     for (const EncodedFrame& e : records) {
-      KNOTCAST_RETURN_IF_ERROR(writer.value()->Append(e.packet));
+      if (writer) KNOTCAST_RETURN_IF_ERROR(writer->Append(e.packet));
       const size_t framed = framing.Add(e.packet);
       st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update, e.view_switch, e.view_id});
       if (e.view_switch) {
@@ -162,6 +169,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
       }
       st.knots = std::max(st.knots, e.knots);
     }
+    if (live) KNOTCAST_RETURN_IF_ERROR(live(info, records, encoder.value().get()));
     return Status::Ok();
   };
   cv::Mat frame;
@@ -180,8 +188,13 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   KNOTCAST_RETURN_IF_ERROR(store(rest.value()));
   st.frames = st.per_frame.size();
   if (st.frames == 0) return IoError("no frames in video " + input);
-  KNOTCAST_RETURN_IF_ERROR(writer.value()->Finish());
-  st.bytes = writer.value()->bytes();
+  if (writer) {
+    KNOTCAST_RETURN_IF_ERROR(writer->Finish());
+    st.bytes = writer->bytes();
+  } else {
+    st.bytes = 4 + FramedPacketSize(EncodeStreamHeader(info).size());
+    for (const FrameStat& f : st.per_frame) st.bytes += f.bytes;
+  }
   st.duration_s = st.frames * double(info.fps_den) / info.fps_num;
   return st;
 }

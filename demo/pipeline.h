@@ -2,6 +2,7 @@
 #ifndef KNOTCAST_DEMO_PIPELINE_H_
 #define KNOTCAST_DEMO_PIPELINE_H_
 
+#include <functional>
 #include <string>
 #include <vector>
 
@@ -80,7 +81,13 @@ struct DecodeStats {
   JsonObject Json() const;
 };
 
-Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& options);
+// With `live`, each batch of records also goes to it as it comes out, with
+// the encoder (for a receiver's requests), and the frames are read no
+// faster than the clip's frame rate (a live source). `output` may then be
+// empty: no file.
+using LiveRecords = std::function<Status(const StreamInfo&, const std::vector<EncodedFrame>&, Encoder*)>;
+Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& options,
+                               const LiveRecords& live = {});
 Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output);
 
 Status WriteTextFile(const std::string& path, const std::string& text);

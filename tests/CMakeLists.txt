@@ -31,6 +31,7 @@ knotcast_add_test(decoder_test decoder_test.cc INTERNAL LIBS knotcast_synthetic_
 knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::AOM knotcast_synthetic_clip)
 knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
+knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_synthetic_clip)
 
 if(TARGET knotcast)
   knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_synthetic_clip)

@@ -177,6 +177,7 @@ class EncoderImpl final : public Encoder {
   Result<std::vector<EncodedFrame>> Flush() override;
   const Image& reconstruction() const override { return receiver_.picture(); }  // renders on first use
   void RequestKnotRefresh() override { refresh_requested_ = true; }
+  void RequestKeyframe() override { keyframe_requested_ = true; }
 
  private:
   bool SceneCut(const FrameView& frame);
@@ -203,7 +204,10 @@ class EncoderImpl final : public Encoder {
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
-  std::vector<uint8_t> CodeMotion(const Motion& m) const { return EncodeMotion(m, kBitstreamVersion, shown_view_); }
+  // A refresh names its view outright: a receiver that lost a switch is put right by it.
+  std::vector<uint8_t> CodeMotion(const Motion& m, bool refresh = false) const {
+    return EncodeMotion(m, kBitstreamVersion, refresh ? uint32_t(kMaxViews) : shown_view_);
+  }
   // The slot a new view goes in (view memory): an empty one, else the one
   // shown least recently, views of other knots first; with `new_knots` (a
   // keyframe) every view counts as one of other knots.
@@ -265,6 +269,7 @@ class EncoderImpl final : public Encoder {
   std::vector<Image> spare_images_;  // pictures of spans sent, reused: a fresh one a frame costs page faults
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
   bool refresh_requested_ = false;
+  bool keyframe_requested_ = false;
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
@@ -530,7 +535,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
     predict(m);
     for (size_t i = 0; i < n; ++i)
       m.steps[i] = IntPoint{QuantiseMotion(want[i].x - base[i].x, step), QuantiseMotion(want[i].y - base[i].y, step)};
-    std::vector<uint8_t> coded = CodeMotion(m);
+    std::vector<uint8_t> coded = CodeMotion(m, refresh);
     if (!have_best || coded.size() < best.size()) best = std::move(coded), *chosen = m;
     have_best = true;
   };
@@ -625,7 +630,7 @@ std::vector<uint8_t> EncoderImpl::MakeMotion(const KnotSet& set, uint32_t span, 
 }
 
 std::vector<uint8_t> EncoderImpl::MotionRecord(const Motion& m, bool refresh) const {
-  return MotionRecord(CodeMotion(m), refresh);
+  return MotionRecord(CodeMotion(m, refresh), refresh);
 }
 
 uint32_t EncoderImpl::NewSlot(bool new_knots) const {
@@ -961,7 +966,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (refresh_requested_ && updates_since_key_ > 0) {
+  } else if (keyframe_requested_ || (refresh_requested_ && updates_since_key_ > 0)) {
     reason = KeyframeReason::kRequested;
   } else if (since_key >= (UpdatesOn() ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
              last_error_ > keyframe_error_ && !receiver_.dissolving()) {
@@ -1038,6 +1043,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     generation_ = set->generation;
     choice_examples_.clear();  // other knots
     force_keyframe_ = false;
+    keyframe_requested_ = false;
     switch_tried_ = false;
     incident_.clear();
     last_keyframe_ = frame_index_;

@@ -150,6 +150,9 @@ class Encoder {
   // keyframe instead when a view update was sent since the last one (the
   // lost record may have been that update).
   virtual void RequestKnotRefresh() = 0;
+  // The next frame is a keyframe (KeyframeReason::kRequested): a receiver
+  // has no view, or refused a record that named one it lacks.
+  virtual void RequestKeyframe() = 0;
 };
 
 }  // namespace knotcast

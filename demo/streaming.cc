@@ -1,0 +1,122 @@
+#include "streaming.h"
+
+#include <chrono>
+#include <cstdlib>
+#include <optional>
+#include <thread>
+
+#include <opencv2/core.hpp>
+#include <opencv2/highgui.hpp>
+
+#include "video_io.h"
+
+namespace knotcast::demo {
+
+Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& config, const EncodeOptions& options,
+                            const std::string& kc) {
+  std::unique_ptr<net::Sender> sender;
+  SendResult out;
+  uint32_t frame = 0;
+  using Clock = std::chrono::steady_clock;
+  Clock::time_point start;
+  double fps = 30;
+  auto live = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
+    if (!sender) {
+      auto s = net::Sender::Create(config, info);
+      if (!s.ok()) return s.status();
+      sender = std::move(s.value());
+      start = Clock::now();
+      fps = info.fps();
+    }
+    std::vector<net::OutgoingRecord> batch;
+    for (const EncodedFrame& e : records)
+      batch.push_back(net::OutgoingRecord{frame++, &e.packet, e.keyframe != KeyframeReason::kNone});
+    KNOTCAST_RETURN_IF_ERROR(sender->Send(batch));
+    // A receiver's request applies to the next frame.
+    switch (sender->TakeRequest()) {
+      case net::Request::kKeyframe: encoder->RequestKeyframe(); break;
+      case net::Request::kKnotRefresh: encoder->RequestKnotRefresh(); break;
+      case net::Request::kNone: break;
+    }
+    return Status::Ok();
+  };
+  // Pacing: each frame is read at its time; meanwhile the sender serves its socket.
+  uint32_t read = 0;
+  auto paced = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
+    KNOTCAST_RETURN_IF_ERROR(live(info, records, encoder));
+    ++read;
+    const auto due = start + std::chrono::microseconds(int64_t(read * 1e6 / fps));
+    const double wait = std::chrono::duration<double>(due - Clock::now()).count();
+    return sender->Service(std::max(0.0, wait));
+  };
+  auto es = EncodeFile(input, kc, options, paced);
+  if (!es.ok()) return es.status();
+  out.encode = es.value();
+  if (!sender) return IoError("nothing was sent");
+  KNOTCAST_RETURN_IF_ERROR(sender->Finish(frame));
+  out.net = sender->stats();
+  out.wire_kbps = out.encode.duration_s > 0 ? out.net.wire_bytes * 8.0 / out.encode.duration_s / 1000.0 : 0;
+  return out;
+}
+
+Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std::string& output, bool show,
+                                    std::atomic<int>* ready, const std::atomic<bool>* stop) {
+  auto receiver = net::Receiver::Create(config);
+  if (!receiver.ok()) return receiver.status();
+  if (ready) ready->store(receiver.value()->port());
+  std::unique_ptr<VideoSink> sink;
+  ReceiveResult out;
+  const bool window = show && std::getenv("DISPLAY") && *std::getenv("DISPLAY");
+  if (show && !window) std::fprintf(stderr, "knotcast recv: no display: --show shows nothing\n");
+  cv::Mat bgr;
+  const Status st = receiver.value()->Run(
+      [&](const StreamInfo& info, const net::ReceivedFrame& f) -> Status {
+        if (!sink) {
+          auto s = VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
+          if (!s.ok()) return s.status();
+          sink = std::move(s.value());
+          out.stream = info;
+        }
+        const cv::Mat view(f.picture->height, f.picture->width, CV_8UC3, const_cast<uint8_t*>(f.picture->pixels.data()));
+        KNOTCAST_RETURN_IF_ERROR(sink->Write(view));
+        if (window) {
+          cv::imshow("knotcast", view);
+          cv::waitKey(1);
+        }
+        return Status::Ok();
+      },
+      stop);
+  if (!st.ok()) return st;
+  if (!sink) return IoError("no frame arrived");
+  KNOTCAST_RETURN_IF_ERROR(sink->Close());
+  out.net = receiver.value()->stats();
+  return out;
+}
+
+Result<Agreement> CompareVideos(const std::string& a, const std::string& b) {
+  auto va = VideoSource::Open(a);
+  if (!va.ok()) return va.status();
+  auto vb = VideoSource::Open(b);
+  if (!vb.ok()) return vb.status();
+  Agreement g;
+  cv::Mat fa, fb;
+  size_t run = 0;
+  for (;;) {
+    const bool ra = va.value()->Read(&fa), rb = vb.value()->Read(&fb);
+    if (!ra || !rb) break;
+    ++g.frames;
+    const bool same = fa.size() == fb.size() && cv::norm(fa, fb, cv::NORM_INF) == 0;
+    if (same) {
+      ++g.equal;
+      if (run > 0) g.unequal_runs.push_back(run);
+      run = 0;
+    } else {
+      ++run;
+      g.longest_unequal_run = std::max(g.longest_unequal_run, run);
+    }
+  }
+  if (run > 0) g.unequal_runs.push_back(run);
+  return g;
+}
+
+}  // namespace knotcast::demo

@@ -1,0 +1,130 @@
+// Streaming a knotcast stream over UDP (standalone Asio inside, plain types
+// here): a Sender packetises the encoder's records into datagrams of at
+// most 1200 bytes, a Receiver puts them back in order, conceals what is lost
+// and asks the sender for what it needs (a keyframe, a knot refresh, missing
+// fragments). Both run on the caller's thread.
+#ifndef KNOTCAST_NET_H_
+#define KNOTCAST_NET_H_
+
+#include <atomic>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "knotcast/image.h"
+#include "knotcast/status.h"
+#include "knotcast/stream.h"
+
+namespace knotcast::net {
+
+constexpr uint32_t kNetVersion = 1;
+constexpr size_t kMaxDatagram = 1200;        // bytes of UDP payload
+constexpr uint32_t kMaxFragments = 4096;      // of one record: 4.9 MB at most
+constexpr size_t kUdpIpOverhead = 28;         // IPv4 and UDP headers, counted in on-wire figures
+
+// Network impairment applied by the sender to what it sends (tests and
+// demos), seeded: the same seed gives the same losses.
+struct Impairment {
+  double loss = 0;         // fraction of datagrams lost, 0..1
+  double burst = 1;        // mean length of a run of losses, datagrams (Gilbert model), >= 1
+  double reorder = 0;      // fraction of datagrams held back behind the next ones
+  double duplicate = 0;    // fraction sent twice
+  double delay_ms = 0;     // added one-way delay
+  double jitter_ms = 0;    // uniform extra delay 0..jitter
+  double rate_kbps = 0;    // bottleneck rate, UDP/IP headers included; 0: none
+  uint64_t seed = 1;
+  bool none() const {
+    return loss == 0 && reorder == 0 && duplicate == 0 && delay_ms == 0 && jitter_ms == 0 && rate_kbps == 0;
+  }
+};
+// "loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,seed=7"; every key optional.
+Result<Impairment> ParseImpairment(const std::string& spec);
+
+// What the receiver asked for since the last Sender::TakeRequest().
+enum class Request { kNone = 0, kKnotRefresh = 1, kKeyframe = 2 };
+
+// One record of the encoder's output (EncodedFrame::packet), in frame order.
+struct OutgoingRecord {
+  uint32_t frame = 0;
+  const std::vector<uint8_t>* data = nullptr;  // empty: an in-between frame, not sent
+  bool keyframe = false;                       // carries the stream header with it
+};
+
+struct SenderConfig {
+  std::string host = "127.0.0.1";   // the receiver: an IPv4 or IPv6 address
+  int port = 0;                     // 1..65535, required
+  Impairment impairment;
+  uint32_t stream_id = 0;           // 0: random
+  double retransmit_s = 2.0;        // datagrams are kept this long for NACKs
+};
+
+struct SenderStats {
+  uint64_t datagrams = 0;           // sent, retransmissions and duplicates included, losses not
+  uint64_t wire_bytes = 0;          // of those, UDP/IP headers included
+  uint64_t impaired_lost = 0;       // dropped by the impairment
+  uint64_t retransmitted = 0;
+  uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
+  uint64_t dropped = 0;             // datagrams received that were not the receiver's feedback
+};
+
+class Sender {
+ public:
+  static Result<std::unique_ptr<Sender>> Create(const SenderConfig& config, const StreamInfo& stream);
+  virtual ~Sender() = default;
+  // Queues the records of consecutive frames and sends what is due.
+  virtual Status Send(const std::vector<OutgoingRecord>& records) = 0;
+  // Serves the socket for `seconds`: feedback in, due datagrams out.
+  virtual Status Service(double seconds) = 0;
+  virtual Request TakeRequest() = 0;
+  // Ends the stream after `frames` frames, then serves NACKs for up to `linger_s`.
+  virtual Status Finish(uint32_t frames, double linger_s = 0.3) = 0;
+  virtual uint32_t stream_id() const = 0;
+  virtual const SenderStats& stats() const = 0;
+};
+
+struct ReceiverConfig {
+  int port = 0;                     // to listen on; 0: any free port (see Receiver::port())
+  double reorder_wait_s = 0.03;     // how long a missing frame is waited for once a later one came
+  double fragment_wait_s = 0.3;     // how long a record with fragments missing, or a frame while datagrams
+                                    // of a sequence gap are NACKed, is waited for
+  double request_interval_s = 0.2;  // a keyframe or refresh request is repeated this often while unanswered
+  double idle_timeout_s = 3.0;      // the stream is over after this long without a datagram
+  double first_timeout_s = 10.0;    // ... or without the first one
+};
+
+struct ReceivedFrame {
+  uint32_t index = 0;
+  const Image* picture = nullptr;   // what the decoder shows for this frame
+  bool concealed = false;           // its record was lost (or refused): the decoder held or in-betweened
+  double latency_s = 0;             // from the sending of its record (or the one that told of it) to now
+};
+
+struct ReceiverStats {
+  uint64_t datagrams = 0, bytes = 0;  // accepted, payload
+  uint64_t dropped = 0;               // did not parse, another stream or sender, duplicates, too old
+  uint64_t duplicates = 0;
+  uint64_t frames = 0, concealed = 0, decode_errors = 0;
+  uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
+  uint64_t reordered = 0;             // datagrams that came after a later one
+  std::vector<double> latencies_s;    // per output frame whose record was received
+  double longest_freeze_s = 0;        // longest run of concealed frames, in stream time
+};
+
+class Receiver {
+ public:
+  static Result<std::unique_ptr<Receiver>> Create(const ReceiverConfig& config);
+  virtual ~Receiver() = default;
+  virtual int port() const = 0;
+  // Receives one stream until it ends (StreamEnd and every frame out, or
+  // idle), calling `on_frame` for every frame in order; a non-ok status
+  // from it stops the run. `stop`, when set, ends it early.
+  using FrameSink = std::function<Status(const StreamInfo&, const ReceivedFrame&)>;
+  virtual Status Run(const FrameSink& on_frame, const std::atomic<bool>* stop = nullptr) = 0;
+  virtual const ReceiverStats& stats() const = 0;
+};
+
+}  // namespace knotcast::net
+
+#endif  // KNOTCAST_NET_H_

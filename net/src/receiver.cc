@@ -1,0 +1,351 @@
+#include <algorithm>
+#include <deque>
+#include <map>
+#include <optional>
+
+#include "knotcast.pb.h"
+#include "knotcast/container.h"
+#include "knotcast/decoder.h"
+#include "knotcast/net.h"
+#include "udp_port.h"
+
+namespace knotcast::net {
+namespace {
+
+// Frames ahead of the next one out that the receiver keeps track of; a
+// datagram beyond is refused (it would make it hold unbounded state).
+constexpr uint32_t kMaxFramesAhead = 3000;
+constexpr size_t kMaxBufferedBytes = size_t(64) << 20;
+constexpr double kFragmentPatience_s = 0.02;
+
+double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
+
+class ReceiverImpl final : public Receiver {
+ public:
+  ReceiverImpl(const ReceiverConfig& c, std::unique_ptr<UdpPort> port) : config_(c), port_(std::move(port)) {}
+  int port() const override { return port_->local_port(); }
+  Status Run(const FrameSink& on_frame, const std::atomic<bool>* stop) override;
+  const ReceiverStats& stats() const override { return stats_; }
+
+ private:
+  struct Slot {
+    enum Kind { kUnknown, kEmpty, kRecord } kind = kUnknown;
+    uint32_t fragments = 0, have = 0, first_seq = 0;
+    std::vector<std::vector<uint8_t>> parts;
+    std::vector<uint8_t> got;  // per fragment: received
+    uint64_t sent_us = 0;      // of the datagram that last told of this frame
+    Clock::time_point first_seen{};
+  };
+  void Handle(const UdpPort::Datagram& d);
+  void Media(const wire::MediaFragment& m);
+  Slot& SlotOf(uint32_t frame) { return slots_[frame]; }
+  Status Output(const FrameSink& sink, bool flush_all);
+  Status Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost, uint64_t sent_us);
+  void SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks);
+  uint32_t end_frame() const {  // frames in the stream, when known
+    if (end_frames_) return *end_frames_;
+    return stream_ && stream_->frame_count > 0 ? stream_->frame_count : UINT32_MAX;
+  }
+
+  ReceiverConfig config_;
+  std::unique_ptr<UdpPort> port_;
+  ReceiverStats stats_;
+  // The stream: locked onto the sender of the first keyframe fragment.
+  std::optional<asio::ip::udp::endpoint> sender_;
+  uint32_t stream_id_ = 0;
+  std::optional<StreamInfo> stream_;
+  std::unique_ptr<Decoder> decoder_;
+  std::deque<UdpPort::Datagram> early_;  // datagrams before the lock, replayed after it
+  std::map<uint32_t, Slot> slots_;
+  size_t buffered_ = 0;
+  uint32_t next_out_ = 0;
+  uint32_t max_known_ = 0;  // 1 + the highest frame told of
+  uint32_t highest_seq_ = 0;
+  bool any_seq_ = false;
+  std::optional<uint32_t> end_frames_;
+  std::optional<Clock::time_point> gap_since_;  // next_out_ unknown while later frames are known
+  std::map<uint32_t, Clock::time_point> missing_;  // datagrams of a sequence gap -> when last NACKed
+  Clock::time_point missing_since_{};
+  Clock::time_point last_request_{}, last_nack_{};
+  uint32_t want_ = 0;  // request wanted now: 1 refresh, 2 keyframe
+  uint32_t concealed_run_ = 0;
+};
+
+void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
+  wire::Datagram d;
+  if (in.bytes.size() > kMaxDatagram || !d.ParseFromArray(in.bytes.data(), static_cast<int>(in.bytes.size())) ||
+      d.net_version() != kNetVersion) {
+    ++stats_.dropped;
+    return;
+  }
+  if (!sender_) {
+    // The first keyframe fragment with a stream header that reads names the stream.
+    if (d.has_media() && !d.media().stream_header().empty()) {
+      const std::string& h = d.media().stream_header();
+      auto info = DecodeStreamHeader(reinterpret_cast<const uint8_t*>(h.data()), h.size());
+      if (info.ok()) {
+        auto dec = Decoder::Create(info.value());
+        if (dec.ok()) {
+          sender_ = in.from;
+          stream_id_ = d.stream_id();
+          stream_ = info.value();
+          decoder_ = std::move(dec.value());
+          std::deque<UdpPort::Datagram> early;
+          early.swap(early_);
+          Handle(in);
+          for (const auto& e : early) Handle(e);
+          return;
+        }
+      }
+    }
+    if (early_.size() < 256) early_.push_back(in);
+    else ++stats_.dropped;
+    return;
+  }
+  if (in.from != *sender_ || d.stream_id() != stream_id_) {
+    ++stats_.dropped;  // another sender, another stream
+    return;
+  }
+  ++stats_.datagrams;
+  stats_.bytes += in.bytes.size();
+  if (d.has_media()) {
+    Media(d.media());
+  } else if (d.has_end()) {
+    if (d.end().frames() <= kMaxFrameCount && d.end().frames() >= next_out_) end_frames_ = d.end().frames();
+  } else {
+    ++stats_.dropped;
+  }
+}
+
+void ReceiverImpl::Media(const wire::MediaFragment& m) {
+  const uint32_t frame = m.frame();
+  if (any_seq_ && m.seq() < highest_seq_) ++stats_.reordered;
+  missing_.erase(m.seq());
+  if (any_seq_ && m.seq() > highest_seq_ + 1) {
+    // A gap: the datagrams in it are asked for again at once (a NACK), as
+    // long as they may still be useful.
+    for (uint32_t q = highest_seq_ + 1; q < m.seq() && missing_.size() < 1024; ++q) missing_[q] = Clock::time_point{};
+  }
+  if (!any_seq_ || m.seq() > highest_seq_) highest_seq_ = m.seq(), any_seq_ = true;
+  // Everything is checked before it is used.
+  if (m.fragments() > kMaxFragments || (m.fragments() > 0 && m.fragment() >= m.fragments()) ||
+      m.data().size() > kMaxDatagram || m.empty_before() > kMaxFramesAhead || m.empty_after() > kMaxFramesAhead ||
+      m.seq() < m.fragment()) {
+    ++stats_.dropped;
+    return;
+  }
+  if (frame < next_out_ || frame - next_out_ > kMaxFramesAhead || frame >= end_frame()) {
+    ++stats_.dropped;  // too late, or too far ahead
+    return;
+  }
+  const auto now = Clock::now();
+  auto tell_empty = [&](uint32_t f) {
+    if (f < next_out_ || f >= end_frame()) return;
+    Slot& s = SlotOf(f);
+    if (s.kind == Slot::kUnknown) s.kind = Slot::kEmpty, s.sent_us = m.sent_us();
+  };
+  for (uint32_t k = 1; k <= m.empty_before() && k <= frame; ++k) tell_empty(frame - k);
+  for (uint32_t k = 1; k <= m.empty_after(); ++k) tell_empty(frame + k);
+  max_known_ = std::max(max_known_, std::min(end_frame(), frame + m.empty_after() + 1));
+  Slot& s = SlotOf(frame);
+  if (m.fragments() == 0) {
+    if (s.kind == Slot::kUnknown) s.kind = Slot::kEmpty, s.sent_us = m.sent_us();
+    return;
+  }
+  if (s.kind == Slot::kEmpty) s = Slot();  // told of as empty by a datagram that came first: a record wins
+  if (s.kind == Slot::kUnknown) {
+    if (buffered_ + size_t(m.fragments()) * 64 > kMaxBufferedBytes) {
+      ++stats_.dropped;
+      return;
+    }
+    s.kind = Slot::kRecord;
+    s.fragments = m.fragments();
+    s.first_seq = m.seq() - m.fragment();
+    s.parts.assign(m.fragments(), {});
+    s.got.assign(m.fragments(), 0);
+    s.first_seen = now;
+    buffered_ += size_t(m.fragments()) * 64;
+  }
+  if (s.fragments != m.fragments() || s.first_seq != m.seq() - m.fragment()) {
+    ++stats_.dropped;  // disagrees with the fragments before it
+    return;
+  }
+  if (s.got[m.fragment()]) {
+    ++stats_.duplicates;
+    ++stats_.dropped;
+    return;
+  }
+  if (buffered_ + m.data().size() > kMaxBufferedBytes) {
+    ++stats_.dropped;
+    return;
+  }
+  s.got[m.fragment()] = 1;
+  s.parts[m.fragment()].assign(m.data().begin(), m.data().end());
+  buffered_ += m.data().size();
+  ++s.have;
+  s.sent_us = std::max(s.sent_us, m.sent_us());
+}
+
+void ReceiverImpl::SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks) {
+  if (!sender_) return;
+  wire::Datagram d;
+  d.set_net_version(kNetVersion);
+  d.set_stream_id(stream_id_);
+  wire::Feedback* f = d.mutable_feedback();
+  f->set_request(request);
+  for (uint32_t s : nacks) f->add_nack(s);
+  f->set_frames_out(next_out_);
+  const std::string bytes = d.SerializeAsString();
+  (void)port_->SendTo(*sender_, std::vector<uint8_t>(bytes.begin(), bytes.end()));  // feedback may be lost
+}
+
+Status ReceiverImpl::Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost,
+                          uint64_t sent_us) {
+  bool concealed = lost;
+  if (lost) {
+    decoder_->DecodeLost();
+  } else {
+    const Status st = decoder_->Decode(record ? record->data() : nullptr, record ? record->size() : 0);
+    if (!st.ok()) {
+      ++stats_.decode_errors;
+      concealed = true;
+      // A knot packet refused after a loss predicted from what was lost: a
+      // knot refresh puts that right. A refused refresh or update names a
+      // view the receiver lacks: only a keyframe does.
+      wire::Packet p;
+      const bool parsed = record && p.ParseFromArray(record->data(), static_cast<int>(record->size()));
+      const bool needs_view = !parsed || p.body_case() != wire::Packet::kParams;
+      want_ = std::max(want_, needs_view ? 2u : 1u);
+    }
+  }
+  if (!decoder_->has_view()) want_ = 2;
+  else if (want_ == 0 && !decoder_->knots_in_sync()) want_ = 1;
+  else if (want_ != 0 && decoder_->knots_in_sync() && !concealed && record && !record->empty()) want_ = 0;
+  ReceivedFrame out;
+  out.index = frame;
+  out.picture = &decoder_->picture();
+  out.concealed = concealed;
+  if (!lost && sent_us > 0) {
+    out.latency_s = double(int64_t(NowMicros()) - int64_t(sent_us)) / 1e6;
+    stats_.latencies_s.push_back(out.latency_s);
+  }
+  ++stats_.frames;
+  if (concealed) {
+    ++stats_.concealed;
+    ++concealed_run_;
+    stats_.longest_freeze_s = std::max(stats_.longest_freeze_s, concealed_run_ / std::max(0.1, stream_->fps()));
+  } else {
+    concealed_run_ = 0;
+  }
+  ++next_out_;
+  return sink(*stream_, out);
+}
+
+// Frames go out in order as soon as they are known: a record complete, or
+// empty; a frame nothing was heard of is lost once a later one has been
+// waited past for reorder_wait_s; a record with fragments missing is NACKed
+// and waited for up to fragment_wait_s.
+Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
+  if (!decoder_) return Status::Ok();
+  const auto now = Clock::now();
+  std::vector<uint32_t> nacks;
+  while (next_out_ < end_frame()) {
+    auto it = slots_.find(next_out_);
+    Slot* s = it == slots_.end() ? nullptr : &it->second;
+    bool lost = false;
+    if (s && s->kind == Slot::kEmpty) {
+      KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, nullptr, false, s->sent_us));
+    } else if (s && s->kind == Slot::kRecord && s->have == s->fragments) {
+      std::vector<uint8_t> record;
+      for (const auto& p : s->parts) record.insert(record.end(), p.begin(), p.end());
+      KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, &record, false, s->sent_us));
+    } else if (s && s->kind == Slot::kRecord) {
+      if (!flush_all && Seconds(now - s->first_seen) < config_.fragment_wait_s) {
+        // A fragment is missing once a later datagram came, or a while
+        // after the first one (the rest of a burst may still be on its way).
+        const bool late = Seconds(now - s->first_seen) >= kFragmentPatience_s;
+        for (uint32_t i = 0; i < s->fragments && nacks.size() < 512; ++i)
+          if (!s->got[i] && (late || highest_seq_ > s->first_seq + i)) nacks.push_back(s->first_seq + i);
+        break;
+      }
+      lost = true;
+    } else {
+      if (!flush_all && max_known_ <= next_out_ && !end_frames_) break;  // nothing later heard of yet
+      if (!gap_since_) gap_since_ = now;
+      // While datagrams of a gap are being asked for, the frame may be in one.
+      const double wait = missing_.empty() ? config_.reorder_wait_s : config_.fragment_wait_s;
+      if (!flush_all && Seconds(now - *gap_since_) < wait) break;
+      lost = true;
+    }
+    if (lost) KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, nullptr, true, 0));
+    gap_since_.reset();
+    if (it != slots_.end()) {
+      for (const auto& p : it->second.parts) buffered_ -= std::min(buffered_, p.size());
+      buffered_ -= std::min(buffered_, size_t(it->second.fragments) * 64);
+      slots_.erase(it);
+    }
+  }
+  // Datagrams of a gap: NACKed at once, again every 30 ms, given up after fragment_wait_s.
+  for (auto it = missing_.begin(); it != missing_.end();) {
+    if (it->second == Clock::time_point{}) it->second = now - std::chrono::seconds(1), missing_since_ = now;
+    ++it;
+  }
+  if (!missing_.empty() && Seconds(now - missing_since_) > config_.fragment_wait_s + config_.reorder_wait_s) missing_.clear();
+  for (const auto& [q, at] : missing_)
+    if (Seconds(now - at) >= 0.03 && nacks.size() < 512) nacks.push_back(q);
+  const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= 0.03;
+  const bool request_due = want_ != 0 && Seconds(now - last_request_) >= config_.request_interval_s;
+  if (nack_due || request_due) {
+    if (nack_due) {
+      last_nack_ = now, stats_.nacks += nacks.size();
+      for (uint32_t q : nacks)
+        if (auto it = missing_.find(q); it != missing_.end()) it->second = now;
+    }
+    if (request_due) {
+      last_request_ = now;
+      (want_ == 2 ? stats_.keyframe_requests : stats_.refresh_requests) += 1;
+    }
+    SendFeedback(request_due ? want_ : 0, nack_due ? nacks : std::vector<uint32_t>());
+  }
+  return Status::Ok();
+}
+
+Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
+  auto last_heard = Clock::now();
+  bool heard = false;
+  for (;;) {
+    if (stop && stop->load()) return Status::Ok();
+    if (decoder_ && next_out_ >= end_frame()) return Status::Ok();
+    if (auto d = port_->Receive(std::chrono::milliseconds(5))) {
+      const uint64_t before = stats_.datagrams;
+      Handle(*d);
+      if (stats_.datagrams != before || !heard) last_heard = Clock::now();
+      heard = heard || stats_.datagrams != before;
+    }
+    const double idle = Seconds(Clock::now() - last_heard);
+    if (!heard && idle > config_.first_timeout_s) return IoError("no stream arrived");
+    if (heard && idle > config_.idle_timeout_s) {
+      // The sender is gone: what is known goes out, the rest of a stream of
+      // known length is concealed.
+      if (end_frame() != UINT32_MAX) KNOTCAST_RETURN_IF_ERROR(Output(sink, true));
+      return Status::Ok();
+    }
+    KNOTCAST_RETURN_IF_ERROR(Output(sink, false));
+  }
+}
+
+}  // namespace
+
+Result<std::unique_ptr<Receiver>> Receiver::Create(const ReceiverConfig& config) {
+  if (!(config.reorder_wait_s >= 0 && config.reorder_wait_s <= 10) ||
+      !(config.fragment_wait_s >= 0 && config.fragment_wait_s <= 10) ||
+      !(config.request_interval_s > 0 && config.request_interval_s <= 10) ||
+      !(config.idle_timeout_s > 0 && config.idle_timeout_s <= 3600) ||
+      !(config.first_timeout_s > 0 && config.first_timeout_s <= 3600))
+    return InvalidArgument("receiver timing out of range");
+  auto port = UdpPort::Open(config.port);
+  if (!port.ok()) return port.status();
+  return std::unique_ptr<Receiver>(new ReceiverImpl(config, std::move(port.value())));
+}
+
+}  // namespace knotcast::net

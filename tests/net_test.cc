@@ -1,0 +1,231 @@
+// Streaming over real UDP sockets on 127.0.0.1 (net/ and the program's
+// sender and receiver paths): a synthetic clip sent in real time, with and
+// without impairment, and hostile datagrams. Every test is bounded: the
+// sender ends the stream, the receiver stops at its end or after seconds of
+// silence.
+#include "knotcast/net.h"
+
+#include <arpa/inet.h>
+#include <gtest/gtest.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <atomic>
+#include <chrono>
+#include <cstdlib>
+#include <filesystem>
+#include <random>
+#include <thread>
+
+#include "streaming.h"
+#include "synthetic_clip.h"
+#include "video_io.h"
+
+namespace knotcast {
+namespace {
+
+namespace fs = std::filesystem;
+using testing::SyntheticClip;
+
+class NetTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    char tmpl[] = "/tmp/knotcast_net_XXXXXX";
+    ASSERT_NE(mkdtemp(tmpl), nullptr);
+    dir_ = tmpl;
+    testing::ClipConfig c;
+    c.frames = 90;  // 3 s at 30 fps
+    c.shift_x = 3, c.shift_y = 2, c.rotation_deg = 1;
+    clip_ = std::make_unique<SyntheticClip>(c);
+    ASSERT_TRUE(clip_->WriteVideo(Path("clip.y4m")).ok());
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  std::string Path(const std::string& name) const { return (fs::path(dir_) / name).string(); }
+
+  struct Run {
+    demo::SendResult sent;
+    demo::ReceiveResult received;
+    demo::Agreement agreement;  // the received video against the decoded file of the same stream
+  };
+  // Streams the clip to a receiver on a free port; `during` runs beside
+  // them once the receiver listens, with its port.
+  Run Stream(const std::string& impair, const std::string& tag, const std::function<void(int)>& during = {}) {
+    Run run;
+    demo::EncodeOptions o;
+    o.kbps = 16;
+    o.face = false;
+    net::SenderConfig sc;
+    if (!impair.empty()) {
+      auto imp = net::ParseImpairment(impair);
+      EXPECT_TRUE(imp.ok()) << imp.status().message();
+      if (imp.ok()) sc.impairment = imp.value();
+    }
+    std::atomic<int> port{0};
+    std::atomic<bool> done{false};
+    Result<demo::ReceiveResult> received = IoError("did not run");
+    net::ReceiverConfig rc;
+    rc.idle_timeout_s = 2;
+    rc.first_timeout_s = 10;
+    std::thread receiver([&] {
+      received = demo::ReceiveToFile(rc, Path(tag + ".y4m"), false, &port);
+      done = true;
+    });
+    while (port.load() == 0 && !done.load()) std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    std::thread side;
+    if (during && port.load() > 0) side = std::thread(during, port.load());
+    sc.port = port.load();
+    auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path(tag + ".kc"));
+    receiver.join();
+    if (side.joinable()) side.join();
+    EXPECT_TRUE(sent.ok()) << sent.status().message();
+    EXPECT_TRUE(received.ok()) << received.status().message();
+    if (!sent.ok() || !received.ok()) return run;
+    run.sent = sent.value();
+    run.received = received.value();
+    auto dec = demo::DecodeFile(Path(tag + ".kc"), Path(tag + "_file.y4m"));
+    EXPECT_TRUE(dec.ok()) << dec.status().message();
+    auto g = demo::CompareVideos(Path(tag + "_file.y4m"), Path(tag + ".y4m"));
+    EXPECT_TRUE(g.ok());
+    if (g.ok()) run.agreement = g.value();
+    return run;
+  }
+  // Mean SSIM of a received video against the clip.
+  double Ssim(const std::string& tag) const {
+    auto v = demo::VideoSource::Open(Path(tag + ".y4m"));
+    EXPECT_TRUE(v.ok());
+    if (!v.ok()) return 0;
+    cv::Mat f;
+    double sum = 0;
+    int n = 0;
+    while (v.value()->Read(&f) && n < clip_->frames()) sum += testing::Ssim(f, clip_->Frame(n++));
+    return n ? sum / n : 0;
+  }
+
+  std::string dir_;
+  std::unique_ptr<SyntheticClip> clip_;
+};
+
+TEST_F(NetTest, LoopbackWithoutImpairmentEqualsTheFileDecode) {
+  const Run r = Stream("", "clean");
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(r.received.net.concealed, 0u);
+  EXPECT_EQ(r.agreement.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(r.agreement.equal, size_t(clip_->frames())) << "every frame equals knotcast decode of the same stream";
+  EXPECT_EQ(r.received.net.dropped, 0u);
+  EXPECT_EQ(r.sent.net.retransmitted, 0u) << "nothing was lost, nothing is resent";
+  std::vector<double> lat = r.received.net.latencies_s;
+  ASSERT_FALSE(lat.empty());
+  std::sort(lat.begin(), lat.end());
+  std::printf("latency p50 %.2f ms, max %.2f ms; %.2f kbit/s on the wire for %.2f of payload\n",
+              1000 * lat[lat.size() / 2], 1000 * lat.back(), r.sent.wire_kbps, r.sent.encode.kbps());
+}
+
+TEST_F(NetTest, RandomLossIsConcealedAndEveryFrameComesOut) {
+  const Run clean = Stream("", "clean");
+  const Run lossy = Stream("loss=0.1,seed=5", "lossy");
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(lossy.received.net.frames, uint32_t(clip_->frames())) << "the output never stops";
+  EXPECT_GT(lossy.sent.net.impaired_lost, 0u);
+  const double s_clean = Ssim("clean"), s_lossy = Ssim("lossy");
+  std::printf("SSIM without loss %.4f, with 10 %% loss %.4f (%.1f %%); %llu lost, %llu concealed, %llu resent\n", s_clean,
+              s_lossy, 100 * s_lossy / s_clean, (unsigned long long)lossy.sent.net.impaired_lost,
+              (unsigned long long)lossy.received.net.concealed, (unsigned long long)lossy.sent.net.retransmitted);
+  EXPECT_GE(s_lossy, 0.95 * s_clean);
+}
+
+TEST_F(NetTest, BurstLossNeverFreezesLongerThanASecond) {
+  const Run r = Stream("loss=0.2,burst=3,seed=11", "burst");
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  std::printf("%llu lost, %llu concealed, longest freeze %.2f s, requests %llu keyframe %llu refresh\n",
+              (unsigned long long)r.sent.net.impaired_lost, (unsigned long long)r.received.net.concealed,
+              r.received.net.longest_freeze_s, (unsigned long long)r.received.net.keyframe_requests,
+              (unsigned long long)r.received.net.refresh_requests);
+  EXPECT_LE(r.received.net.longest_freeze_s, 1.0);
+}
+
+TEST_F(NetTest, ReorderingAndDuplicatesChangeNothing) {
+  const Run r = Stream("reorder=0.1,dup=0.1,jitter=5ms,seed=3", "shuffled");
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_GT(r.received.net.duplicates, 0u);
+  EXPECT_EQ(r.agreement.equal, uint32_t(clip_->frames())) << "reordered and doubled datagrams still give the file's frames";
+}
+
+// Sends `count` datagrams of each hostile kind to 127.0.0.1:port.
+void Hostile(int port) {
+  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+  if (fd < 0) return;
+  sockaddr_in to{};
+  to.sin_family = AF_INET;
+  to.sin_port = htons(static_cast<uint16_t>(port));
+  to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  std::mt19937 rng(9);
+  for (int i = 0; i < 200; ++i) {
+    std::vector<uint8_t> junk(1 + rng() % 1500);
+    for (uint8_t& b : junk) b = uint8_t(rng());
+    if (i % 2) {  // a datagram that parses: media of frame 0 with a stream header that does not read
+      junk = {0x08, 0x01, 0x15, 0x01, 0x02, 0x03, 0x04, 0x1a, 0x04, 0x10, 0x00, 0x4a, 0x00};
+    }
+    sendto(fd, junk.data(), junk.size(), 0, reinterpret_cast<const sockaddr*>(&to), sizeof to);
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));
+  }
+  close(fd);
+}
+
+TEST_F(NetTest, GarbageAndARogueSenderAreDroppedNotFatal) {
+  const Run r = Stream("", "attacked", Hostile);
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(r.agreement.equal, uint32_t(clip_->frames())) << "the stream is untouched by what others send";
+  std::printf("dropped %llu datagrams\n", (unsigned long long)r.received.net.dropped);
+}
+
+TEST(NetConfigTest, ImpairmentSpecsAreChecked) {
+  auto good = net::ParseImpairment("loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,seed=7");
+  ASSERT_TRUE(good.ok()) << good.status().message();
+  EXPECT_DOUBLE_EQ(good->loss, 0.1);
+  EXPECT_DOUBLE_EQ(good->burst, 3);
+  EXPECT_DOUBLE_EQ(good->delay_ms, 40);
+  EXPECT_DOUBLE_EQ(good->rate_kbps, 64);
+  EXPECT_EQ(good->seed, 7u);
+  EXPECT_TRUE(net::ParseImpairment("").ok());
+  for (const char* bad : {"loss=2", "loss=x", "burst=0.5", "delay=-1ms", "rate=0", "colour=3", "loss", "seed=1.5"})
+    EXPECT_FALSE(net::ParseImpairment(bad).ok()) << bad;
+}
+
+TEST(NetConfigTest, ImpairedLossMatchesItsRate) {
+  // The Gilbert model's long-run loss is the rate asked for, bursts included.
+  for (double burst : {1.0, 3.0}) {
+    net::SenderConfig sc;
+    StreamInfo s;
+    s.width = 64, s.height = 48;
+    sc.port = 9;  // discard: nothing listens, the datagrams only count
+    sc.impairment.loss = 0.2, sc.impairment.burst = burst;
+    auto sender = net::Sender::Create(sc, s);
+    ASSERT_TRUE(sender.ok()) << sender.status().message();
+    std::vector<uint8_t> small(40, 7);
+    for (uint32_t f = 0; f < 4000; ++f) ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &small, false}}).ok());
+    const auto& st = sender.value()->stats();
+    const double loss = double(st.impaired_lost) / 4000;
+    EXPECT_NEAR(loss, 0.2, 0.03) << "burst " << burst;
+  }
+}
+
+TEST(NetConfigTest, BadSettingsAreRefused) {
+  StreamInfo s;
+  s.width = 64, s.height = 48;
+  net::SenderConfig sc;
+  sc.port = 0;
+  EXPECT_FALSE(net::Sender::Create(sc, s).ok()) << "no port";
+  sc.port = 5000, sc.host = "not-an-address";
+  EXPECT_FALSE(net::Sender::Create(sc, s).ok());
+  net::ReceiverConfig rc;
+  rc.reorder_wait_s = -1;
+  EXPECT_FALSE(net::Receiver::Create(rc).ok());
+}
+
+}  // namespace
+}  // namespace knotcast
