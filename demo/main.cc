@@ -50,6 +50,8 @@ const char* kSendHelp =
     "  --to HOST:PORT    the receiver (an IP address; use 127.0.0.1 for this machine)\n"
     "  --impair SPEC     impair what is sent, e.g. loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,\n"
     "                    jitter=20ms,rate=64kbit,seed=1 (every key optional)\n"
+    "  --bundle N        up to N knot packets share a datagram, 1..16 (default 1): fewer headers on the\n"
+    "                    wire for up to N-1 packet intervals more latency\n"
     "  --json FILE       write the figures as JSON\n"
     "  and encode's options (see encode --help)\n";
 
@@ -127,7 +129,7 @@ const char* kDemoHelp =
     "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp,\n"
     "  --no-view-updates, --no-tone\n"
     "                    as for encode (see encode --help)\n"
-    "  --impair SPEC     impair the loopback link (see send --help)\n"
+    "  --impair SPEC, --bundle N  the loopback link's impairment and bundling (see send --help)\n"
     "  --no-net          encode to a file and decode it, without the loopback sender and receiver\n"
     "  --out DIR         where the files go (default knotcast-demo)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
@@ -358,7 +360,7 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
 int Send(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json"}), kEncodeFlags, &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json", "--bundle"}), kEncodeFlags, &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kSendHelp, stdout), 0;
   if (a.positional.size() != 1) return Fail("send takes one INPUT (see --help)");
@@ -371,7 +373,7 @@ int Send(int argc, char** argv) {
     sc.impairment = imp.value();
   }
   kd::EncodeOptions o;
-  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
+  if (!EncodeOptionsFrom(a, &o, &err) || !NumberOption(a, "--bundle", 1, 16, &sc.bundle, &err)) return Fail(err);
   auto r = kd::SendFile(a.positional[0], sc, o);
   if (!r.ok()) return Fail(r.status());
   std::printf("sent %zu frames: %.2f kbit/s of codec payload, %.2f kbit/s on the wire (UDP/IP included), %llu datagrams, "
@@ -437,7 +439,7 @@ int Recv(int argc, char** argv) {
 int Demo(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--out", "--roi", "--json", "--impair"}),
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--out", "--roi", "--json", "--impair", "--bundle"}),
              With(kEncodeFlags, {"--no-net"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
@@ -449,6 +451,7 @@ int Demo(int argc, char** argv) {
     if (!imp.ok()) return Fail(imp.status());
     sc.impairment = imp.value();
   }
+  if (!NumberOption(a, "--bundle", 1, 16, &sc.bundle, &err)) return Fail(err);
   if (a.positional.size() > 1) return Fail("demo takes at most one INPUT (see --help)");
   const std::string input = a.positional.empty() ? kDefaultClip : a.positional[0];
   kd::EncodeOptions o;

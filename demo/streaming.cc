@@ -32,6 +32,8 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
     for (const EncodedFrame& e : records)
       batch.push_back(net::OutgoingRecord{frame++, &e.packet, e.keyframe != KeyframeReason::kNone});
     KNOTCAST_RETURN_IF_ERROR(sender->Send(batch));
+    std::vector<uint32_t> views;
+    if (sender->TakeViews(&views)) encoder->AcknowledgeViews(views);
     // A receiver's request applies to the next frame.
     switch (sender->TakeRequest()) {
       case net::Request::kKeyframe: encoder->RequestKeyframe(); break;

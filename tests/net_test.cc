@@ -50,12 +50,14 @@ class NetTest : public ::testing::Test {
   };
   // Streams the clip to a receiver on a free port; `during` runs beside
   // them once the receiver listens, with its port.
-  Run Stream(const std::string& impair, const std::string& tag, const std::function<void(int)>& during = {}) {
+  Run Stream(const std::string& impair, const std::string& tag, const std::function<void(int)>& during = {},
+             int bundle = 1) {
     Run run;
     demo::EncodeOptions o;
     o.kbps = 16;
     o.face = false;
     net::SenderConfig sc;
+    sc.bundle = bundle;
     if (!impair.empty()) {
       auto imp = net::ParseImpairment(impair);
       EXPECT_TRUE(imp.ok()) << imp.status().message();
@@ -122,6 +124,17 @@ TEST_F(NetTest, LoopbackWithoutImpairmentEqualsTheFileDecode) {
               1000 * lat[lat.size() / 2], 1000 * lat.back(), r.sent.wire_kbps, r.sent.encode.kbps());
 }
 
+TEST_F(NetTest, BundlingSharesDatagramsAndChangesNothing) {
+  const Run single = Stream("", "single"), bundled = Stream("loss=0.05,seed=2", "bundled", {}, 3);
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(bundled.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(bundled.agreement.equal, size_t(clip_->frames())) << "lost bundles are resent whole";
+  std::printf("datagrams %llu alone, %llu bundled by 3; %.2f against %.2f kbit/s on the wire\n",
+              (unsigned long long)single.sent.net.datagrams, (unsigned long long)bundled.sent.net.datagrams,
+              single.sent.wire_kbps, bundled.sent.wire_kbps);
+  EXPECT_LT(bundled.sent.net.datagrams, single.sent.net.datagrams * 2 / 3);
+}
+
 TEST_F(NetTest, RandomLossIsConcealedAndEveryFrameComesOut) {
   const Run clean = Stream("", "clean");
   const Run lossy = Stream("loss=0.1,seed=5", "lossy");
@@ -175,8 +188,25 @@ void Hostile(int port) {
   close(fd);
 }
 
+// Garbage, then a second, well-formed knotcast sender with a stream of its
+// own (a keyframe-like record with a stream header) to the same port.
+void HostileAndRogue(int port) {
+  Hostile(port);
+  StreamInfo s;
+  s.width = 64, s.height = 48;
+  net::SenderConfig sc;
+  sc.port = port;
+  auto rogue = net::Sender::Create(sc, s);
+  if (!rogue.ok()) return;
+  std::vector<uint8_t> record(3000, 0x5a);
+  for (uint32_t f = 0; f < 20; ++f) {
+    (void)rogue.value()->Send({net::OutgoingRecord{f, &record, f % 5 == 0}});
+    (void)rogue.value()->Service(0.01);
+  }
+}
+
 TEST_F(NetTest, GarbageAndARogueSenderAreDroppedNotFatal) {
-  const Run r = Stream("", "attacked", Hostile);
+  const Run r = Stream("", "attacked", HostileAndRogue);
   ASSERT_FALSE(HasFailure());
   EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
   EXPECT_EQ(r.agreement.equal, uint32_t(clip_->frames())) << "the stream is untouched by what others send";

@@ -488,6 +488,44 @@ TEST(RoundTripTest, ViewMemoryShowsARecurringAppearanceAgain) {
   EXPECT_GT(remembered.ssim, forgotten.ssim - 0.01);
 }
 
+TEST(RoundTripTest, OnlyViewsTheReceiverReportsAreReused) {
+  // A streaming receiver reports the views it holds (Decoder::StoredViews,
+  // Encoder::AcknowledgeViews): reporting what the decoder holds lets the
+  // encoder switch as before; reporting an empty memory stops every switch
+  // and every second reference, and the decoder still follows byte for byte.
+  const std::vector<cv::Mat> frames = BlinkingFrames(150);
+  auto run = [&](bool report_truth) {
+    const std::unique_ptr<Tracker> tracker = PlainTracker();
+    EncoderConfig ec = FixedQualityConfig();
+    ec.stream = Stream();
+    auto enc = Encoder::Create(ec, tracker.get());
+    auto dec = Decoder::Create(ec.stream);
+    EXPECT_TRUE(enc.ok() && dec.ok());
+    size_t switches = 0;
+    if (!enc.ok() || !dec.ok()) return switches;
+    for (size_t t = 0; t <= frames.size(); ++t) {
+      auto batch = t < frames.size() ? enc.value()->Encode(ViewOf(frames[t])) : enc.value()->Flush();
+      EXPECT_TRUE(batch.ok());
+      if (!batch.ok()) return switches;
+      for (const EncodedFrame& e : batch.value()) {
+        EXPECT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+        switches += e.view_switch;
+      }
+      if (!batch->empty()) {
+        EXPECT_EQ(dec.value()->picture().pixels, enc.value()->reconstruction().pixels) << "frame " << t;
+      }
+      const std::vector<uint32_t> held = dec.value()->StoredViews();
+      enc.value()->AcknowledgeViews(report_truth ? held : std::vector<uint32_t>(held.size(), 0));
+    }
+    return switches;
+  };
+  const size_t with_reports = run(true), with_nothing_held = run(false);
+  ASSERT_FALSE(HasFailure());
+  std::printf("switches: %zu with true reports, %zu when nothing is reported held\n", with_reports, with_nothing_held);
+  EXPECT_GE(with_reports, 2u);
+  EXPECT_EQ(with_nothing_held, 0u);
+}
+
 TEST(RoundTripTest, ViewMemoryReturnsToASceneSeenBefore) {
   // Two scenes, A then B then A again (a conversation cut between two
   // people): the return to A is a knot refresh naming A's stored view, its

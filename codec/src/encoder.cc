@@ -178,6 +178,14 @@ class EncoderImpl final : public Encoder {
   const Image& reconstruction() const override { return receiver_.picture(); }  // renders on first use
   void RequestKnotRefresh() override { refresh_requested_ = true; }
   void RequestKeyframe() override { keyframe_requested_ = true; }
+  void AcknowledgeViews(const std::vector<uint32_t>& stored) override { acked_views_ = stored; }
+  // Whether the receiver holds stored view `slot` as the encoder stored it
+  // (always, until a receiver reports what it holds).
+  bool ReceiverHolds(uint32_t slot) const {
+    if (!acked_views_) return true;
+    const std::vector<uint32_t>& mine = receiver_.stored_at();
+    return slot < acked_views_->size() && slot < mine.size() && mine[slot] != 0 && (*acked_views_)[slot] == mine[slot];
+  }
 
  private:
   bool SceneCut(const FrameView& frame);
@@ -270,6 +278,7 @@ class EncoderImpl final : public Encoder {
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
   bool refresh_requested_ = false;
   bool keyframe_requested_ = false;
+  std::optional<std::vector<uint32_t>> acked_views_;  // the last receiver report, per slot
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
   MotionReference reference_;  // what the knot packet being made predicts from
@@ -403,7 +412,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     const int grid = AnalysisStep(frame.width, frame.height);
     double best = 0;
     for (uint32_t id = 0; id < trial.view_memory(); ++id) {
-      if (id == trial.view_id() || !trial.CanSwitchTo(id)) continue;
+      if (id == trial.view_id() || !trial.CanSwitchTo(id) || !ReceiverHolds(id)) continue;
       const View& v = *trial.stored_view(id);
       const double e = MeasureWarpError(v.image, v.knots_px, knots, v.mesh, frame, grid).mean();
       if (extra_id < 0 || e < best) best = e, extra_id = static_cast<int>(id);
@@ -680,7 +689,7 @@ constexpr size_t kMaxChoiceExamples = 200;
 bool EncoderImpl::CanSwitch() const {
   if (config_.view_candidates <= 0 || !receiver_.has_view()) return false;
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
-    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id)) return true;
+    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id) && ReceiverHolds(id)) return true;
   return false;
 }
 
@@ -717,7 +726,7 @@ EncoderImpl::ViewChoice EncoderImpl::ChooseView(const std::vector<Knot>& knots, 
   const std::vector<double> scores = rbf ? RbfScores(here) : std::vector<double>();
   std::vector<std::pair<double, uint32_t>> ranked;  // lower first
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
-    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id))
+    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id) && ReceiverHolds(id))
       ranked.emplace_back(rbf ? -scores[id] : ConfigurationDistance(Configuration(receiver_.stored_view(id)->knots_px, border), here), id);
   if (ranked.empty() || config_.view_candidates <= 0) return choice;
   const size_t keep = std::min(ranked.size(), size_t(config_.view_candidates));
@@ -1056,8 +1065,16 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     Status st = Emit(packet.value(), reason, frame, &out);
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own keyframe: " + st.message());
   } else {
+    if (refresh_requested_ && !held_.empty()) {
+      // A receiver is off: the frames held end their span as they would
+      // have, and this frame is a refresh of its own, exact at once.
+      refresh_requested_ = false;
+      const Status st = EmitSpan(&out);
+      refresh_requested_ = true;
+      KNOTCAST_RETURN_IF_ERROR(st);
+    }
     HoldFrame(frame, std::move(set.value()));
-    if (held_.size() >= size_t(packet_interval_)) KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
+    if (held_.size() >= size_t(packet_interval_) || refresh_requested_) KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
   }
   ++frame_index_;
   return out;
@@ -1077,7 +1094,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   double best_diff = config_.scene_cut_threshold / 2;  // a view of the same scene, clearly
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id) {
     const View* v = receiver_.stored_view(id);
-    if (!v) continue;
+    if (!v || !ReceiverHolds(id)) continue;
     const cv::Mat there = small_grey(v->image.view());
     const double diff = cv::mean(cv::abs(here - there) + cv::abs(there - here))[0];
     if (diff < best_diff) best_diff = diff, best = static_cast<int>(id);

@@ -70,6 +70,8 @@ void ReceiverState::StartFrame() {
 
 void ReceiverState::Store(uint32_t slot, std::shared_ptr<const View> view) {
   memory_[slot] = view;
+  if (stored_at_.size() != memory_.size()) stored_at_.assign(memory_.size(), 0);
+  stored_at_[slot] = frame_number_ + 1;
   view_ = std::move(view);
   view_id_ = slot;
   fading_.reset();  // a new picture shows at once: it is what the frame looks like

@@ -86,6 +86,10 @@ class ReceiverState {
   // The view memory: slot `id`'s view, or null when the slot is empty.
   const View* stored_view(uint32_t id) const { return id < memory_.size() ? memory_[id].get() : nullptr; }
   uint32_t view_memory() const { return static_cast<uint32_t>(memory_.size()); }
+  // Per slot, 1 + the frame whose record stored its view; 0 when empty. Both
+  // sides number frames alike, so a receiver's list tells a sender which
+  // views it holds.
+  const std::vector<uint32_t>& stored_at() const { return stored_at_; }
   // Whether a knot packet may switch to slot `id`: it holds a view of the
   // family shown (the same knots).
   bool CanSwitchTo(uint32_t id) const {
@@ -143,6 +147,7 @@ class ReceiverState {
   StreamInfo stream_;
   DecoderConfig limits_;
   std::vector<std::shared_ptr<const View>> memory_;  // the view memory, stream_.view_memory slots
+  std::vector<uint32_t> stored_at_;                  // per slot, 1 + the frame of its view's record
   std::shared_ptr<const View> view_;  // the view shown (also in memory_)
   std::shared_ptr<const View> fading_;  // the view a switch dissolves from, while it does
   uint32_t fade_start_ = 0;             // frame of the switch

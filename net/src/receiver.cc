@@ -66,7 +66,8 @@ class ReceiverImpl final : public Receiver {
   std::optional<Clock::time_point> gap_since_;  // next_out_ unknown while later frames are known
   std::map<uint32_t, Clock::time_point> missing_;  // datagrams of a sequence gap -> when last NACKed
   Clock::time_point missing_since_{};
-  Clock::time_point last_request_{}, last_nack_{};
+  Clock::time_point last_request_{}, last_nack_{}, last_report_{};
+  std::vector<uint32_t> reported_views_;
   uint32_t want_ = 0;  // request wanted now: 1 refresh, 2 keyframe
   uint32_t concealed_run_ = 0;
 };
@@ -100,6 +101,19 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
     }
     if (early_.size() < 256) early_.push_back(in);
     else ++stats_.dropped;
+    // Media but no keyframe yet (its fragments were lost): ask whoever sends
+    // it for one, without taking it for the stream's sender.
+    const auto now = Clock::now();
+    if (d.has_media() && Seconds(now - last_request_) >= config_.request_interval_s) {
+      last_request_ = now;
+      ++stats_.keyframe_requests;
+      wire::Datagram r;
+      r.set_net_version(kNetVersion);
+      r.set_stream_id(d.stream_id());
+      r.mutable_feedback()->set_request(2);
+      const std::string bytes = r.SerializeAsString();
+      (void)port_->SendTo(in.from, std::vector<uint8_t>(bytes.begin(), bytes.end()));
+    }
     return;
   }
   if (in.from != *sender_ || d.stream_id() != stream_id_) {
@@ -110,6 +124,7 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
   stats_.bytes += in.bytes.size();
   if (d.has_media()) {
     Media(d.media());
+    for (int i = 0; i < d.more_media_size() && i < 64; ++i) Media(d.more_media(i));
   } else if (d.has_end()) {
     if (d.end().frames() <= kMaxFrameCount && d.end().frames() >= next_out_) end_frames_ = d.end().frames();
   } else {
@@ -195,6 +210,8 @@ void ReceiverImpl::SendFeedback(uint32_t request, const std::vector<uint32_t>& n
   f->set_request(request);
   for (uint32_t s : nacks) f->add_nack(s);
   f->set_frames_out(next_out_);
+  if (decoder_)
+    for (uint32_t v : decoder_->StoredViews()) f->add_views(v);
   const std::string bytes = d.SerializeAsString();
   (void)port_->SendTo(*sender_, std::vector<uint8_t>(bytes.begin(), bytes.end()));  // feedback may be lost
 }
@@ -278,7 +295,9 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       lost = true;
     }
     if (lost) KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, nullptr, true, 0));
-    gap_since_.reset();
+    // A run of lost frames is waited for once: the gap stays open while the
+    // frames after it are unknown too.
+    if (!lost) gap_since_.reset();
     if (it != slots_.end()) {
       for (const auto& p : it->second.parts) buffered_ -= std::min(buffered_, p.size());
       buffered_ -= std::min(buffered_, size_t(it->second.fragments) * 64);
@@ -295,7 +314,11 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
     if (Seconds(now - at) >= 0.03 && nacks.size() < 512) nacks.push_back(q);
   const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= 0.03;
   const bool request_due = want_ != 0 && Seconds(now - last_request_) >= config_.request_interval_s;
-  if (nack_due || request_due) {
+  const std::vector<uint32_t> views = decoder_->StoredViews();
+  const bool report_due = views != reported_views_ || Seconds(now - last_report_) >= config_.report_interval_s;
+  if (nack_due || request_due || report_due) {
+    last_report_ = now;
+    reported_views_ = views;
     if (nack_due) {
       last_nack_ = now, stats_.nacks += nacks.size();
       for (uint32_t q : nacks)
@@ -340,6 +363,7 @@ Result<std::unique_ptr<Receiver>> Receiver::Create(const ReceiverConfig& config)
   if (!(config.reorder_wait_s >= 0 && config.reorder_wait_s <= 10) ||
       !(config.fragment_wait_s >= 0 && config.fragment_wait_s <= 10) ||
       !(config.request_interval_s > 0 && config.request_interval_s <= 10) ||
+      !(config.report_interval_s > 0 && config.report_interval_s <= 60) ||
       !(config.idle_timeout_s > 0 && config.idle_timeout_s <= 3600) ||
       !(config.first_timeout_s > 0 && config.first_timeout_s <= 3600))
     return InvalidArgument("receiver timing out of range");

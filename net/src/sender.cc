@@ -37,6 +37,12 @@ class SenderImpl final : public Sender {
     request_ = Request::kNone;
     return r;
   }
+  bool TakeViews(std::vector<uint32_t>* views) override {
+    if (!views_fresh_) return false;
+    *views = views_;
+    views_fresh_ = false;
+    return true;
+  }
   Status Finish(uint32_t frames, double linger_s) override;
   uint32_t stream_id() const override { return stream_id_; }
   const SenderStats& stats() const override { return stats_; }
@@ -54,6 +60,7 @@ class SenderImpl final : public Sender {
   void HandleFeedback(const UdpPort::Datagram& d);
   Status SendRecord(uint32_t frame, const std::vector<uint8_t>& data, bool keyframe, uint32_t empty_before,
                     uint32_t empty_after);
+  void FlushBundle();  // the knot packets held for a bundle go out in one datagram
   wire::Datagram Base() const {
     wire::Datagram d;
     d.set_net_version(kNetVersion);
@@ -82,7 +89,28 @@ class SenderImpl final : public Sender {
   std::map<uint32_t, Kept> kept_;
   Request request_ = Request::kNone;
   SenderStats stats_;
+  std::vector<uint32_t> views_;  // the receiver's last report of the views it holds
+  bool views_fresh_ = false;
+  std::vector<wire::MediaFragment> bundle_;  // knot packets held for the next bundle
+  size_t bundle_bytes_ = 0;
 };
+
+void SenderImpl::FlushBundle() {
+  if (bundle_.empty()) return;
+  wire::Datagram d = Base();
+  for (size_t i = 0; i < bundle_.size(); ++i) {
+    wire::MediaFragment* m = i == 0 ? d.mutable_media() : d.add_more_media();
+    *m = bundle_[i];
+    m->set_seq(seq_++);
+    m->set_sent_us(NowMicros());
+  }
+  bundle_.clear();
+  bundle_bytes_ = 0;
+  std::vector<uint8_t> bytes = Serialize(d);
+  kept_[d.media().seq()] = Kept{NowMicros(), 0, bytes};  // a NACK of any of its records resends it all
+  for (int i = 0; i < d.more_media_size(); ++i) kept_[d.more_media(i).seq()] = Kept{NowMicros(), 0, bytes};
+  Enqueue(std::move(bytes));
+}
 
 void SenderImpl::Enqueue(std::vector<uint8_t> bytes) {
   const uint64_t now = NowMicros();
@@ -123,6 +151,18 @@ Status SenderImpl::SendRecord(uint32_t frame, const std::vector<uint8_t>& data, 
   const size_t count = data.empty() ? 0 : (data.size() + chunk - 1) / chunk;
   if (count > kMaxFragments) return InvalidArgument("record too large to send");
   m->set_fragments(static_cast<uint32_t>(count));
+  // A knot packet small enough joins the bundle (with bundle > 1); anything
+  // else first sends the bundle, so that records go out in order.
+  if (config_.bundle > 1 && count == 1 && !keyframe && bundle_bytes_ + data.size() + 40 < kMaxDatagram - 64) {
+    m->set_seq(0);
+    m->set_fragment(0);
+    m->set_data(data.data(), data.size());
+    bundle_.push_back(*m);
+    bundle_bytes_ += data.size() + 40;
+    if (bundle_.size() >= size_t(config_.bundle)) FlushBundle();
+    return Status::Ok();
+  }
+  FlushBundle();
   const uint64_t now = NowMicros();
   for (size_t i = 0; i < std::max<size_t>(count, 1); ++i) {
     m->set_seq(seq_++);
@@ -187,6 +227,10 @@ void SenderImpl::HandleFeedback(const UdpPort::Datagram& in) {
     ++stats_.refresh_requests;
     if (request_ == Request::kNone) request_ = Request::kKnotRefresh;
   }
+  if (f.views_size() > 0 && f.views_size() <= kMaxViews) {
+    views_.assign(f.views().begin(), f.views().end());
+    views_fresh_ = true;
+  }
   const uint64_t now = NowMicros();
   for (int i = 0; i < f.nack_size() && i < 4096; ++i) {
     ++stats_.nacks;
@@ -214,6 +258,7 @@ Status SenderImpl::Service(double seconds) {
 }
 
 Status SenderImpl::Finish(uint32_t frames, double linger_s) {
+  FlushBundle();
   if (pending_empty_ > 0) {
     KNOTCAST_RETURN_IF_ERROR(SendRecord(next_frame_ - 1, {}, false, pending_empty_ - 1, 0));
     pending_empty_ = 0;
@@ -236,6 +281,7 @@ Result<std::unique_ptr<Sender>> Sender::Create(const SenderConfig& config, const
   auto peer = UdpPort::Resolve(config.host, config.port);
   if (!peer.ok()) return peer.status();
   if (!(config.retransmit_s >= 0 && config.retransmit_s <= 60)) return InvalidArgument("retransmit_s must be 0..60");
+  if (config.bundle < 1 || config.bundle > 16) return InvalidArgument("bundle must be 1..16");
   auto port = UdpPort::Open(0, &peer.value());
   if (!port.ok()) return port.status();
   return std::unique_ptr<Sender>(new SenderImpl(config, stream, std::move(port.value()), peer.value()));

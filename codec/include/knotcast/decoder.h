@@ -5,6 +5,7 @@
 #include <cstddef>
 #include <cstdint>
 #include <memory>
+#include <vector>
 
 #include "knotcast/image.h"
 #include "knotcast/status.h"
@@ -40,6 +41,11 @@ class Decoder {
   // knots follow later packets from where they were: close, not exact). A
   // streaming receiver asks the sender for a refresh while this is false.
   virtual bool knots_in_sync() const = 0;
+  // The views held, per slot of the stream's view memory: 1 + the frame whose
+  // record stored the view there, 0 for an empty slot. A streaming receiver
+  // reports it (Encoder::AcknowledgeViews) so that the sender predicts only
+  // from views it holds.
+  virtual std::vector<uint32_t> StoredViews() const = 0;
 };
 
 }  // namespace knotcast

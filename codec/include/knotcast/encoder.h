@@ -153,6 +153,10 @@ class Encoder {
   // The next frame is a keyframe (KeyframeReason::kRequested): a receiver
   // has no view, or refused a record that named one it lacks.
   virtual void RequestKeyframe() = 0;
+  // What a receiver reports it holds (Decoder::StoredViews). From the first
+  // report on, the encoder switches to, reuses and predicts updates from only
+  // the stored views the last report lists as the encoder stored them.
+  virtual void AcknowledgeViews(const std::vector<uint32_t>& stored_views) = 0;
 };
 
 }  // namespace knotcast

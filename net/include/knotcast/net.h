@@ -58,6 +58,9 @@ struct SenderConfig {
   Impairment impairment;
   uint32_t stream_id = 0;           // 0: random
   double retransmit_s = 2.0;        // datagrams are kept this long for NACKs
+  int bundle = 1;                   // knot packets of up to this many records share a datagram, 1..16: fewer
+                                    // headers (28 bytes of UDP/IP and about 20 of ours each) for up to
+                                    // bundle - 1 packet intervals more latency
 };
 
 struct SenderStats {
@@ -78,6 +81,9 @@ class Sender {
   // Serves the socket for `seconds`: feedback in, due datagrams out.
   virtual Status Service(double seconds) = 0;
   virtual Request TakeRequest() = 0;
+  // The views the receiver last reported holding (Decoder::StoredViews),
+  // when a report came since the last call: for Encoder::AcknowledgeViews.
+  virtual bool TakeViews(std::vector<uint32_t>* views) = 0;
   // Ends the stream after `frames` frames, then serves NACKs for up to `linger_s`.
   virtual Status Finish(uint32_t frames, double linger_s = 0.3) = 0;
   virtual uint32_t stream_id() const = 0;
@@ -87,9 +93,10 @@ class Sender {
 struct ReceiverConfig {
   int port = 0;                     // to listen on; 0: any free port (see Receiver::port())
   double reorder_wait_s = 0.03;     // how long a missing frame is waited for once a later one came
-  double fragment_wait_s = 0.3;     // how long a record with fragments missing, or a frame while datagrams
+  double fragment_wait_s = 0.12;     // how long a record with fragments missing, or a frame while datagrams
                                     // of a sequence gap are NACKed, is waited for
   double request_interval_s = 0.2;  // a keyframe or refresh request is repeated this often while unanswered
+  double report_interval_s = 0.5;   // the views held are reported this often, and whenever they change
   double idle_timeout_s = 3.0;      // the stream is over after this long without a datagram
   double first_timeout_s = 10.0;    // ... or without the first one
 };
