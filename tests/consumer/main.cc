@@ -5,6 +5,7 @@
 
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
+#include "knotcast/net.h"
 #include "knotcast/tracker.h"
 
 int main() {
@@ -14,6 +15,9 @@ int main() {
   auto decoder = knotcast::Decoder::Create(info);
   if (!decoder.ok()) return std::fprintf(stderr, "Decoder::Create: %s\n", decoder.status().message().c_str()), 1;
   if (decoder.value()->picture().width != 64 || decoder.value()->has_view()) return std::fprintf(stderr, "bad decoder\n"), 1;
+
+  auto impairment = knotcast::net::ParseImpairment("loss=0.1,burst=2");
+  if (!impairment.ok() || impairment->loss != 0.1) return std::fprintf(stderr, "net::ParseImpairment failed\n"), 1;
 
   knotcast::TrackerConfig tc;
   tc.detect_face = false;
