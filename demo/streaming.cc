@@ -20,7 +20,7 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
   using Clock = std::chrono::steady_clock;
   Clock::time_point start;
   double fps = 30;
-  auto live = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
+  auto live = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records) -> Status {
     if (!sender) {
       auto s = net::Sender::Create(config, info);
       if (!s.ok()) return s.status();
@@ -31,25 +31,28 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
     std::vector<net::OutgoingRecord> batch;
     for (const EncodedFrame& e : records)
       batch.push_back(net::OutgoingRecord{frame++, &e.packet, e.keyframe != KeyframeReason::kNone});
-    KNOTCAST_RETURN_IF_ERROR(sender->Send(batch));
+    return sender->Send(batch);
+  };
+  // What the receiver said applies to the next frame.
+  auto listen = [&](Encoder* encoder) {
     std::vector<uint32_t> views;
     if (sender->TakeViews(&views)) encoder->AcknowledgeViews(views);
-    // A receiver's request applies to the next frame.
     switch (sender->TakeRequest()) {
       case net::Request::kKeyframe: encoder->RequestKeyframe(); break;
       case net::Request::kKnotRefresh: encoder->RequestKnotRefresh(); break;
       case net::Request::kNone: break;
     }
-    return Status::Ok();
   };
   // Pacing: each frame is read at its time; meanwhile the sender serves its socket.
   uint32_t read = 0;
   auto paced = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
-    KNOTCAST_RETURN_IF_ERROR(live(info, records, encoder));
+    KNOTCAST_RETURN_IF_ERROR(live(info, records));
     ++read;
     const auto due = start + std::chrono::microseconds(int64_t(read * 1e6 / fps));
     const double wait = std::chrono::duration<double>(due - Clock::now()).count();
-    return sender->Service(std::max(0.0, wait));
+    KNOTCAST_RETURN_IF_ERROR(sender->Service(std::max(0.0, wait)));
+    listen(encoder);
+    return Status::Ok();
   };
   auto es = EncodeFile(input, kc, options, paced);
   if (!es.ok()) return es.status();

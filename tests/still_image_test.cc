@@ -237,6 +237,7 @@ TEST(StillImageTest, InterPictureCostsWhatTheReferenceGotWrong) {
   EXPECT_LT(same->frame.size(), from_far->frame.size() / 4) << "an exact reference leaves almost nothing to code";
   EXPECT_LT(from_near->frame.size(), from_far->frame.size());
   EXPECT_EQ(same->setup, from_far->setup) << "the set-up depends on the size alone";
+  std::printf("set-up %zu bytes\n", same->setup.size());
   for (const auto& [ref, coded] : {std::pair{&near, &from_near.value()}, std::pair{&far, &from_far.value()}}) {
     auto a = DecodeInter(coded->setup, coded->frame, *ref);
     ASSERT_TRUE(a.ok()) << a.status().message();
