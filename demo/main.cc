@@ -559,8 +559,11 @@ int Demo(int argc, char** argv) {
                 1000 * Percentile(r.latencies_s, 0.5), 1000 * Percentile(r.latencies_s, 0.99));
     size_t longest = 0;
     for (size_t run : agree.unequal_runs) longest = std::max(longest, run);
-    std::printf("  against file    %zu of %zu frames equal to decoding %s; longest run of differing frames %zu (%.2f s)\n",
-                agree.equal, agree.frames, kc.c_str(), longest, longest * double(es->fps_den) / std::max(1u, es->fps_num));
+    const double frame_s = double(es->fps_den) / std::max(1u, es->fps_num);
+    const size_t recovery = kd::LongestRecovery(agree, sent.net.lost_frames);
+    std::printf("  against file    %zu of %zu frames equal to decoding %s; longest run of differing frames %zu (%.2f s);\n"
+                "                  correct again at most %zu frames (%.2f s) after the last frame whose datagram was lost\n",
+                agree.equal, agree.frames, kc.c_str(), longest, longest * frame_s, recovery, recovery * frame_s);
   }
   std::printf("  output          %s (source | rebuilt), %s\n", side.c_str(), dec.c_str());
 
@@ -572,7 +575,8 @@ int Demo(int argc, char** argv) {
       n.Add("wire_kbps", sent.wire_kbps).Add("sent_datagrams", double(sent.net.datagrams))
           .Add("impaired_lost", double(sent.net.impaired_lost)).Add("retransmitted", double(sent.net.retransmitted))
           .Add("frames_equal_to_file", double(agree.equal)).Add("frames_compared", double(agree.frames))
-          .Add("longest_differing_run", double(agree.longest_unequal_run));
+          .Add("longest_differing_run", double(agree.longest_unequal_run))
+          .Add("longest_recovery_frames", double(kd::LongestRecovery(agree, sent.net.lost_frames)));
       j.Add("network", n);
     }
     j.Add("ssim", full->ssim).Add("psnr", full->psnr).Add("frozen_ssim", frozen_full->ssim).Add("frozen_psnr", frozen_full->psnr);

@@ -98,6 +98,21 @@ Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std
   return out;
 }
 
+size_t LongestRecovery(const Agreement& g, const std::vector<uint32_t>& lost_frames) {
+  size_t longest = 0;
+  for (size_t i = 0; i < g.same.size(); ++i) {
+    if (g.same[i]) continue;
+    size_t end = i;
+    while (end < g.same.size() && !g.same[end]) ++end;  // [i, end) unequal
+    uint32_t last_lost = uint32_t(i);
+    for (uint32_t f : lost_frames)
+      if (f < end) last_lost = std::max(last_lost, f);
+    longest = std::max(longest, end - std::min<size_t>(end, last_lost));
+    i = end;
+  }
+  return longest;
+}
+
 Result<Agreement> CompareVideos(const std::string& a, const std::string& b) {
   auto va = VideoSource::Open(a);
   if (!va.ok()) return va.status();
@@ -111,6 +126,7 @@ Result<Agreement> CompareVideos(const std::string& a, const std::string& b) {
     if (!ra || !rb) break;
     ++g.frames;
     const bool same = fa.size() == fb.size() && cv::norm(fa, fb, cv::NORM_INF) == 0;
+    g.same.push_back(same);
     if (same) {
       ++g.equal;
       if (run > 0) g.unequal_runs.push_back(run);

@@ -37,7 +37,13 @@ Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std
 struct Agreement {
   size_t frames = 0, equal = 0, longest_unequal_run = 0;
   std::vector<size_t> unequal_runs;
+  std::vector<uint8_t> same;  // per frame
 };
+// For each run of frames unequal to the file decode: frames from the last
+// frame whose datagram was lost at or before the run's end to the first
+// equal frame after it (how long the picture stays wrong once the loss is
+// over). The largest, in frames; 0 when no run.
+size_t LongestRecovery(const Agreement& agreement, const std::vector<uint32_t>& lost_frames);
 Result<Agreement> CompareVideos(const std::string& a, const std::string& b);
 
 }  // namespace knotcast::demo

@@ -975,7 +975,10 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kSceneCut;
   } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
     reason = KeyframeReason::kTrackingLost;
-  } else if (keyframe_requested_ || (refresh_requested_ && updates_since_key_ > 0)) {
+  } else if (keyframe_requested_ ||
+             (refresh_requested_ && updates_since_key_ > 0 && (!acked_views_ || !ReceiverHolds(receiver_.view_id())))) {
+    // (A knot refresh cannot restore a lost update; a receiver that reports
+    // holding the view shown lost none.)
     reason = KeyframeReason::kRequested;
   } else if (since_key >= (UpdatesOn() ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
              last_error_ > keyframe_error_ && !receiver_.dissolving()) {

@@ -69,6 +69,17 @@ class ReceiverImpl final : public Receiver {
   Clock::time_point last_request_{}, last_nack_{}, last_report_{};
   std::vector<uint32_t> reported_views_;
   uint32_t want_ = 0;  // request wanted now: 1 refresh, 2 keyframe
+  bool gap_request_ = false;  // a sequence gap was seen: ask for a refresh now
+  // The jitter buffer under loss: how long a frame is waited for while its
+  // datagrams are being NACKed adapts to the repairs' round trip (three of
+  // them and a re-ask), within [60 ms, 2 x fragment_wait_s]; fragment_wait_s
+  // until a repair has been timed.
+  std::map<uint32_t, Clock::time_point> nacked_at_;
+  double repair_rtt_s_ = -1;
+  double RepairWait() const {
+    if (repair_rtt_s_ < 0) return config_.fragment_wait_s;
+    return std::clamp(3 * repair_rtt_s_ + 0.03, std::min(0.06, config_.fragment_wait_s), 2 * config_.fragment_wait_s);
+  }
   uint32_t concealed_run_ = 0;
 };
 
@@ -136,10 +147,20 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   const uint32_t frame = m.frame();
   if (any_seq_ && m.seq() < highest_seq_) ++stats_.reordered;
   missing_.erase(m.seq());
+  if (auto it = nacked_at_.find(m.seq()); it != nacked_at_.end()) {
+    // A NACKed datagram came back: the round trip of a repair, averaged.
+    const double rtt = Seconds(Clock::now() - it->second);
+    repair_rtt_s_ = repair_rtt_s_ < 0 ? rtt : 0.875 * repair_rtt_s_ + 0.125 * rtt;
+    nacked_at_.erase(it);
+  }
   if (any_seq_ && m.seq() > highest_seq_ + 1) {
     // A gap: the datagrams in it are asked for again at once (a NACK), as
     // long as they may still be useful.
     for (uint32_t q = highest_seq_ + 1; q < m.seq() && missing_.size() < 1024; ++q) missing_[q] = Clock::time_point{};
+    // And a knot refresh at once, in case the NACKs come too late: it costs
+    // two knot packets' bits, and waiting for the verdict costs the frames
+    // sent meanwhile, which predict from what may be lost.
+    gap_request_ = true;
   }
   if (!any_seq_ || m.seq() > highest_seq_) highest_seq_ = m.seq(), any_seq_ = true;
   // Everything is checked before it is used.
@@ -277,7 +298,7 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       for (const auto& p : s->parts) record.insert(record.end(), p.begin(), p.end());
       KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, &record, false, s->sent_us));
     } else if (s && s->kind == Slot::kRecord) {
-      if (!flush_all && Seconds(now - s->first_seen) < config_.fragment_wait_s) {
+      if (!flush_all && Seconds(now - s->first_seen) < RepairWait()) {
         // A fragment is missing once a later datagram came, or a while
         // after the first one (the rest of a burst may still be on its way).
         const bool late = Seconds(now - s->first_seen) >= kFragmentPatience_s;
@@ -290,7 +311,7 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       if (!flush_all && max_known_ <= next_out_ && !end_frames_) break;  // nothing later heard of yet
       if (!gap_since_) gap_since_ = now;
       // While datagrams of a gap are being asked for, the frame may be in one.
-      const double wait = missing_.empty() ? config_.reorder_wait_s : config_.fragment_wait_s;
+      const double wait = missing_.empty() ? config_.reorder_wait_s : RepairWait();
       if (!flush_all && Seconds(now - *gap_since_) < wait) break;
       lost = true;
     }
@@ -304,12 +325,16 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       slots_.erase(it);
     }
   }
+  if (gap_request_) {
+    want_ = std::max(want_, 1u);
+    gap_request_ = false;
+  }
   // Datagrams of a gap: NACKed at once, again every 30 ms, given up after fragment_wait_s.
   for (auto it = missing_.begin(); it != missing_.end();) {
     if (it->second == Clock::time_point{}) it->second = now - std::chrono::seconds(1), missing_since_ = now;
     ++it;
   }
-  if (!missing_.empty() && Seconds(now - missing_since_) > config_.fragment_wait_s + config_.reorder_wait_s) missing_.clear();
+  if (!missing_.empty() && Seconds(now - missing_since_) > RepairWait() + config_.reorder_wait_s) missing_.clear(), nacked_at_.clear();
   for (const auto& [q, at] : missing_)
     if (Seconds(now - at) >= 0.03 && nacks.size() < 512) nacks.push_back(q);
   const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= 0.03;
@@ -321,8 +346,10 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
     reported_views_ = views;
     if (nack_due) {
       last_nack_ = now, stats_.nacks += nacks.size();
-      for (uint32_t q : nacks)
+      for (uint32_t q : nacks) {
         if (auto it = missing_.find(q); it != missing_.end()) it->second = now;
+        if (nacked_at_.size() < 4096) nacked_at_.emplace(q, now);  // the first NACK's time
+      }
     }
     if (request_due) {
       last_request_ = now;

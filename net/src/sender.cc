@@ -55,7 +55,8 @@ class SenderImpl final : public Sender {
     bool operator>(const Due& o) const { return at_us != o.at_us ? at_us > o.at_us : order > o.order; }
   };
   // Hands a datagram to the (impaired) link.
-  void Enqueue(std::vector<uint8_t> bytes);
+  // `frame`: the media frame the datagram carries (for SenderStats::lost_frames), or -1.
+  void Enqueue(std::vector<uint8_t> bytes, int64_t frame = -1);
   Status SendDue();
   void HandleFeedback(const UdpPort::Datagram& d);
   Status SendRecord(uint32_t frame, const std::vector<uint8_t>& data, bool keyframe, uint32_t empty_before,
@@ -78,6 +79,7 @@ class SenderImpl final : public Sender {
   uint32_t seq_ = 0;
   uint32_t pending_empty_ = 0;  // empty records not yet told of
   uint32_t next_frame_ = 0;     // the frame after the last one handed over
+  uint32_t newest_frame_ = 0;   // the last frame of the last batch handed over
   std::priority_queue<Due, std::vector<Due>, std::greater<Due>> queue_;
   uint64_t order_ = 0;
   // Fragments of large records, for NACKs: seq -> (sent at, bytes).
@@ -85,6 +87,7 @@ class SenderImpl final : public Sender {
     uint64_t kept_us;
     uint64_t resent_us;
     std::vector<uint8_t> bytes;
+    uint32_t frame;
   };
   std::map<uint32_t, Kept> kept_;
   Request request_ = Request::kNone;
@@ -107,15 +110,22 @@ void SenderImpl::FlushBundle() {
   bundle_.clear();
   bundle_bytes_ = 0;
   std::vector<uint8_t> bytes = Serialize(d);
-  kept_[d.media().seq()] = Kept{NowMicros(), 0, bytes};  // a NACK of any of its records resends it all
-  for (int i = 0; i < d.more_media_size(); ++i) kept_[d.more_media(i).seq()] = Kept{NowMicros(), 0, bytes};
-  Enqueue(std::move(bytes));
+  const uint32_t frame = d.media().frame();
+  kept_[d.media().seq()] = Kept{NowMicros(), 0, bytes, frame};  // a NACK of any of its records resends it all
+  for (int i = 0; i < d.more_media_size(); ++i) kept_[d.more_media(i).seq()] = Kept{NowMicros(), 0, bytes, frame};
+  Enqueue(std::move(bytes), frame);
 }
 
-void SenderImpl::Enqueue(std::vector<uint8_t> bytes) {
+void SenderImpl::Enqueue(std::vector<uint8_t> bytes, int64_t frame) {
   const uint64_t now = NowMicros();
   const std::vector<uint64_t> times = link_.Schedule(bytes.size(), now);
-  if (times.empty()) ++stats_.impaired_lost;
+  if (times.empty()) {
+    ++stats_.impaired_lost;
+    // The newest frame handed over when the loss happened: the burst's time
+    // in frames (a span's record goes out with its last frame).
+    if (frame >= 0 && stats_.lost_frames.size() < 100000)
+      stats_.lost_frames.push_back(std::max(uint32_t(frame), newest_frame_));
+  }
   for (size_t i = 0; i < times.size(); ++i) queue_.push(Due{times[i], order_++, bytes});
 }
 
@@ -173,8 +183,8 @@ Status SenderImpl::SendRecord(uint32_t frame, const std::vector<uint8_t>& data, 
       m->set_data(data.data() + from, to - from);
     }
     std::vector<uint8_t> bytes = Serialize(d);
-    kept_[m->seq()] = Kept{now, 0, bytes};  // for NACKs
-    Enqueue(std::move(bytes));
+    kept_[m->seq()] = Kept{now, 0, bytes, frame};  // for NACKs
+    Enqueue(std::move(bytes), frame);
   }
   return Status::Ok();
 }
@@ -184,6 +194,7 @@ Status SenderImpl::SendRecord(uint32_t frame, const std::vector<uint8_t>& data, 
 // only is told of by the next datagram, or after a tenth of a second by an
 // announcement of its own (fragments 0).
 Status SenderImpl::Send(const std::vector<OutgoingRecord>& records) {
+  if (!records.empty()) newest_frame_ = records.back().frame;
   for (size_t i = 0; i < records.size(); ++i) {
     const OutgoingRecord& r = records[i];
     if (r.frame != next_frame_) return InvalidArgument("records must come in frame order without gaps");
@@ -238,7 +249,7 @@ void SenderImpl::HandleFeedback(const UdpPort::Datagram& in) {
     if (it == kept_.end() || it->second.resent_us + 20000 > now) continue;  // gone, or resent a moment ago
     it->second.resent_us = now;
     ++stats_.retransmitted;
-    Enqueue(it->second.bytes);
+    Enqueue(it->second.bytes, it->second.frame);
   }
 }
 

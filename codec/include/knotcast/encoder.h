@@ -155,7 +155,9 @@ class Encoder {
   virtual void RequestKeyframe() = 0;
   // What a receiver reports it holds (Decoder::StoredViews). From the first
   // report on, the encoder switches to, reuses and predicts updates from only
-  // the stored views the last report lists as the encoder stored them.
+  // the stored views the last report lists as the encoder stored them, and a
+  // knot refresh requested after a view update is a keyframe only when the
+  // report lacks the view shown.
   virtual void AcknowledgeViews(const std::vector<uint32_t>& stored_views) = 0;
 };
 

@@ -70,6 +70,7 @@ struct SenderStats {
   uint64_t retransmitted = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
   uint64_t dropped = 0;             // datagrams received that were not the receiver's feedback
+  std::vector<uint32_t> lost_frames;  // per media datagram the impairment lost, the newest frame handed over then
 };
 
 class Sender {
@@ -93,8 +94,9 @@ class Sender {
 struct ReceiverConfig {
   int port = 0;                     // to listen on; 0: any free port (see Receiver::port())
   double reorder_wait_s = 0.03;     // how long a missing frame is waited for once a later one came
-  double fragment_wait_s = 0.12;     // how long a record with fragments missing, or a frame while datagrams
-                                    // of a sequence gap are NACKed, is waited for
+  double fragment_wait_s = 0.12;    // how long a record with fragments missing, or a frame while datagrams
+                                    // of a sequence gap are NACKed, is waited for: at first; then three
+                                    // measured repair round trips and 30 ms, 60 ms..2 x this
   double request_interval_s = 0.2;  // a keyframe or refresh request is repeated this often while unanswered
   double report_interval_s = 0.5;   // the views held are reported this often, and whenever they change
   double idle_timeout_s = 3.0;      // the stream is over after this long without a datagram
