@@ -1,7 +1,10 @@
 // The `knotcast` program, run as a user runs it: real files in a temporary
 // directory, the process forked and exec'd with a deadline, its exit status,
 // stderr and leftover files checked.
+#include <arpa/inet.h>
 #include <fcntl.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sys/wait.h>
@@ -77,9 +80,12 @@ class CliTest : public ::testing::Test {
 
   // Runs knotcast with `args` in the temporary directory; kills it (by its
   // pid) after `timeout_s` seconds.
-  RunResult Knotcast(const std::vector<std::string>& args, int timeout_s = 60) {
+  // `tag` keeps the output files of runs that overlap apart; `stdin_path`
+  // is fed to its standard input.
+  RunResult Knotcast(const std::vector<std::string>& args, int timeout_s = 60, const std::string& tag = "",
+                     const fs::path& stdin_path = {}) {
     RunResult r;
-    const fs::path out = P(".stdout"), err = P(".stderr");
+    const fs::path out = P(".stdout" + tag), err = P(".stderr" + tag);
     const auto t0 = Clock::now();
     const pid_t pid = fork();
     if (pid == 0) {
@@ -88,6 +94,11 @@ class CliTest : public ::testing::Test {
       if (o < 0 || e < 0 || chdir(dir_.c_str()) != 0) _exit(127);
       dup2(o, 1);
       dup2(e, 2);
+      if (!stdin_path.empty()) {
+        const int i = open(stdin_path.c_str(), O_RDONLY);
+        if (i < 0) _exit(127);
+        dup2(i, 0);
+      }
       std::vector<char*> argv;
       std::string bin = KNOTCAST_BIN;
       argv.push_back(bin.data());
@@ -429,7 +440,7 @@ TEST_F(CliTest, FailureLeavesExistingOutputAlone) {
 }
 
 TEST_F(CliTest, HelpExitsZero) {
-  for (const char* cmd : {"encode", "decode", "demo"}) {
+  for (const char* cmd : {"encode", "decode", "demo", "send", "recv"}) {
     const RunResult r = Knotcast({cmd, "--help"});
     EXPECT_EQ(r.code, 0) << cmd << ": " << Describe(r);
     EXPECT_EQ(r.out.rfind("usage: knotcast", 0), 0u) << cmd << ": " << r.out;
@@ -638,6 +649,69 @@ TEST_F(CliTest, UnknownOptionsAndMissingArguments) {
   ExpectCleanFailure(Knotcast({"decode", "a.kc", "-o", "no/such/dir/out.y4m"}), P("no/such/dir/out.y4m"),
                      "unwritable output");
   ExpectCleanFailure(Knotcast({"demo", "--bogus"}), P("knotcast-demo"), "demo unknown option");
+}
+
+// A UDP port of 127.0.0.1 that was free a moment ago.
+int FreeUdpPort() {
+  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  socklen_t len = sizeof a;
+  int port = 0;
+  if (fd >= 0 && bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) == 0 &&
+      getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) == 0)
+    port = ntohs(a.sin_port);
+  if (fd >= 0) close(fd);
+  return port;
+}
+
+TEST_F(CliTest, SendAndRecvOverLoopbackAndFromStdin) {
+  // knotcast recv in one process, knotcast send in another, real UDP on
+  // 127.0.0.1: every frame arrives, equal to decoding the same clip's .kc
+  // through recv --stdin.
+  WriteClip("clip.y4m", 45);
+  const int port = FreeUdpPort();
+  ASSERT_GT(port, 0);
+  RunResult received;
+  std::thread recv([&] {
+    received = Knotcast({"recv", "--listen", std::to_string(port), "-o", "got.y4m", "--json", "recv.json"}, 60, "recv");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));  // the receiver listens
+  const RunResult sent = Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:" + std::to_string(port), "--no-face"}, 60,
+                                  "send");
+  recv.join();
+  ASSERT_EQ(sent.code, 0) << Describe(sent);
+  ASSERT_EQ(received.code, 0) << Describe(received);
+  EXPECT_NE(sent.out.find("sent 45 frames"), std::string::npos) << sent.out;
+  EXPECT_EQ(ParseY4m(P("got.y4m")).frames, 45);
+  EXPECT_EQ(JsonNumber(ReadText(P("recv.json")), "concealed"), 0);
+  // The stdin path: a .kc file's packets through the receiver's command.
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
+  const RunResult piped = Knotcast({"recv", "--stdin", "-o", "piped.y4m"}, 60, "", P("a.kc"));
+  ASSERT_EQ(piped.code, 0) << Describe(piped);
+  EXPECT_EQ(ParseY4m(P("piped.y4m")).frames, 45);
+  ExpectCleanFailure(Knotcast({"recv", "--stdin", "-o", "bad.y4m"}, 60, "", P("clip.y4m")), P("bad.y4m"),
+                     "recv --stdin of something that is not a .kc file");
+}
+
+TEST_F(CliTest, SendAndRecvRefuseBadArguments) {
+  WriteClip("clip.y4m", 5);
+  const fs::path none = P("never");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m"}), none, "send without --to");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1"}), none, "no port");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:0"}), none, "port 0");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:70000"}), none, "port too large");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "somewhere:5000"}), none, "not an address");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:5000", "--impair", "loss=2"}), none, "bad impairment");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:5000", "--bundle", "0"}), none, "bad bundle");
+  ExpectCleanFailure(Knotcast({"send", "missing.y4m", "--to", "127.0.0.1:5000"}), none, "missing input");
+  ExpectCleanFailure(Knotcast({"recv", "-o", "r.y4m"}), P("r.y4m"), "recv without --listen");
+  ExpectCleanFailure(Knotcast({"recv", "--listen", "70000", "-o", "r.y4m"}), P("r.y4m"), "recv bad port");
+  ExpectCleanFailure(Knotcast({"recv", "--listen", "5000"}), P("r.y4m"), "recv without -o");
+  ExpectCleanFailure(Knotcast({"demo", "clip.y4m", "--impair", "colour=3"}), P("knotcast-demo"), "demo bad impairment");
+  ExpectCleanFailure(Knotcast({"demo", "clip.y4m", "--no-net", "--impair", "loss=0.1"}), P("knotcast-demo"),
+                     "impairment without the network");
 }
 
 TEST_F(CliTest, DemoReportsBetterThanFrozen) {
