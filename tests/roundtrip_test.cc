@@ -184,11 +184,19 @@ EncoderConfig FixedQualityConfig() {
   return ec;
 }
 
+
 // EncodeAndDecode with a fresh PlainTracker.
 RunResult TrackAndRoundTrip(const std::vector<cv::Mat>& frames, const EncoderConfig& ec) {
   const std::unique_ptr<Tracker> tracker = PlainTracker();
   EXPECT_TRUE(tracker);
   return tracker ? EncodeAndDecode(frames, tracker.get(), ec) : RunResult{};
+}
+
+// TrackAndRoundTrip of `frames` with FixedQualityConfig() as `tweak` changes it.
+RunResult FixedQualityRun(const std::vector<cv::Mat>& frames, const std::function<void(EncoderConfig*)>& tweak) {
+  EncoderConfig ec = FixedQualityConfig();
+  tweak(&ec);
+  return TrackAndRoundTrip(frames, ec);
 }
 
 TEST(RoundTripTest, TrackerSourceDecoderMatchesEncoder) {
@@ -394,19 +402,23 @@ struct EveryFramePipeline {
 // The synthetic clip with something the first frame never showed: a dark
 // ellipse that opens in the middle of the picture (a mouth), which no warp of
 // the first view can draw.
-std::vector<cv::Mat> OpeningFrames(int count) {
-  testing::ClipConfig c;
+// The clip `c` with a dark ellipse in the middle, `height(t)` pixels tall at
+// frame t (none at 0).
+std::vector<cv::Mat> FramesWithMouth(testing::ClipConfig c, int count, const std::function<int(int)>& height) {
   c.frames = count;
   const SyntheticClip clip(c);
   std::vector<cv::Mat> f;
   for (int t = 0; t < count; ++t) {
     cv::Mat m = clip.Frame(t);
-    const double open = std::min(1.0, t / 60.0);
-    cv::ellipse(m, cv::Point(120, 96), cv::Size(30, int(2 + 22 * open)), 0, 0, 360, cv::Scalar(40, 30, 90), -1,
-                cv::LINE_AA);
+    if (height(t) > 0)
+      cv::ellipse(m, cv::Point(120, 96), cv::Size(30, height(t)), 0, 0, 360, cv::Scalar(40, 30, 90), -1, cv::LINE_AA);
     f.push_back(m);
   }
   return f;
+}
+
+std::vector<cv::Mat> OpeningFrames(int count) {
+  return FramesWithMouth({}, count, [](int t) { return int(2 + 22 * std::min(1.0, t / 60.0)); });
 }
 
 TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
@@ -416,11 +428,7 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   // update smaller than a refresh keyframe at the same quality, and the
   // pictures no worse.
   const std::vector<cv::Mat> frames = OpeningFrames(90);
-  auto run = [&](bool updates) {
-    EncoderConfig ec = FixedQualityConfig();
-    ec.view_updates = updates;
-    return TrackAndRoundTrip(frames, ec);
-  };
+  auto run = [&](bool updates) { return FixedQualityRun(frames, [&](EncoderConfig* c) { c->view_updates = updates; }); };
   const RunResult updated = run(true), keyframed = run(false);
   ASSERT_FALSE(HasFailure());
   Report("refreshed-by-updates", updated);
@@ -444,17 +452,8 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
 // appearances that alternate.
 std::vector<cv::Mat> BlinkingFrames(int count) {
   testing::ClipConfig c;
-  c.frames = count;
   c.shift_x = 2.0, c.shift_y = 1.0, c.rotation_deg = 0.5, c.bump_amplitude = 1.5;
-  const SyntheticClip clip(c);
-  std::vector<cv::Mat> f;
-  for (int t = 0; t < count; ++t) {
-    cv::Mat m = clip.Frame(t);
-    if ((t / 30) % 2 == 1)
-      cv::ellipse(m, cv::Point(120, 96), cv::Size(30, 22), 0, 0, 360, cv::Scalar(40, 30, 90), -1, cv::LINE_AA);
-    f.push_back(m);
-  }
-  return f;
+  return FramesWithMouth(c, count, [](int t) { return (t / 30) % 2 == 1 ? 22 : 0; });
 }
 
 TEST(RoundTripTest, ViewMemoryShowsARecurringAppearanceAgain) {
@@ -465,9 +464,7 @@ TEST(RoundTripTest, ViewMemoryShowsARecurringAppearanceAgain) {
   // through the switches' cross-dissolves (EncodeAndDecode).
   const std::vector<cv::Mat> frames = BlinkingFrames(150);
   auto run = [&](uint32_t memory) {
-    EncoderConfig ec = FixedQualityConfig();
-    ec.stream.view_memory = memory;
-    return TrackAndRoundTrip(frames, ec);
+    return FixedQualityRun(frames, [&](EncoderConfig* c) { c->stream.view_memory = memory; });
   };
   const RunResult remembered = run(16), forgotten = run(1);
   ASSERT_FALSE(HasFailure());
@@ -540,9 +537,7 @@ TEST(RoundTripTest, ViewMemoryReturnsToASceneSeenBefore) {
   std::vector<cv::Mat> frames;
   for (int t = 0; t < 120; ++t) frames.push_back(t < 40 || t >= 80 ? a.Frame(t) : b.Frame(t));
   auto run = [&](uint32_t memory) {
-    EncoderConfig ec = FixedQualityConfig();
-    ec.stream.view_memory = memory;
-    return TrackAndRoundTrip(frames, ec);
+    return FixedQualityRun(frames, [&](EncoderConfig* c) { c->stream.view_memory = memory; });
   };
   const RunResult remembered = run(16), forgotten = run(1);
   ASSERT_FALSE(HasFailure());
