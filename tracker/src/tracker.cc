@@ -56,6 +56,24 @@ class TrackerImpl final : public Tracker {
   void RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next) const;
   std::vector<std::pair<float, size_t>> NearestGood(size_t i, const std::vector<uint8_t>& excluded) const;
   bool RepairRbf(std::vector<uint8_t>* lost, std::vector<cv::Point2f>* next, int width) const;
+  int Levels() const { return std::clamp(config_.pyramid_levels, 0, 6); }
+  cv::Size Window() const {
+    const int w = std::clamp(config_.window | 1, 5, 63);
+    return cv::Size(w, w);
+  }
+  std::vector<cv::Mat> Pyramid(const cv::Mat& grey) const {
+    std::vector<cv::Mat> p;
+    cv::buildOpticalFlowPyramid(grey, p, Window(), Levels());
+    return p;
+  }
+  // LK of `from` from pyramid `a` to pyramid `b`, and back from where each
+  // point landed (`next`): which are lost (failed either way, off the
+  // picture, back further than max_fb_error from where they started).
+  std::vector<uint8_t> FollowBothWays(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& b,
+                                      const std::vector<cv::Point2f>& from, cv::Size picture,
+                                      std::vector<cv::Point2f>* next) const;
+  // The knots tracked: lost ones (already repaired) flagged, all clamped into the picture.
+  void Settle(const std::vector<uint8_t>& lost, std::vector<cv::Point2f> next, cv::Size picture);
 
   TrackerConfig config_;
   cv::CascadeClassifier cascade_;
@@ -161,10 +179,7 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   points_.clear();
   for (const auto& p : found) points_.emplace_back((p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f);
   repaired_.assign(points_.size(), 0);
-  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
-  const int win = std::clamp(config_.window | 1, 5, 63);
-  pyramid_.clear();
-  cv::buildOpticalFlowPyramid(grey, pyramid_, cv::Size(win, win), levels);
+  pyramid_ = Pyramid(grey);
   seed_pyramid_ = pyramid_;
   seed_points_ = points_;
   ++generation_;
@@ -183,11 +198,7 @@ Result<KnotSet> TrackerImpl::Relocate(const FrameView& view, const std::vector<K
   cv::Mat view_grey, grey;
   KNOTCAST_RETURN_IF_ERROR(Grey(view, &view_grey));
   KNOTCAST_RETURN_IF_ERROR(Grey(frame, &grey));
-  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
-  const int win = std::clamp(config_.window | 1, 5, 63);
-  std::vector<cv::Mat> view_pyramid, pyramid;
-  cv::buildOpticalFlowPyramid(view_grey, view_pyramid, cv::Size(win, win), levels);
-  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(win, win), levels);
+  std::vector<cv::Mat> view_pyramid = Pyramid(view_grey), pyramid = Pyramid(grey);
   // Frame pixel centres to the tracking picture's.
   const float f = float(scale_);
   std::vector<cv::Point2f> from;
@@ -196,27 +207,10 @@ Result<KnotSet> TrackerImpl::Relocate(const FrameView& view, const std::vector<K
   points_ = from;
   repaired_.assign(from.size(), 0);
   if (!from.empty()) {
-    const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
-    std::vector<cv::Point2f> next = from, back = from;
-    std::vector<uint8_t> ok_fwd, ok_back, lost(from.size(), 0);
-    std::vector<float> err;
-    cv::calcOpticalFlowPyrLK(view_pyramid, pyramid, from, next, ok_fwd, err, cv::Size(win, win), levels, crit,
-                             cv::OPTFLOW_USE_INITIAL_FLOW);
-    cv::calcOpticalFlowPyrLK(pyramid, view_pyramid, next, back, ok_back, err, cv::Size(win, win), levels, crit,
-                             cv::OPTFLOW_USE_INITIAL_FLOW);
-    for (size_t i = 0; i < from.size(); ++i) {
-      const bool inside = next[i].x >= 0 && next[i].y >= 0 && next[i].x <= grey.cols - 1 && next[i].y <= grey.rows - 1;
-      const double fb = std::hypot(back[i].x - from[i].x, back[i].y - from[i].y);
-      lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(next[i].x) ||
-                !std::isfinite(next[i].y);
-    }
+    std::vector<cv::Point2f> next;
+    const std::vector<uint8_t> lost = FollowBothWays(view_pyramid, pyramid, from, grey.size(), &next);
     RepairNeighbours(lost, &next);
-    for (size_t i = 0; i < from.size(); ++i) {
-      repaired_[i] = lost[i];
-      next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
-      next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
-    }
-    points_ = std::move(next);
+    Settle(lost, std::move(next), grey.size());
   }
   // Tracking goes on from the frame, anchored to the view's picture.
   seed_pyramid_ = std::move(view_pyramid);
@@ -234,32 +228,15 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
     Seed(grey);
     return Report();
   }
-  const int levels = std::clamp(config_.pyramid_levels, 0, 6);
-  const int win = std::clamp(config_.window | 1, 5, 63);
-  std::vector<cv::Mat> pyramid;
-  cv::buildOpticalFlowPyramid(grey, pyramid, cv::Size(win, win), levels);
+  std::vector<cv::Mat> pyramid = Pyramid(grey);
   if (points_.empty()) {
     pyramid_ = std::move(pyramid);
     return Report();
   }
-  const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
-  std::vector<cv::Point2f> next, back;
-  std::vector<uint8_t> ok_fwd, ok_back;
-  std::vector<float> err;
-  cv::calcOpticalFlowPyrLK(pyramid_, pyramid, points_, next, ok_fwd, err, cv::Size(win, win), levels, crit);
-  back = points_;  // the forward start is the natural guess for the way back
-  cv::calcOpticalFlowPyrLK(pyramid, pyramid_, next, back, ok_back, err, cv::Size(win, win), levels, crit,
-                           cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<cv::Point2f> next;
+  std::vector<uint8_t> lost = FollowBothWays(pyramid_, pyramid, points_, grey.size(), &next);
   const size_t n = points_.size();
-  std::vector<uint8_t> lost(n, 0);
-  size_t n_lost = 0;
-  for (size_t i = 0; i < n; ++i) {
-    const bool inside = next[i].x >= 0 && next[i].y >= 0 && next[i].x <= grey.cols - 1 && next[i].y <= grey.rows - 1;
-    const double fb = std::hypot(back[i].x - points_[i].x, back[i].y - points_[i].y);
-    lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(next[i].x) ||
-              !std::isfinite(next[i].y);
-    n_lost += lost[i];
-  }
+  const size_t n_lost = std::count(lost.begin(), lost.end(), uint8_t{1});
   // Anchor: refine each good knot against the seed picture, starting from
   // where frame-to-frame tracking put it. Errors then do not pile up from
   // frame to frame, and the knot lands where the view's own texture matches,
@@ -268,10 +245,11 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
   if (config_.anchor_to_seed && !seed_pyramid_.empty()) {
     std::vector<cv::Point2f> anchored = next;
     std::vector<uint8_t> ok_anchor;
+    std::vector<float> err;
     // The guess is within a pixel or two: the finest levels and a few iterations do.
     const cv::TermCriteria refine(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
-    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, cv::Size(win, win),
-                             std::min(levels, 1), refine, cv::OPTFLOW_USE_INITIAL_FLOW);
+    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, Window(),
+                             std::min(Levels(), 1), refine, cv::OPTFLOW_USE_INITIAL_FLOW);
     for (size_t i = 0; i < n; ++i) {
       const cv::Point2f& a = anchored[i];
       const bool inside = a.x >= 0 && a.y >= 0 && a.x <= grey.cols - 1 && a.y <= grey.rows - 1;
@@ -288,13 +266,37 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
   // so the mesh stays whole.
   if (config_.repair != TrackerConfig::Repair::kRbf || !RepairRbf(&lost, &next, grey.cols))
     RepairNeighbours(lost, &next);
-  for (size_t i = 0; i < n; ++i) {
-    repaired_[i] = lost[i];
-    next[i].x = std::clamp(next[i].x, 0.f, float(grey.cols - 1));
-    next[i].y = std::clamp(next[i].y, 0.f, float(grey.rows - 1));
+  Settle(lost, std::move(next), grey.size());
+  return Report();
+}
+
+std::vector<uint8_t> TrackerImpl::FollowBothWays(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& b,
+                                                 const std::vector<cv::Point2f>& from, cv::Size picture,
+                                                 std::vector<cv::Point2f>* next) const {
+  const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
+  std::vector<uint8_t> ok_fwd, ok_back;
+  std::vector<float> err;
+  cv::calcOpticalFlowPyrLK(a, b, from, *next, ok_fwd, err, Window(), Levels(), crit);
+  std::vector<cv::Point2f> back = from;  // the forward start is the natural guess for the way back
+  cv::calcOpticalFlowPyrLK(b, a, *next, back, ok_back, err, Window(), Levels(), crit, cv::OPTFLOW_USE_INITIAL_FLOW);
+  std::vector<uint8_t> lost(from.size(), 0);
+  for (size_t i = 0; i < from.size(); ++i) {
+    const cv::Point2f& p = (*next)[i];
+    const bool inside = p.x >= 0 && p.y >= 0 && p.x <= picture.width - 1 && p.y <= picture.height - 1;
+    const double fb = std::hypot(back[i].x - from[i].x, back[i].y - from[i].y);
+    lost[i] = !ok_fwd[i] || !ok_back[i] || !inside || !(fb <= config_.max_fb_error) || !std::isfinite(p.x) ||
+              !std::isfinite(p.y);
+  }
+  return lost;
+}
+
+void TrackerImpl::Settle(const std::vector<uint8_t>& lost, std::vector<cv::Point2f> next, cv::Size picture) {
+  repaired_.assign(lost.begin(), lost.end());
+  for (cv::Point2f& p : next) {
+    p.x = std::clamp(p.x, 0.f, float(picture.width - 1));
+    p.y = std::clamp(p.y, 0.f, float(picture.height - 1));
   }
   points_ = std::move(next);
-  return Report();
 }
 
 // The kNeighbours knots nearest to knot i (distance, index) among those
