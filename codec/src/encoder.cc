@@ -231,6 +231,10 @@ class EncoderImpl final : public Encoder {
   // The stored views' ranks for ViewRanking::kRbf: the learned map's score of each slot.
   std::vector<double> RbfScores(const std::vector<double>& configuration) const;
   bool CanSwitch() const;  // the memory holds another view of the knots shown
+  // Stored view `id` is another view of the knots shown, which the receiver holds.
+  bool Switchable(uint32_t id) const {
+    return id != receiver_.view_id() && receiver_.CanSwitchTo(id) && ReceiverHolds(id);
+  }
 
   struct Held {  // a frame waiting for the end of its span
     Image image;
@@ -316,14 +320,31 @@ void EncoderImpl::AdaptStep() {
   motion_frames_ = 0;
 }
 
-bool EncoderImpl::SceneCut(const FrameView& frame) {
+namespace {
+
+// What the scene-cut measure compares: the picture at 1/8 scale in grey.
+cv::Mat SmallGrey(const FrameView& f) {
   cv::Mat small, grey;
-  cv::resize(Wrap(frame), small, cv::Size(std::max(1, frame.width / 8), std::max(1, frame.height / 8)), 0, 0,
-             cv::INTER_AREA);
+  cv::resize(Wrap(f), small, cv::Size(std::max(1, f.width / 8), std::max(1, f.height / 8)), 0, 0, cv::INTER_AREA);
   cv::cvtColor(small, grey, cv::COLOR_BGR2GRAY);
-  bool cut = false;
-  if (!prev_small_.empty()) cut = cv::mean(cv::abs(grey - prev_small_) + cv::abs(prev_small_ - grey))[0] > config_.scene_cut_threshold;
-  prev_small_ = grey;
+  return grey;
+}
+
+// Their mean absolute difference, grey levels.
+double SceneChange(const cv::Mat& a, const cv::Mat& b) { return cv::mean(cv::abs(a - b) + cv::abs(b - a))[0]; }
+
+// Mean absolute error of `view` warped to `knots` (pixels) against `target`, on the analysis grid.
+double WarpErrorAt(const View& view, const std::vector<Knot>& knots, const FrameView& target) {
+  const int grid = AnalysisStep(target.width, target.height);
+  return MeasureWarpError(view.image, view.knots_px, knots, view.mesh, target, grid).mean();
+}
+
+}  // namespace
+
+bool EncoderImpl::SceneCut(const FrameView& frame) {
+  cv::Mat grey = SmallGrey(frame);
+  const bool cut = !prev_small_.empty() && SceneChange(grey, prev_small_) > config_.scene_cut_threshold;
+  prev_small_ = std::move(grey);
   return cut;
 }
 
@@ -408,13 +429,12 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   int extra_id = -1;
   std::vector<Image> extra;
   {
+    // (The trial shows the same view and holds the same memory as the receiver.)
     const std::vector<Knot> knots = trial.SpanEndPx();
-    const int grid = AnalysisStep(frame.width, frame.height);
     double best = 0;
     for (uint32_t id = 0; id < trial.view_memory(); ++id) {
-      if (id == trial.view_id() || !trial.CanSwitchTo(id) || !ReceiverHolds(id)) continue;
-      const View& v = *trial.stored_view(id);
-      const double e = MeasureWarpError(v.image, v.knots_px, knots, v.mesh, frame, grid).mean();
+      if (!Switchable(id)) continue;
+      const double e = WarpErrorAt(*trial.stored_view(id), knots, frame);
       if (extra_id < 0 || e < best) best = e, extra_id = static_cast<int>(id);
     }
     if (extra_id >= 0) extra.push_back(Shrink(trial.DrawStored(static_cast<uint32_t>(extra_id)), scale));
@@ -689,7 +709,7 @@ constexpr size_t kMaxChoiceExamples = 200;
 bool EncoderImpl::CanSwitch() const {
   if (config_.view_candidates <= 0 || !receiver_.has_view()) return false;
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
-    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id) && ReceiverHolds(id)) return true;
+    if (Switchable(id)) return true;
   return false;
 }
 
@@ -726,17 +746,15 @@ EncoderImpl::ViewChoice EncoderImpl::ChooseView(const std::vector<Knot>& knots, 
   const std::vector<double> scores = rbf ? RbfScores(here) : std::vector<double>();
   std::vector<std::pair<double, uint32_t>> ranked;  // lower first
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id)
-    if (id != receiver_.view_id() && receiver_.CanSwitchTo(id) && ReceiverHolds(id))
+    if (Switchable(id))
       ranked.emplace_back(rbf ? -scores[id] : ConfigurationDistance(Configuration(receiver_.stored_view(id)->knots_px, border), here), id);
   if (ranked.empty() || config_.view_candidates <= 0) return choice;
   const size_t keep = std::min(ranked.size(), size_t(config_.view_candidates));
   std::partial_sort(ranked.begin(), ranked.begin() + keep, ranked.end());
   // Analysis by synthesis decides: each candidate warped to the knots.
-  const int grid = AnalysisStep(target.width, target.height);
-  auto error = [&](const View& v) { return MeasureWarpError(v.image, v.knots_px, knots, v.mesh, target, grid).mean(); };
-  choice.shown_error = error(shown);
+  choice.shown_error = WarpErrorAt(shown, knots, target);
   for (size_t c = 0; c < keep; ++c) {
-    const double e = error(*receiver_.stored_view(ranked[c].second));
+    const double e = WarpErrorAt(*receiver_.stored_view(ranked[c].second), knots, target);
     if (choice.id < 0 || e < choice.error) choice.error = e, choice.id = static_cast<int>(ranked[c].second);
   }
   if (rbf) {  // what the error chose here, for the map to learn
@@ -1085,21 +1103,15 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
 
 Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {
   if (config_.view_candidates <= 0 || receiver_.view_memory() < 2 || !receiver_.has_view()) return false;
-  // The stored view most like the frame, by the scene-cut measure (1/8-scale grey).
-  auto small_grey = [](const FrameView& f) {
-    cv::Mat small, grey;
-    cv::resize(Wrap(f), small, cv::Size(std::max(1, f.width / 8), std::max(1, f.height / 8)), 0, 0, cv::INTER_AREA);
-    cv::cvtColor(small, grey, cv::COLOR_BGR2GRAY);
-    return grey;
-  };
-  const cv::Mat here = small_grey(frame);
+  // The stored view most like the frame, by the scene-cut measure (SceneCut
+  // has just made the frame's picture for it).
+  const cv::Mat& here = prev_small_;
   int best = -1;
   double best_diff = config_.scene_cut_threshold / 2;  // a view of the same scene, clearly
   for (uint32_t id = 0; id < receiver_.view_memory(); ++id) {
     const View* v = receiver_.stored_view(id);
     if (!v || !ReceiverHolds(id)) continue;
-    const cv::Mat there = small_grey(v->image.view());
-    const double diff = cv::mean(cv::abs(here - there) + cv::abs(there - here))[0];
+    const double diff = SceneChange(here, SmallGrey(v->image.view()));
     if (diff < best_diff) best_diff = diff, best = static_cast<int>(id);
   }
   if (best < 0) return false;
@@ -1118,9 +1130,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   std::vector<Knot> knots(view.knots_px.begin(), view.knots_px.begin() + view.border);
   for (const Knot& k : set->knots)
     knots.push_back(Knot{QuantiseCoordinate(k.x, lx) / float(kSubpixel), QuantiseCoordinate(k.y, ly) / float(kSubpixel)});
-  const int grid = AnalysisStep(frame.width, frame.height);
-  const double error = MeasureWarpError(view.image, view.knots_px, knots, view.mesh, frame, grid).mean();
-  if (!(error <= keyframe_error_ + 0.5 * config_.refresh_error)) return false;
+  if (!(WarpErrorAt(view, knots, frame) <= keyframe_error_ + 0.5 * config_.refresh_error)) return false;
 
   // The receiver shows the view first (as a decoder does on reading the
   // refresh), then the refresh moves its own knots to the frame's.
