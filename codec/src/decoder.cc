@@ -20,11 +20,7 @@ class DecoderImpl final : public Decoder {
   const Image& picture() const override { return state_.picture(); }  // renders on first use
   bool has_view() const override { return state_.has_view(); }
   bool knots_in_sync() const override { return state_.knots_in_sync(); }
-  std::vector<uint32_t> StoredViews() const override {
-    std::vector<uint32_t> v = state_.stored_at();
-    v.resize(state_.view_memory(), 0);
-    return v;
-  }
+  std::vector<uint32_t> StoredViews() const override { return state_.stored_at(); }
 
  private:
   mutable ReceiverState state_;  // picture() renders lazily

@@ -57,6 +57,7 @@ ReceiverState::ReceiverState(const StreamInfo& stream, const DecoderConfig& limi
     : stream_(stream),
       limits_(limits),
       memory_(stream.version >= 5 ? std::clamp<uint32_t>(stream.view_memory, 1, kMaxViews) : 1),
+      stored_at_(memory_.size(), 0),
       view_(std::make_shared<View>()),
       picture_(stream.width, stream.height) {
   SetTone(Tone{});
@@ -70,7 +71,6 @@ void ReceiverState::StartFrame() {
 
 void ReceiverState::Store(uint32_t slot, std::shared_ptr<const View> view) {
   memory_[slot] = view;
-  if (stored_at_.size() != memory_.size()) stored_at_.assign(memory_.size(), 0);
   stored_at_[slot] = frame_number_ + 1;
   view_ = std::move(view);
   view_id_ = slot;
