@@ -41,7 +41,8 @@ class ReceiverImpl final : public Receiver {
   Slot& SlotOf(uint32_t frame) { return slots_[frame]; }
   Status Output(const FrameSink& sink, bool flush_all);
   Status Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost, uint64_t sent_us);
-  void SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks);
+  void SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks);  // to the stream's sender
+  void SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f);
   uint32_t end_frame() const {  // frames in the stream, when known
     if (end_frames_) return *end_frames_;
     return stream_ && stream_->frame_count > 0 ? stream_->frame_count : UINT32_MAX;
@@ -118,12 +119,9 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
     if (d.has_media() && Seconds(now - last_request_) >= config_.request_interval_s) {
       last_request_ = now;
       ++stats_.keyframe_requests;
-      wire::Datagram r;
-      r.set_net_version(kNetVersion);
-      r.set_stream_id(d.stream_id());
-      r.mutable_feedback()->set_request(2);
-      const std::string bytes = r.SerializeAsString();
-      (void)port_->SendTo(in.from, std::vector<uint8_t>(bytes.begin(), bytes.end()));
+      wire::Feedback f;
+      f.set_request(2);
+      SendFeedbackTo(in.from, d.stream_id(), f);
     }
     return;
   }
@@ -156,7 +154,9 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   if (any_seq_ && m.seq() > highest_seq_ + 1) {
     // A gap: the datagrams in it are asked for again at once (a NACK), as
     // long as they may still be useful.
+    // (Clock's epoch as the last NACK: due at once.)
     for (uint32_t q = highest_seq_ + 1; q < m.seq() && missing_.size() < 1024; ++q) missing_[q] = Clock::time_point{};
+    missing_since_ = Clock::now();
     // And a knot refresh at once, in case the NACKs come too late: it costs
     // two knot packets' bits, and waiting for the verdict costs the frames
     // sent meanwhile, which predict from what may be lost.
@@ -222,19 +222,24 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   s.sent_us = std::max(s.sent_us, m.sent_us());
 }
 
-void ReceiverImpl::SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks) {
-  if (!sender_) return;
+void ReceiverImpl::SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f) {
   wire::Datagram d;
   d.set_net_version(kNetVersion);
-  d.set_stream_id(stream_id_);
-  wire::Feedback* f = d.mutable_feedback();
-  f->set_request(request);
-  for (uint32_t s : nacks) f->add_nack(s);
-  f->set_frames_out(next_out_);
-  if (decoder_)
-    for (uint32_t v : decoder_->StoredViews()) f->add_views(v);
+  d.set_stream_id(stream_id);
+  *d.mutable_feedback() = f;
   const std::string bytes = d.SerializeAsString();
-  (void)port_->SendTo(*sender_, std::vector<uint8_t>(bytes.begin(), bytes.end()));  // feedback may be lost
+  (void)port_->SendTo(to, std::vector<uint8_t>(bytes.begin(), bytes.end()));  // feedback may be lost
+}
+
+void ReceiverImpl::SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks) {
+  if (!sender_) return;
+  wire::Feedback f;
+  f.set_request(request);
+  for (uint32_t s : nacks) f.add_nack(s);
+  f.set_frames_out(next_out_);
+  if (decoder_)
+    for (uint32_t v : decoder_->StoredViews()) f.add_views(v);
+  SendFeedbackTo(*sender_, stream_id_, f);
 }
 
 Status ReceiverImpl::Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost,
@@ -330,10 +335,6 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
     gap_request_ = false;
   }
   // Datagrams of a gap: NACKed at once, again every 30 ms, given up after fragment_wait_s.
-  for (auto it = missing_.begin(); it != missing_.end();) {
-    if (it->second == Clock::time_point{}) it->second = now - std::chrono::seconds(1), missing_since_ = now;
-    ++it;
-  }
   if (!missing_.empty() && Seconds(now - missing_since_) > RepairWait() + config_.reorder_wait_s) missing_.clear(), nacked_at_.clear();
   for (const auto& [q, at] : missing_)
     if (Seconds(now - at) >= 0.03 && nacks.size() < 512) nacks.push_back(q);
