@@ -22,6 +22,7 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <string>
 #include <vector>
 
@@ -181,14 +182,12 @@ int main(int argc, char** argv) {
           error = q.status().message();
           break;
         }
-        FILE* f = std::fopen(jxl_file.c_str(), "rb");
-        if (!f) {
+        std::error_code ec;
+        const auto size = std::filesystem::file_size(jxl_file, ec);
+        if (ec) {
           error = "cannot read " + jxl_file;
           break;
         }
-        std::fseek(f, 0, SEEK_END);
-        const long size = std::ftell(f);
-        std::fclose(f);
         jxl_ladder.push_back(Point{double(size), q->ssim});
       }
       for (const Point& a : ladders[1]) {
