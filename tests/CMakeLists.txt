@@ -32,6 +32,8 @@ knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::
 knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
 knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_synthetic_clip)
+knotcast_add_test(seq_window_test seq_window_test.cc)
+target_include_directories(seq_window_test PRIVATE ${PROJECT_SOURCE_DIR}/net/src)
 
 if(TARGET knotcast)
   knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_synthetic_clip)

@@ -7,6 +7,7 @@
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
 #include "knotcast/net.h"
+#include "seq_window.h"
 #include "udp_port.h"
 
 namespace knotcast::net {
@@ -63,6 +64,7 @@ class ReceiverImpl final : public Receiver {
   uint32_t max_known_ = 0;  // 1 + the highest frame told of
   uint32_t highest_seq_ = 0;
   bool any_seq_ = false;
+  SeqWindow seen_;
   std::optional<uint32_t> end_frames_;
   std::optional<Clock::time_point> gap_since_;  // next_out_ unknown while later frames are known
   std::map<uint32_t, Clock::time_point> missing_;  // datagrams of a sequence gap -> when last NACKed
@@ -143,6 +145,11 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
 
 void ReceiverImpl::Media(const wire::MediaFragment& m) {
   const uint32_t frame = m.frame();
+  if (!seen_.Accept(m.seq())) {
+    ++stats_.duplicates;  // or older than anything still wanted
+    ++stats_.dropped;
+    return;
+  }
   if (any_seq_ && m.seq() < highest_seq_) ++stats_.reordered;
   missing_.erase(m.seq());
   if (auto it = nacked_at_.find(m.seq()); it != nacked_at_.end()) {
@@ -207,8 +214,7 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
     return;
   }
   if (s.got[m.fragment()]) {
-    ++stats_.duplicates;
-    ++stats_.dropped;
+    ++stats_.dropped;  // the same fragment under another sequence number
     return;
   }
   if (buffered_ + m.data().size() > kMaxBufferedBytes) {
