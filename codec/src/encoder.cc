@@ -1,10 +1,11 @@
 #include "knotcast/encoder.h"
 
 #include <algorithm>
-#include <iterator>
-#include <limits>
+#include <array>
 #include <cmath>
 #include <cstring>
+#include <iterator>
+#include <limits>
 #include <numeric>
 #include <optional>
 #include <opencv2/core.hpp>
@@ -86,7 +87,10 @@ struct ToneFit {
 };
 ToneFit FitTone(const Image& picture, const FrameView& frame, int step, const Tone& shown) {
   ToneFit fit{};
-  std::vector<int> a, b, r;
+  std::vector<uint8_t> a, b;
+  std::vector<int> r;
+  const size_t most = size_t((picture.height + step - 1) / step) * size_t((picture.width + step - 1) / step);
+  a.reserve(most), b.reserve(most), r.reserve(most);
   for (int c = 0; c < 3; ++c) {
     a.clear(), b.clear();
     for (int y = 0; y < picture.height; y += step) {
@@ -105,11 +109,19 @@ ToneFit FitTone(const Image& picture, const FrameView& frame, int step, const To
       g = var > 1e-6 * std::max(k, 1.0) ? (sab - sa * sb / k) / var : 1.0;
       o = k > 0 ? (sb - g * sa) / k : 0.0;
       if (pass == 1) break;
+      // The residuals' upper quartile, by a histogram (they are whole grey levels, clamped).
+      constexpr int kMaxResidual = 1023;
       r.resize(n);
-      for (size_t i = 0; i < n; ++i) r[i] = int(std::lround(std::abs(b[i] - (g * a[i] + o))));
-      std::vector<int> sorted = r;
-      std::nth_element(sorted.begin(), sorted.begin() + (3 * n) / 4, sorted.end());
-      const int cut = n ? sorted[(3 * n) / 4] : 0;
+      std::array<uint32_t, kMaxResidual + 1> count{};
+      for (size_t i = 0; i < n; ++i) {
+        r[i] = std::min(kMaxResidual, int(std::abs(b[i] - (g * a[i] + o)) + 0.5));
+        ++count[r[i]];
+      }
+      int cut = 0;
+      for (size_t below = 0; cut < kMaxResidual; ++cut) {
+        below += count[cut];
+        if (below > (3 * n) / 4) break;
+      }
       for (size_t i = 0; i < n; ++i) use[i] = r[i] <= cut;
     }
     // Composed with the tone shown: frame ~ g (g1 w + o1) + o.
@@ -964,7 +976,8 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out, double refresh_grow
     // The next packet's tone: the picture now shown against the frame it stands for.
     const FrameView last = held_.back().image.view();
     const int step = AnalysisStep(last.width, last.height);
-    const ToneFit fit = FitTone(receiver_.SampledPicture(step), last, step, receiver_.tone());
+    // Six numbers need fewer samples than the analysis grid has: every other one.
+    const ToneFit fit = FitTone(receiver_.SampledPicture(step), last, 2 * step, receiver_.tone());
     if (fit.tone != receiver_.tone() && fit.before - fit.after > kToneWorthGrey) pending_tone_ = fit.tone;
   }
   for (Held& h : held_) spare_images_.push_back(std::move(h.image));

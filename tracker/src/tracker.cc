@@ -23,6 +23,11 @@ constexpr double kSpacingDivisor = 16.0;
 constexpr int kTrackWidth = 360;
 // An anchored position further than this from the frame-to-frame one is not trusted, pixels.
 constexpr double kMaxAnchorShift = 1.5;
+// The motion field's smoothing is chosen by cross-validation over five
+// candidates every this many frames (and after every seed); in between the
+// last choice's leave-one-out residuals are computed directly, at a fifth of
+// the cost. The knots move little in a few frames, nor does the best choice.
+constexpr int kSmoothingRefresh = 8;
 
 class TrackerImpl final : public Tracker {
  public:
@@ -55,7 +60,7 @@ class TrackerImpl final : public Tracker {
   // tracked picture's.
   void RepairNeighbours(const std::vector<uint8_t>& lost, std::vector<cv::Point2f>* next) const;
   std::vector<std::pair<float, size_t>> NearestGood(size_t i, const std::vector<uint8_t>& excluded) const;
-  bool RepairRbf(std::vector<uint8_t>* lost, std::vector<cv::Point2f>* next, int width) const;
+  bool RepairRbf(std::vector<uint8_t>* lost, std::vector<cv::Point2f>* next, int width);
   int Levels() const { return std::clamp(config_.pyramid_levels, 0, 6); }
   cv::Size Window() const {
     const int w = std::clamp(config_.window | 1, 5, 63);
@@ -85,6 +90,10 @@ class TrackerImpl final : public Tracker {
   std::vector<cv::Point2f> points_;
   std::vector<uint8_t> repaired_;
   uint32_t generation_ = 0;
+  // RepairRbf's smoothing, chosen at smoothing_generation_, kept for smoothing_age_ more frames.
+  double smoothing_ = 0;
+  int smoothing_age_ = 0;
+  uint32_t smoothing_generation_ = 0;
   bool seeded_ = false;
   int scale_ = 1;  // the tracking picture is the frame shrunk by this factor
 };
@@ -277,8 +286,12 @@ std::vector<uint8_t> TrackerImpl::FollowBothWays(const std::vector<cv::Mat>& a, 
   std::vector<uint8_t> ok_fwd, ok_back;
   std::vector<float> err;
   cv::calcOpticalFlowPyrLK(a, b, from, *next, ok_fwd, err, Window(), Levels(), crit);
-  std::vector<cv::Point2f> back = from;  // the forward start is the natural guess for the way back
-  cv::calcOpticalFlowPyrLK(b, a, *next, back, ok_back, err, Window(), Levels(), crit, cv::OPTFLOW_USE_INITIAL_FLOW);
+  // The way back starts from the forward start: where a knot was followed
+  // well the answer is within a pixel of it, so the finest level and a few
+  // iterations tell (one that needs more did not come back).
+  std::vector<cv::Point2f> back = from;
+  const cv::TermCriteria check(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
+  cv::calcOpticalFlowPyrLK(b, a, *next, back, ok_back, err, Window(), 0, check, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<uint8_t> lost(from.size(), 0);
   for (size_t i = 0; i < from.size(); ++i) {
     const cv::Point2f& p = (*next)[i];
@@ -335,7 +348,7 @@ void TrackerImpl::RepairNeighbours(const std::vector<uint8_t>& lost, std::vector
 // outliers move with a field fitted without them, clamped to the range of
 // their nearest good neighbours' motion. False when too few knots
 // are good for a field (the caller falls back to neighbours).
-bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point2f>* next_io, int width) const {
+bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point2f>* next_io, int width) {
   std::vector<uint8_t>& lost = *lost_io;
   std::vector<cv::Point2f>& next = *next_io;
   constexpr size_t kMinGood = 8;
@@ -352,11 +365,21 @@ bool TrackerImpl::RepairRbf(std::vector<uint8_t>* lost_io, std::vector<cv::Point
   RbfSamples samples;
   std::vector<size_t> index;
   if (!fit(lost, &samples, &index)) return false;
-  RbfSettings base;  // thin-plate spline, linear term
-  auto cv_choice = RbfChooseByCrossValidation(samples, base, {1e-3, 1e-2, 1e-1, 1.0, 10.0});
-  if (!cv_choice.ok()) return false;
-  const RbfSettings settings = cv_choice->settings;
-  const std::vector<double>& loo = cv_choice->residuals;
+  RbfSettings settings;  // thin-plate spline, linear term
+  std::vector<double> loo;
+  if (smoothing_age_ > 0 && smoothing_generation_ == generation_) {
+    settings.lambda = smoothing_;
+    auto residuals = RbfLeaveOneOutResiduals(samples, settings);
+    if (residuals.ok()) loo = std::move(residuals.value());
+  }
+  if (loo.empty()) {
+    auto cv_choice = RbfChooseByCrossValidation(samples, settings, {1e-3, 1e-2, 1e-1, 1.0, 10.0});
+    if (!cv_choice.ok()) return false;
+    settings = cv_choice->settings;
+    loo = std::move(cv_choice->residuals);
+    smoothing_ = settings.lambda, smoothing_age_ = kSmoothingRefresh, smoothing_generation_ = generation_;
+  }
+  --smoothing_age_;
   std::vector<double> residual(index.size());
   for (size_t k = 0; k < index.size(); ++k) residual[k] = std::hypot(loo[2 * k], loo[2 * k + 1]);
   std::vector<double> sorted = residual;
