@@ -255,10 +255,10 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
     std::vector<cv::Point2f> anchored = next;
     std::vector<uint8_t> ok_anchor;
     std::vector<float> err;
-    // The guess is within a pixel or two: the finest levels and a few iterations do.
+    // The guess is within a pixel or two (no more is kept): the finest level and a few iterations do.
     const cv::TermCriteria refine(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
-    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, Window(),
-                             std::min(Levels(), 1), refine, cv::OPTFLOW_USE_INITIAL_FLOW);
+    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, Window(), 0, refine,
+                             cv::OPTFLOW_USE_INITIAL_FLOW);
     for (size_t i = 0; i < n; ++i) {
       const cv::Point2f& a = anchored[i];
       const bool inside = a.x >= 0 && a.y >= 0 && a.x <= grey.cols - 1 && a.y <= grey.rows - 1;
