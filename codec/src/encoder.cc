@@ -9,7 +9,6 @@
 #include <numeric>
 #include <optional>
 #include <opencv2/core.hpp>
-#include <opencv2/imgproc.hpp>
 
 #include "knot_coding.h"
 #include "knotcast.pb.h"
@@ -36,8 +35,10 @@ const char* KeyframeReasonName(KeyframeReason r) {
 namespace {
 
 // The analysis error samples every step-th pixel of every step-th row: 2 up
-// to 352 pixels on the short side, coarser above (about 176 samples across).
-int AnalysisStep(int width, int height) { return std::max(2, std::min(width, height) / 176); }
+// to 263 pixels on the short side, coarser above (about 88 samples across,
+// some 10^4 in all: what a mean error and a six-number tone fit need, and
+// no more work at 1080p than at 240p).
+int AnalysisStep(int width, int height) { return std::max(2, std::min(width, height) / 88); }
 // A knot is held when holding it is this much better than moving it, and its
 // triangles are sampled on a grid about this many samples across the picture.
 constexpr double kGateMargin = 0.97;
@@ -45,10 +46,6 @@ constexpr int kGateSamplesAcross = 100;
 // A new tone is sent when it lowers the mean absolute error of the picture
 // by at least this much (grey levels, on the samples it was fitted to).
 constexpr double kToneWorthGrey = 0.5;
-
-cv::Mat Wrap(const FrameView& f) {
-  return cv::Mat(f.height, f.width, CV_8UC3, const_cast<uint8_t*>(f.data), static_cast<size_t>(f.stride));
-}
 
 // Copies the frame's rows into `out`, a picture of its size.
 void CopyFrame(const FrameView& frame, Image* out) {
@@ -334,11 +331,34 @@ void EncoderImpl::AdaptStep() {
 
 namespace {
 
-// What the scene-cut measure compares: the picture at 1/8 scale in grey.
+// What the scene-cut measure compares: the picture at 1/8 scale in grey,
+// each pixel the mean of an 8x8 block (what is left at the right and bottom
+// edges is not looked at), grey by BT.601 weights.
 cv::Mat SmallGrey(const FrameView& f) {
-  cv::Mat small, grey;
-  cv::resize(Wrap(f), small, cv::Size(std::max(1, f.width / 8), std::max(1, f.height / 8)), 0, 0, cv::INTER_AREA);
-  cv::cvtColor(small, grey, cv::COLOR_BGR2GRAY);
+  constexpr int kBlock = 8;
+  const int w = std::max(1, f.width / kBlock), h = std::max(1, f.height / kBlock);
+  const int bw = std::min(kBlock, f.width), bh = std::min(kBlock, f.height);
+  cv::Mat grey(h, w, CV_8U);
+  std::vector<uint32_t> sum(size_t(w) * 3);
+  for (int y = 0; y < h; ++y) {
+    std::fill(sum.begin(), sum.end(), 0u);
+    for (int r = 0; r < bh; ++r) {
+      const uint8_t* row = f.data + size_t(y * bh + r) * f.stride;
+      for (int x = 0; x < w; ++x) {
+        const uint8_t* p = row + size_t(x) * bw * 3;
+        uint32_t b = 0, g = 0, red = 0;
+        for (int k = 0; k < bw; ++k) b += p[3 * k], g += p[3 * k + 1], red += p[3 * k + 2];
+        sum[3 * x] += b, sum[3 * x + 1] += g, sum[3 * x + 2] += red;
+      }
+    }
+    uint8_t* out = grey.ptr<uint8_t>(y);
+    const uint32_t area = uint32_t(bw * bh);
+    for (int x = 0; x < w; ++x) {
+      // 0.114 B + 0.587 G + 0.299 R in 1/256ths, over the block's area.
+      const uint64_t v = 29ull * sum[3 * x] + 150ull * sum[3 * x + 1] + 77ull * sum[3 * x + 2];
+      out[x] = static_cast<uint8_t>(std::min<uint64_t>(255, (v + 128ull * area) / (256ull * area)));
+    }
+  }
   return grey;
 }
 
@@ -856,19 +876,23 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
                             IntPoint{0, go.y},
                             IntPoint{go.x, 0}};
     const int count = lambda > 0 ? int(std::size(all)) : 2;
+    IntPoint distinct[std::size(all)];
+    int distinct_count = 0;
+    for (int j = 0; j < count; ++j)
+      if (std::find(distinct, distinct + distinct_count, all[j]) == distinct + distinct_count) distinct[distinct_count++] = all[j];
+    if (distinct_count == 1) continue;  // nothing to choose (a still knot): go it is
     IntPoint candidates[std::size(all)];
     double error[std::size(all)];
     int tried = 0;
     double go_samples = 0;
-    for (int j = 0; j < count; ++j) {
-      if (std::find(candidates, candidates + tried, all[j]) != candidates + tried) continue;
-      moved[k] = place(i, all[j]);
+    for (int j = 0; j < distinct_count; ++j) {
+      moved[k] = place(i, distinct[j]);
       const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
       if (e.samples == 0) {
         if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
         continue;
       }
-      candidates[tried] = all[j];
+      candidates[tried] = distinct[j];
       if (tried == 0) go_samples = double(e.samples);
       error[tried++] = e.mean();
     }
