@@ -33,6 +33,9 @@ knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_sy
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
 knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_synthetic_clip)
 knotcast_add_test(seq_window_test seq_window_test.cc)
+if(TARGET knotcast_demo_support)
+  knotcast_add_test(bd_rate_test bd_rate_test.cc LIBS knotcast_demo_support)
+endif()
 target_include_directories(seq_window_test PRIVATE ${PROJECT_SOURCE_DIR}/net/src)
 
 if(TARGET knotcast)
