@@ -22,6 +22,7 @@
 
 #include "pipeline.h"
 #include "quality.h"
+#include "rate_quality.h"
 #include "streaming.h"
 #include "video_io.h"
 
@@ -30,6 +31,7 @@ namespace kd = knotcast::demo;
 namespace {
 
 constexpr const char* kDefaultClip = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+constexpr const char* kSecondClip = "/usr/share/doc/opencv-doc/examples/data/vtest.avi";
 
 const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
@@ -67,10 +69,25 @@ const char* kRecvHelp =
     "  --json FILE       write the figures as JSON\n";
 
 const char* kBenchHelp =
-    "usage: knotcast bench --suite params [INPUT...] [options]\n"
-    "What the knots cost: encodes each INPUT (default: OpenCV's Megamind.avi) and reports the parameter\n"
-    "bits per frame (knot packets' bytes x 8 / frames that are not keyframes), knots, packets a second\n"
-    "and the bitrate. Nothing is written but a temporary file, removed afterwards.\n"
+    "usage: knotcast bench [INPUT...] --out DIR [options]              rate-quality (the default suite)\n"
+    "       knotcast bench --suite params [INPUT...] [options]\n"
+    "Rate-quality: knotcast at a ladder of --kbps and each classical codec through ffmpeg at\n"
+    "constant-quality ladders that bracket knotcast's range (one keyframe, one thread, raw streams),\n"
+    "measured with FFmpeg's ssim and psnr filters, full frame and face. Writes DIR/report.json,\n"
+    "DIR/report.md and DIR/rd.png, with BD-rates and the saving at equal SSIM. Inputs default to\n"
+    "OpenCV's Megamind.avi and vtest.avi (opencv-doc).\n"
+    "  --out DIR         where the report goes (default knotcast-bench)\n"
+    "  --codecs LIST     of x264 (veryslow, tune ssim), x264rt (veryfast, zerolatency), vp9 (libvpx-vp9\n"
+    "                    good), av1 (libaom-av1) (default: all four)\n"
+    "  --kbps LIST       knotcast's rates, kbit/s (default 4,6,8,12,16)\n"
+    "  --roi x,y,w,h     the face region to judge (default: the face the tracker finds)\n"
+    "  --frames N        only the first N frames of each input\n"
+    "  --max-points N    classical points per codec and clip, 2..30 (default 10)\n"
+    "  --keep            keep DIR/work (the streams, the decoded videos and ffmpeg's log)\n"
+    "  --knots N, ... as for encode\n"
+    "Params: what the knots cost: encodes each INPUT (default: OpenCV's Megamind.avi) and reports the\n"
+    "parameter bits per frame (knot packets' bytes x 8 / frames that are not keyframes), knots, packets\n"
+    "a second and the bitrate. Nothing is written but a temporary file, removed afterwards.\n"
     "  --knots N         tracked knots (default 64)\n"
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --kbps N          target bitrate (default 8)\n"
@@ -595,18 +612,60 @@ int Demo(int argc, char** argv) {
 
 }  // namespace
 
-int Bench(int argc, char** argv) {
-  Args a;
+// A comma-separated list of rates, each in (0, 10000].
+bool ParseRates(const std::string& list, std::vector<double>* out) {
+  out->clear();
+  size_t start = 0;
+  while (start <= list.size()) {
+    const size_t comma = std::min(list.find(',', start), list.size());
+    double v;
+    if (!ToNumber(list.substr(start, comma - start), 0.01, 10000, &v)) return false;
+    out->push_back(v);
+    start = comma + 1;
+  }
+  return !out->empty() && out->size() <= 32;
+}
+
+int BenchRateQuality(Args& a) {
+  kd::RateQualityConfig c;
   std::string err;
-  // Encode's options but --packet-interval (bench takes --packet-rate).
-  if (!Parse(argc, argv, 2,
-             {"--suite", "--knots", "--step", "--kbps", "--quality", "--packet-rate", "--inbetween", "--warp",
-              "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates", "--view-ranking"},
-             With(kEncodeFlags, {"--json"}), &a, &err))
+  if (a.options.count("--kbps") && !ParseRates(a.options["--kbps"], &c.kbps))
+    return Fail("--kbps must be a list of rates in 0.01..10000 kbit/s, like 4,8,16");
+  a.options.erase("--kbps");
+  if (a.options.count("--codecs") && !kd::ParseCodecs(a.options["--codecs"], &c.codecs, &err)) return Fail(err);
+  if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &c.roi)) return Fail("--roi must be x,y,w,h");
+  if (!NumberOption(a, "--frames", 2, 1e7, &c.max_frames, &err) ||
+      !NumberOption(a, "--max-points", 2, 30, &c.max_codec_points, &err))
     return Fail(err);
-  if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
-  if (!a.options.count("--suite")) return Fail("bench needs --suite (params; see --help)");
-  if (a.options["--suite"] != "params") return Fail("unknown bench suite " + a.options["--suite"] + " (params)");
+  if (!EncodeOptionsFrom(a, &c.knotcast, &err)) return Fail(err);
+  c.inputs = a.positional;
+  if (c.inputs.empty()) c.inputs = {kDefaultClip, kSecondClip};
+  c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
+  c.keep_streams = a.flags.count("--keep") > 0;
+  const bool tty = isatty(fileno(stderr));
+  c.progress = [tty](const std::string& line) {
+    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
+    else std::fprintf(stderr, "%s\n", line.c_str());
+  };
+  auto r = kd::RunRateQuality(c);
+  if (tty) std::fprintf(stderr, "\r\033[K");
+  if (!r.ok()) return Fail(r.status());
+  for (const kd::ClipResult& clip : r.value()) {
+    std::printf("%s:", clip.input.c_str());
+    for (const kd::CodecCurve& k : clip.classical) {
+      auto bd = kd::BdRate(k.Curve(false, false), clip.knotcast.Curve(false, false));
+      if (bd.ok()) std::printf("  BD-rate vs %s %+.1f %%", k.codec.c_str(), bd.value());
+      else std::printf("  BD-rate vs %s n/a", k.codec.c_str());
+    }
+    std::printf("\n");
+  }
+  std::printf("report: %s/report.md, %s/report.json, %s/rd.png\n", c.out_dir.c_str(), c.out_dir.c_str(),
+              c.out_dir.c_str());
+  return 0;
+}
+
+int BenchParams(Args& a) {
+  std::string err;
   kd::EncodeOptions o;
   o.knots = 64;
   o.quiet = true;
@@ -667,6 +726,26 @@ int Bench(int argc, char** argv) {
     std::printf("%s\n", j.str().c_str());
   }
   return 0;
+}
+
+int Bench(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2,
+             With(kEncodeValueOptions, {"--suite", "--out", "--codecs", "--roi", "--frames", "--max-points"}),
+             With(kEncodeFlags, {"--json", "--keep"}), &a, &err))
+    return Fail(err);
+  if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
+  const std::string suite = a.options.count("--suite") ? a.options["--suite"] : "rd";
+  a.options.erase("--suite");
+  if (suite == "rd") return BenchRateQuality(a);
+  if (suite == "params") {
+    for (const char* o : {"--out", "--codecs", "--roi", "--frames", "--max-points", "--packet-interval"})
+      if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the params suite");
+    if (a.flags.count("--keep")) return Fail("--keep is not an option of the params suite");
+    return BenchParams(a);
+  }
+  return Fail("unknown bench suite " + suite + " (rd, params)");
 }
 
 int main(int argc, char** argv) {

@@ -6,15 +6,12 @@
 #include <regex>
 
 namespace knotcast::demo {
-namespace {
 
 std::string ShellQuote(const std::string& s) {
   std::string o = "'";
   for (char c : s) o += (c == '\'') ? std::string("'\\''") : std::string(1, c);
   return o + "'";
 }
-
-}  // namespace
 
 bool ParseRegion(const std::string& text, Region* r) {
   int x, y, w, h;

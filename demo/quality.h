@@ -21,6 +21,9 @@ struct Quality {
 
 Result<Quality> MeasureQuality(const std::string& reference, const std::string& distorted, const Region& region = {});
 
+// `s` quoted for /bin/sh.
+std::string ShellQuote(const std::string& s);
+
 // Parses "x,y,w,h".
 bool ParseRegion(const std::string& text, Region* region);
 

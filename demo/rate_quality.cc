@@ -1,0 +1,487 @@
+#include "rate_quality.h"
+
+#include <sys/stat.h>
+
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <opencv2/core.hpp>
+
+#include "rd_plot.h"
+#include "video_io.h"
+
+namespace knotcast::demo {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+double Since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
+
+struct CodecLadder {
+  int worst, best, step;  // constant-quality settings, worst (cheapest) first
+};
+
+CodecLadder LadderOf(ClassicalCodec c) {
+  switch (c) {
+    case ClassicalCodec::kX264:
+    case ClassicalCodec::kX264Rt: return {51, 10, 3};
+    case ClassicalCodec::kVp9:
+    case ClassicalCodec::kAv1: return {63, 10, 4};
+  }
+  return {51, 10, 3};
+}
+
+const char* Extension(ClassicalCodec c) {
+  switch (c) {
+    case ClassicalCodec::kX264:
+    case ClassicalCodec::kX264Rt: return "264";
+    case ClassicalCodec::kVp9: return "ivf";
+    case ClassicalCodec::kAv1: return "obu";
+  }
+  return "bin";
+}
+
+// ffmpeg's arguments for one constant-quality encode with a single keyframe.
+std::string EncoderArgs(ClassicalCodec c, int crf) {
+  const std::string q = std::to_string(crf);
+  const std::string one_key = " -g 100000 -keyint_min 100000";
+  switch (c) {
+    case ClassicalCodec::kX264:
+      return "-c:v libx264 -preset veryslow -tune ssim -crf " + q + one_key + " -sc_threshold 0 -threads 1 -f h264";
+    case ClassicalCodec::kX264Rt:
+      return "-c:v libx264 -preset veryfast -tune zerolatency -crf " + q + one_key + " -sc_threshold 0 -threads 1 -f h264";
+    case ClassicalCodec::kVp9:
+      return "-c:v libvpx-vp9 -deadline good -cpu-used 2 -crf " + q + " -b:v 0" + one_key +
+             " -threads 1 -row-mt 0 -f ivf";
+    case ClassicalCodec::kAv1:
+      return "-c:v libaom-av1 -usage good -cpu-used 4 -crf " + q + " -b:v 0" + one_key + " -threads 1 -row-mt 0 -f obu";
+  }
+  return "";
+}
+
+// The stream's payload: everything for Annex B and OBU streams; an IVF file
+// less its 32-byte header and each frame's 12-byte header.
+Result<uint64_t> PayloadBytes(const std::string& path, ClassicalCodec c) {
+  std::error_code ec;
+  const uint64_t size = std::filesystem::file_size(path, ec);
+  if (ec) return IoError("cannot read " + path);
+  if (c != ClassicalCodec::kVp9) return size;
+  std::ifstream f(path, std::ios::binary);
+  unsigned char h[32];
+  if (!f.read(reinterpret_cast<char*>(h), 32) || std::string(reinterpret_cast<char*>(h), 4) != "DKIF")
+    return IoError(path + " is not an IVF file");
+  const uint32_t header = h[6] | (h[7] << 8);
+  if (header < 32 || header > size) return IoError(path + ": bad IVF header size");
+  f.seekg(header);
+  uint64_t payload = 0, at = header;
+  unsigned char fh[12];
+  while (f.read(reinterpret_cast<char*>(fh), 12)) {
+    const uint64_t n = uint64_t(fh[0]) | uint64_t(fh[1]) << 8 | uint64_t(fh[2]) << 16 | uint64_t(fh[3]) << 24;
+    if (at + 12 + n > size) return IoError(path + ": IVF frame runs past the end");
+    payload += n;
+    at += 12 + n;
+    f.seekg(int64_t(at));
+  }
+  return payload;
+}
+
+Status RunLogged(const std::string& cmd, const std::string& log, const std::string& what) {
+  const int rc = std::system((cmd + " >> " + ShellQuote(log) + " 2>&1").c_str());
+  if (rc != 0) return IoError(what + " failed (see " + log + ")");
+  return Status::Ok();
+}
+
+std::string Base(const std::string& path) {
+  const size_t slash = path.find_last_of('/');
+  return slash == std::string::npos ? path : path.substr(slash + 1);
+}
+
+// The job count and the clock, for the progress line.
+struct Progress {
+  const RateQualityConfig* config;
+  Clock::time_point start = Clock::now();
+  int done = 0, total = 0;
+  void Say(const std::string& what) const {
+    if (!config->progress) return;
+    const double elapsed = Since(start);
+    char b[512];
+    if (done > 0) {
+      const double left = elapsed / done * std::max(0, total - done);
+      std::snprintf(b, sizeof b, "[%d/~%d] %s  (%.0f s elapsed, about %.0f s left)", done + 1, total, what.c_str(),
+                    elapsed, left);
+    } else {
+      std::snprintf(b, sizeof b, "[%d/~%d] %s", done + 1, total, what.c_str());
+    }
+    config->progress(b);
+  }
+};
+
+Result<Quality> Measure(const std::string& src, const std::string& distorted, const Region& region) {
+  return MeasureQuality(src, distorted, region);
+}
+
+Result<RatePoint> MeasurePoint(const std::string& src, const std::string& distorted, const Region& face, RatePoint p) {
+  auto full = Measure(src, distorted, {});
+  if (!full.ok()) return full.status();
+  p.full = full.value();
+  if (!face.whole()) {
+    auto f = Measure(src, distorted, face);
+    if (!f.ok()) return f.status();
+    p.face = f.value();
+  }
+  return p;
+}
+
+// Whether a codec's ladder now reaches past knotcast's points: a rate above
+// the highest and a quality above the best, full frame and face.
+bool Covers(const CodecCurve& codec, const CodecCurve& knotcast, bool face) {
+  if (codec.points.empty()) return false;
+  double kr = 0, ks = 0, kf = 0;
+  for (const RatePoint& p : knotcast.points) kr = std::max(kr, p.kbps), ks = std::max(ks, p.full.ssim), kf = std::max(kf, p.face.ssim);
+  const RatePoint& last = codec.points.back();
+  return last.kbps >= 1.2 * kr && last.full.ssim > ks && (!face || last.face.ssim > kf);
+}
+
+JsonObject QualityJson(const Quality& q) {
+  JsonObject j;
+  j.Add("ssim", q.ssim).Add("psnr", q.psnr);
+  return j;
+}
+
+JsonObject PointJson(const RatePoint& p, bool face) {
+  JsonObject j;
+  j.Add("setting", p.setting).Add("kbps", p.kbps).Add("ssim", p.full.ssim).Add("psnr", p.full.psnr);
+  if (face) j.Add("face_ssim", p.face.ssim).Add("face_psnr", p.face.psnr);
+  j.Add("encode_seconds", p.seconds);
+  return j;
+}
+
+double JsonNumber(const Result<double>& r) { return r.ok() ? r.value() : std::nan(""); }
+
+std::string Cell(const Result<double>& r, const char* format) {
+  if (!r.ok()) return "n/a";
+  char b[64];
+  std::snprintf(b, sizeof b, format, r.value());
+  return b;
+}
+
+std::string MarkdownReport(const std::vector<ClipResult>& clips) {
+  std::string md = "# knotcast rate-quality report\n\n";
+  md += "Bitrate: file bytes x 8 / duration (knotcast: the .kc file; others: the raw stream). Quality: FFmpeg's ssim "
+        "and psnr filters on yuv420p over every frame. BD-rate: knotcast against each codec (PCHIP, over the range both "
+        "cover; negative = knotcast needs fewer bits). Saving: the rate the codec needs for knotcast's SSIM over "
+        "knotcast's rate.\n\n";
+  char b[512];
+  for (const ClipResult& c : clips) {
+    const bool face = !c.face.whole();
+    std::snprintf(b, sizeof b, "## %s (%dx%d, %zu frames, %.2f s)\n\n", Base(c.input).c_str(), c.width, c.height,
+                  c.frames, c.duration_s);
+    md += b;
+    if (face) {
+      std::snprintf(b, sizeof b, "Face region %d,%d,%dx%d. ", c.face.x, c.face.y, c.face.width, c.face.height);
+      md += b;
+    }
+    std::snprintf(b, sizeof b, "Frozen first frame: SSIM %.4f, PSNR %.2f dB", c.frozen_full.ssim, c.frozen_full.psnr);
+    md += b;
+    if (face) std::snprintf(b, sizeof b, "; face SSIM %.4f.\n\n", c.frozen_face.ssim), md += b;
+    else md += ".\n\n";
+    md += face ? "| codec | setting | kbit/s | SSIM | PSNR dB | face SSIM | face PSNR dB |\n|---|---|---|---|---|---|---|\n"
+               : "| codec | setting | kbit/s | SSIM | PSNR dB |\n|---|---|---|---|---|\n";
+    auto rows = [&](const CodecCurve& curve) {
+      for (const RatePoint& p : curve.points) {
+        if (face)
+          std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f | %.4f | %.2f |\n", curve.codec.c_str(),
+                        p.setting.c_str(), p.kbps, p.full.ssim, p.full.psnr, p.face.ssim, p.face.psnr);
+        else
+          std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f |\n", curve.codec.c_str(), p.setting.c_str(),
+                        p.kbps, p.full.ssim, p.full.psnr);
+        md += b;
+      }
+    };
+    rows(c.knotcast);
+    for (const CodecCurve& k : c.classical) rows(k);
+    md += "\nBD-rate of knotcast against each codec:\n\n";
+    md += face ? "| against | BD-rate SSIM | BD-rate PSNR | BD-rate face SSIM |\n|---|---|---|---|\n"
+               : "| against | BD-rate SSIM | BD-rate PSNR |\n|---|---|---|\n";
+    for (const CodecCurve& k : c.classical) {
+      md += "| " + k.codec + " | " + Cell(BdRate(k.Curve(false, false), c.knotcast.Curve(false, false)), "%+.1f %%") +
+            " | " + Cell(BdRate(k.Curve(false, true), c.knotcast.Curve(false, true)), "%+.1f %%");
+      if (face) md += " | " + Cell(BdRate(k.Curve(true, false), c.knotcast.Curve(true, false)), "%+.1f %%");
+      md += " |\n";
+    }
+    md += "\nSaving at equal SSIM (the codec's rate for knotcast's SSIM / knotcast's rate), full frame";
+    md += face ? " / face:\n\n" : ":\n\n";
+    md += "| knotcast point | kbit/s |";
+    for (const CodecCurve& k : c.classical) md += " " + k.codec + " |";
+    md += "\n|---|---|";
+    for (size_t i = 0; i < c.classical.size(); ++i) md += "---|";
+    md += "\n";
+    for (const RatePoint& p : c.knotcast.points) {
+      std::snprintf(b, sizeof b, "| %s | %.2f |", p.setting.c_str(), p.kbps);
+      md += b;
+      for (const CodecCurve& k : c.classical) {
+        md += " " + Cell(SavingAt(k, p, false), "%.2fx");
+        if (face) md += " / " + Cell(SavingAt(k, p, true), "%.2fx");
+        md += " |";
+      }
+      md += "\n";
+    }
+    md += "\n";
+  }
+  return md;
+}
+
+std::vector<PlotPanel> Panels(const std::vector<ClipResult>& clips) {
+  std::vector<PlotPanel> panels;
+  for (const ClipResult& c : clips) {
+    for (int psnr = 0; psnr < 2; ++psnr) {
+      PlotPanel p;
+      p.title = Base(c.input) + (psnr ? ": rate - PSNR, full frame" : ": rate - SSIM, full frame");
+      p.y_label = psnr ? "PSNR, dB" : "SSIM (All)";
+      auto series = [&](const CodecCurve& k) {
+        PlotSeries s;
+        s.name = k.codec;
+        for (const RatePoint& q : k.points) s.points.push_back({q.kbps, psnr ? q.full.psnr : q.full.ssim});
+        p.series.push_back(s);
+      };
+      series(c.knotcast);
+      for (const CodecCurve& k : c.classical) series(k);
+      p.has_baseline = true;
+      p.baseline = psnr ? c.frozen_full.psnr : c.frozen_full.ssim;
+      p.baseline_label = "frozen first frame";
+      panels.push_back(p);
+    }
+  }
+  return panels;
+}
+
+}  // namespace
+
+const char* CodecName(ClassicalCodec c) {
+  switch (c) {
+    case ClassicalCodec::kX264: return "x264";
+    case ClassicalCodec::kX264Rt: return "x264rt";
+    case ClassicalCodec::kVp9: return "vp9";
+    case ClassicalCodec::kAv1: return "av1";
+  }
+  return "?";
+}
+
+bool ParseCodecs(const std::string& list, std::vector<ClassicalCodec>* out, std::string* error) {
+  out->clear();
+  size_t start = 0;
+  while (start <= list.size()) {
+    const size_t comma = std::min(list.find(',', start), list.size());
+    const std::string name = list.substr(start, comma - start);
+    bool found = false;
+    for (ClassicalCodec c : {ClassicalCodec::kX264, ClassicalCodec::kX264Rt, ClassicalCodec::kVp9, ClassicalCodec::kAv1})
+      if (name == CodecName(c)) {
+        if (std::find(out->begin(), out->end(), c) == out->end()) out->push_back(c);
+        found = true;
+      }
+    if (!found) {
+      *error = "unknown codec '" + name + "' (x264, x264rt, vp9, av1)";
+      return false;
+    }
+    start = comma + 1;
+  }
+  return !out->empty();
+}
+
+std::vector<RdPoint> CodecCurve::Curve(bool face, bool psnr) const {
+  std::vector<RdPoint> c;
+  for (const RatePoint& p : points) {
+    const Quality& q = face ? p.face : p.full;
+    c.push_back({p.kbps, psnr ? q.psnr : q.ssim});
+  }
+  return c;
+}
+
+Result<double> SavingAt(const CodecCurve& codec, const RatePoint& point, bool face) {
+  if (!(point.kbps > 0)) return InvalidArgument("no rate");
+  auto r = RateAtQuality(codec.Curve(face, false), face ? point.face.ssim : point.full.ssim);
+  if (!r.ok()) return r.status();
+  return r.value() / point.kbps;
+}
+
+JsonObject ClipResult::Json() const {
+  const bool has_face = !face.whole();
+  JsonObject j;
+  j.Add("input", input).Add("width", double(width)).Add("height", double(height)).Add("frames", double(frames));
+  j.Add("duration_s", duration_s);
+  if (has_face) {
+    JsonObject r;
+    r.Add("x", double(face.x)).Add("y", double(face.y)).Add("width", double(face.width)).Add("height", double(face.height));
+    j.Add("face", r).Add("frozen_face", QualityJson(frozen_face));
+  }
+  j.Add("frozen", QualityJson(frozen_full));
+  std::vector<JsonObject> codecs;
+  auto curve_json = [&](const CodecCurve& k, bool is_knotcast) {
+    JsonObject c;
+    c.Add("codec", k.codec);
+    std::vector<JsonObject> pts;
+    for (const RatePoint& p : k.points) {
+      JsonObject pj = PointJson(p, has_face);
+      if (!is_knotcast) {
+        // nothing more per point
+      }
+      pts.push_back(pj);
+    }
+    c.Add("points", pts);
+    if (!is_knotcast) {
+      JsonObject bd;
+      bd.Add("ssim", JsonNumber(BdRate(k.Curve(false, false), knotcast.Curve(false, false))))
+          .Add("psnr", JsonNumber(BdRate(k.Curve(false, true), knotcast.Curve(false, true))));
+      if (has_face) bd.Add("face_ssim", JsonNumber(BdRate(k.Curve(true, false), knotcast.Curve(true, false))));
+      c.Add("knotcast_bd_rate_percent", bd);
+      std::vector<JsonObject> savings;
+      for (const RatePoint& p : knotcast.points) {
+        JsonObject s;
+        s.Add("knotcast_kbps", p.kbps).Add("full", JsonNumber(SavingAt(k, p, false)));
+        if (has_face) s.Add("face", JsonNumber(SavingAt(k, p, true)));
+        savings.push_back(s);
+      }
+      c.Add("saving_at_equal_ssim", savings);
+    }
+    codecs.push_back(c);
+  };
+  curve_json(knotcast, true);
+  for (const CodecCurve& k : classical) curve_json(k, false);
+  j.Add("codecs", codecs);
+  return j;
+}
+
+Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) {
+  if (config.inputs.empty()) return InvalidArgument("bench: no inputs");
+  if (config.kbps.empty()) return InvalidArgument("bench: no knotcast rates");
+  for (double k : config.kbps)
+    if (!(k > 0 && k <= 10000)) return InvalidArgument("bench: rates must be in (0, 10000] kbit/s");
+  std::error_code ec;
+  std::filesystem::create_directories(config.out_dir, ec);
+  if (ec) return IoError("cannot create " + config.out_dir);
+  const std::string work = config.out_dir + "/work";
+  std::filesystem::create_directories(work, ec);
+  if (ec) return IoError("cannot create " + work);
+  const std::string log = work + "/ffmpeg.log";
+  Progress progress{&config};
+  progress.total = int(config.inputs.size() * (config.kbps.size() + 2 + config.codecs.size() * 7));
+
+  std::vector<ClipResult> clips;
+  for (size_t n = 0; n < config.inputs.size(); ++n) {
+    const std::string& input = config.inputs[n];
+    ClipResult clip;
+    clip.input = input;
+    // One source for every codec: the frames as knotcast reads them, in y4m.
+    const std::string src = work + "/source" + std::to_string(n) + ".y4m";
+    progress.Say(Base(input) + ": reading");
+    {
+      auto in = VideoSource::Open(input);
+      if (!in.ok()) return in.status();
+      auto out = VideoSink::Create(src, in.value()->width(), in.value()->height(), in.value()->fps_num(),
+                                   in.value()->fps_den());
+      if (!out.ok()) return out.status();
+      cv::Mat f;
+      while ((config.max_frames == 0 || clip.frames < config.max_frames) && in.value()->Read(&f)) {
+        KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f));
+        ++clip.frames;
+      }
+      KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
+      clip.width = in.value()->width(), clip.height = in.value()->height();
+      clip.duration_s = clip.frames * double(in.value()->fps_den()) / in.value()->fps_num();
+    }
+    ++progress.done;
+    clip.face = config.roi;
+    clip.knotcast.codec = "knotcast";
+    for (double kbps : config.kbps) {
+      char what[64];
+      std::snprintf(what, sizeof what, "%g kbit/s", kbps);
+      progress.Say(Base(input) + ": knotcast " + what);
+      EncodeOptions o = config.knotcast;
+      o.kbps = kbps;
+      o.quiet = true;
+      const std::string kc = work + "/knotcast.kc", dec = work + "/knotcast.y4m";
+      const auto t0 = Clock::now();
+      auto st = EncodeFile(src, kc, o);
+      if (!st.ok()) return Status(st.status().code(), input + ": " + st.status().message());
+      const double seconds = Since(t0);
+      auto ds = DecodeFile(kc, dec);
+      if (!ds.ok()) return ds.status();
+      if (clip.face.whole() && st->face.width > 0)
+        clip.face = Region{st->face.x, st->face.y, st->face.width & ~1, st->face.height & ~1};
+      RatePoint p;
+      p.setting = what;
+      p.kbps = st->kbps();
+      p.seconds = seconds;
+      auto m = MeasurePoint(src, dec, clip.face, p);
+      if (!m.ok()) return m.status();
+      clip.knotcast.points.push_back(m.value());
+      ++progress.done;
+    }
+    std::sort(clip.knotcast.points.begin(), clip.knotcast.points.end(),
+              [](const RatePoint& a, const RatePoint& b) { return a.kbps < b.kbps; });
+    {  // the baseline: the first frame held
+      progress.Say(Base(input) + ": frozen first frame");
+      const std::string frozen = work + "/frozen.y4m";
+      auto in = VideoSource::Open(src);
+      if (!in.ok()) return in.status();
+      auto out = VideoSink::Create(frozen, clip.width, clip.height, in.value()->fps_num(), in.value()->fps_den());
+      if (!out.ok()) return out.status();
+      cv::Mat first, f;
+      while (in.value()->Read(&f)) {
+        if (first.empty()) first = f.clone();
+        KNOTCAST_RETURN_IF_ERROR(out.value()->Write(first));
+      }
+      KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
+      auto full = Measure(src, frozen, {});
+      if (!full.ok()) return full.status();
+      clip.frozen_full = full.value();
+      if (!clip.face.whole()) {
+        auto f2 = Measure(src, frozen, clip.face);
+        if (!f2.ok()) return f2.status();
+        clip.frozen_face = f2.value();
+      }
+      ++progress.done;
+    }
+    for (ClassicalCodec codec : config.codecs) {
+      CodecCurve curve;
+      curve.codec = CodecName(codec);
+      const CodecLadder ladder = LadderOf(codec);
+      const std::string stream = work + "/" + curve.codec + "." + Extension(codec);
+      for (int crf = ladder.worst; crf >= ladder.best && int(curve.points.size()) < config.max_codec_points;
+           crf -= ladder.step) {
+        progress.Say(Base(input) + ": " + curve.codec + " crf " + std::to_string(crf));
+        const auto t0 = Clock::now();
+        KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(src) + " " +
+                                               EncoderArgs(codec, crf) + " " + ShellQuote(stream),
+                                           log, curve.codec + " encoding"));
+        RatePoint p;
+        p.setting = "crf " + std::to_string(crf);
+        p.seconds = Since(t0);
+        auto bytes = PayloadBytes(stream, codec);
+        if (!bytes.ok()) return bytes.status();
+        p.kbps = bytes.value() * 8.0 / clip.duration_s / 1000.0;
+        auto m = MeasurePoint(src, stream, clip.face, p);
+        if (!m.ok()) return m.status();
+        curve.points.push_back(m.value());
+        ++progress.done;
+        if (Covers(curve, clip.knotcast, !clip.face.whole())) break;
+      }
+      clip.classical.push_back(curve);
+    }
+    clips.push_back(clip);
+    // The report so far, so that a long run leaves something to read.
+    std::string json = "{\"suite\": \"rate-quality\", \"clips\": [\n";
+    for (size_t i = 0; i < clips.size(); ++i) json += (i ? ",\n" : "") + clips[i].Json().str();
+    json += "\n]}\n";
+    KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/report.json", json));
+    KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/report.md", MarkdownReport(clips)));
+    KNOTCAST_RETURN_IF_ERROR(WritePlot(config.out_dir + "/rd.png", Panels(clips), 2));
+  }
+  if (!config.keep_streams) std::filesystem::remove_all(work, ec);
+  return clips;
+}
+
+}  // namespace knotcast::demo

@@ -1,0 +1,76 @@
+// `knotcast bench`'s rate-quality suite: knotcast at a ladder of bitrates
+// and classical codecs through the ffmpeg program at constant-quality
+// ladders that bracket knotcast's range, all measured alike (DESIGN.md,
+// "How figures are counted"), with BD-rates and the saving at equal SSIM.
+#ifndef KNOTCAST_DEMO_RATE_QUALITY_H_
+#define KNOTCAST_DEMO_RATE_QUALITY_H_
+
+#include <functional>
+#include <string>
+#include <vector>
+
+#include "bd_rate.h"
+#include "json.h"
+#include "pipeline.h"
+#include "quality.h"
+
+namespace knotcast::demo {
+
+// The classical codecs, each given one keyframe at the start and charged its
+// raw bitstream only: x264 veryslow/tune ssim (Annex B), x264 veryfast/
+// zerolatency ("x264rt"), libvpx-vp9 good (IVF less its headers) and
+// libaom-av1 (OBUs). One thread each.
+enum class ClassicalCodec { kX264, kX264Rt, kVp9, kAv1 };
+const char* CodecName(ClassicalCodec c);
+// "x264,x264rt,vp9,av1" (any subset, any order).
+bool ParseCodecs(const std::string& list, std::vector<ClassicalCodec>* out, std::string* error);
+
+struct RateQualityConfig {
+  std::vector<std::string> inputs;
+  std::string out_dir;  // report.json, report.md, rd.png; work/ inside for the streams
+  std::vector<ClassicalCodec> codecs = {ClassicalCodec::kX264, ClassicalCodec::kX264Rt, ClassicalCodec::kVp9,
+                                        ClassicalCodec::kAv1};
+  std::vector<double> kbps = {4, 6, 8, 12, 16};  // knotcast's ladder, kbit/s
+  Region roi;                // the face region; whole: the tracker's detector finds it
+  EncodeOptions knotcast;    // knotcast's other options (kbps is set per point)
+  int max_codec_points = 10; // per codec and clip: the ladder stops here
+  size_t max_frames = 0;     // the first this many frames of each input; 0: all
+  bool keep_streams = false; // keep work/ (the streams and decoded videos)
+  std::function<void(const std::string&)> progress;  // one line at a time, no newline
+};
+
+struct RatePoint {
+  std::string setting;  // "8 kbit/s" or "crf 41"
+  double kbps = 0;      // bytes x 8 / duration
+  Quality full, face;
+  double seconds = 0;   // encoding time
+};
+
+struct CodecCurve {
+  std::string codec;
+  std::vector<RatePoint> points;  // by rising rate
+  std::vector<RdPoint> Curve(bool face, bool psnr) const;
+};
+
+struct ClipResult {
+  std::string input;
+  int width = 0, height = 0;
+  size_t frames = 0;
+  double duration_s = 0;
+  Region face;  // whole: no face region
+  Quality frozen_full, frozen_face;
+  CodecCurve knotcast;
+  std::vector<CodecCurve> classical;
+  JsonObject Json() const;  // the points, the BD-rates and the savings
+};
+
+// Runs the suite over every input; writes DIR/report.json, DIR/report.md and DIR/rd.png.
+Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config);
+
+// The saving at equal quality at a knotcast point: the rate `codec` needs for
+// the point's quality over the point's rate (an error beyond its ladder).
+Result<double> SavingAt(const CodecCurve& codec, const RatePoint& point, bool face);
+
+}  // namespace knotcast::demo
+
+#endif  // KNOTCAST_DEMO_RATE_QUALITY_H_
