@@ -18,6 +18,7 @@
 #include <regex>
 #include <thread>
 
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/videoio.hpp>
 
 #include "knotcast.pb.h"
@@ -347,6 +348,57 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   const RunResult bad = Knotcast({"bench", "--suite", "nonsense", "clip.y4m"});
   EXPECT_NE(bad.code, 0);
   EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
+}
+
+// The rate-quality suite on a short clip: its reports exist and agree with
+// what plain ffmpeg says of the same streams.
+TEST_F(CliTest, BenchRateQualityReportsAgreeWithPlainFfmpeg) {
+  WriteClip("clip.y4m", 40);
+  const RunResult r = Knotcast({"bench", "clip.y4m", "--out", P("rq").string(), "--kbps", "6,12", "--codecs", "x264",
+                                "--max-points", "3", "--roi", "40,40,96,80", "--keep"},
+                               300);
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  const std::string json = ReadText(P("rq/report.json")), md = ReadText(P("rq/report.md"));
+  ASSERT_FALSE(json.empty());
+  EXPECT_NE(md.find("BD-rate"), std::string::npos);
+  const cv::Mat plot = cv::imread(P("rq/rd.png").string());
+  ASSERT_FALSE(plot.empty());
+  EXPECT_EQ(plot.cols, 1440);  // SSIM and PSNR panels
+  EXPECT_FALSE(std::isnan(JsonNumber(json, "face_ssim")));
+  // x264's first point (crf 51) again, by hand: its bitrate and SSIM.
+  const size_t at = json.find("\"setting\": \"crf 51\"");
+  ASSERT_NE(at, std::string::npos) << json.substr(0, 400);
+  const std::string point = json.substr(at, 300);
+  const fs::path stream = P("mine.264");
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i '" + P("rq/work/source0.y4m").string() +
+                         "' -c:v libx264 -preset veryslow -tune ssim -crf 51 -g 100000 -keyint_min 100000 "
+                         "-sc_threshold 0 -threads 1 -f h264 '" + stream.string() + "'")
+                            .c_str()),
+            0);
+  const double kbps = fs::file_size(stream) * 8.0 / (40 / 30.0) / 1000.0;
+  EXPECT_NEAR(JsonNumber(point, "kbps"), kbps, 0.01 * kbps);
+  const std::string ssim_cmd = "ffmpeg -nostdin -hide_banner -i '" + stream.string() + "' -i '" +
+                               P("clip.y4m").string() + "' -lavfi '[0:v][1:v]ssim' -f null - 2>&1";
+  std::FILE* f = popen(ssim_cmd.c_str(), "r");
+  ASSERT_NE(f, nullptr);
+  std::string out;
+  char line[512];
+  while (std::fgets(line, sizeof line, f)) out += line;
+  pclose(f);
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(out, m, std::regex("All:([0-9.]+)"))) << out;
+  EXPECT_NEAR(JsonNumber(point, "ssim"), std::stod(m[1]), 0.002);
+  std::printf("x264 crf 51: report %.3f kbit/s SSIM %.4f; by hand %.3f kbit/s SSIM %.4f\n", JsonNumber(point, "kbps"),
+              JsonNumber(point, "ssim"), kbps, std::stod(m[1]));
+  // Bad settings: one line, non-zero.
+  for (const std::vector<std::string>& args : {std::vector<std::string>{"bench", "clip.y4m", "--codecs", "x265"},
+                                                {"bench", "clip.y4m", "--kbps", "6,,8"},
+                                                {"bench", "clip.y4m", "--max-points", "1"},
+                                                {"bench", "--suite", "params", "clip.y4m", "--codecs", "x264"}}) {
+    const RunResult bad = Knotcast(args);
+    EXPECT_NE(bad.code, 0) << args[2];
+    EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
+  }
 }
 
 TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
