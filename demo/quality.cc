@@ -24,8 +24,11 @@ bool ParseRegion(const std::string& text, Region* r) {
 
 Result<Quality> MeasureQuality(const std::string& reference, const std::string& distorted, const Region& region) {
   // Frames are paired by index, not timestamp: sources with irregular
-  // timestamps (Megamind.avi) would otherwise be compared with the wrong frames.
-  std::string prep = "setpts=N/(FRAME_RATE*TB),format=yuv420p";
+  // timestamps (Megamind.avi) would otherwise be compared with the wrong
+  // frames, and raw streams without timing (AV1 OBUs) are read at 25 fps.
+  // Both inputs get the same clock, frame N at N/25 s exactly (in a time
+  // base of 1/25 s: a finer one would round some frames onto others).
+  std::string prep = "settb=1/25,setpts=N,format=yuv420p";
   if (!region.whole())
     prep = "crop=" + std::to_string(region.width) + ":" + std::to_string(region.height) + ":" +
            std::to_string(region.x) + ":" + std::to_string(region.y) + "," + prep;

@@ -88,6 +88,19 @@ Result<uint64_t> PayloadBytes(const std::string& path, ClassicalCodec c) {
   return payload;
 }
 
+// How a classical codec may spend fewer bits than its ladder's floor: a
+// smaller picture (divisor of the size) and fewer frames (every step-th).
+struct Variant {
+  int size = 1, step = 1;
+  std::string Name() const {
+    std::string n;
+    if (size > 1) n += ", 1/" + std::to_string(size) + " size";
+    if (step > 1) n += ", 1/" + std::to_string(step) + " rate";
+    return n;
+  }
+};
+constexpr Variant kVariants[] = {{1, 1}, {2, 1}, {2, 2}, {4, 2}, {4, 4}};
+
 Status RunLogged(const std::string& cmd, const std::string& log, const std::string& what) {
   const int rc = std::system((cmd + " >> " + ShellQuote(log) + " 2>&1").c_str());
   if (rc != 0) return IoError(what + " failed (see " + log + ")");
@@ -203,10 +216,26 @@ std::string MarkdownReport(const std::vector<ClipResult>& clips) {
     };
     rows(c.knotcast);
     for (const CodecCurve& k : c.classical) rows(k);
+    std::vector<const CodecCurve*> against;
+    for (const CodecCurve& k : c.classical) against.push_back(&k);
+    for (const CodecCurve& k : c.classical_any_size) {
+      against.push_back(&k);
+      for (const RatePoint& p : k.points)
+        if (p.setting.find("size") != std::string::npos || p.setting.find("rate") != std::string::npos) {
+          if (face)
+            std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f | %.4f | %.2f |\n", k.codec.c_str(),
+                          p.setting.c_str(), p.kbps, p.full.ssim, p.full.psnr, p.face.ssim, p.face.psnr);
+          else
+            std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f |\n", k.codec.c_str(), p.setting.c_str(),
+                          p.kbps, p.full.ssim, p.full.psnr);
+          md += b;
+        }
+    }
     md += "\nBD-rate of knotcast against each codec:\n\n";
     md += face ? "| against | BD-rate SSIM | BD-rate PSNR | BD-rate face SSIM |\n|---|---|---|---|\n"
                : "| against | BD-rate SSIM | BD-rate PSNR |\n|---|---|---|\n";
-    for (const CodecCurve& k : c.classical) {
+    for (const CodecCurve* kp : against) {
+      const CodecCurve& k = *kp;
       md += "| " + k.codec + " | " + Cell(BdRate(k.Curve(false, false), c.knotcast.Curve(false, false)), "%+.1f %%") +
             " | " + Cell(BdRate(k.Curve(false, true), c.knotcast.Curve(false, true)), "%+.1f %%");
       if (face) md += " | " + Cell(BdRate(k.Curve(true, false), c.knotcast.Curve(true, false)), "%+.1f %%");
@@ -215,16 +244,16 @@ std::string MarkdownReport(const std::vector<ClipResult>& clips) {
     md += "\nSaving at equal SSIM (the codec's rate for knotcast's SSIM / knotcast's rate), full frame";
     md += face ? " / face:\n\n" : ":\n\n";
     md += "| knotcast point | kbit/s |";
-    for (const CodecCurve& k : c.classical) md += " " + k.codec + " |";
+    for (const CodecCurve* k : against) md += " " + k->codec + " |";
     md += "\n|---|---|";
-    for (size_t i = 0; i < c.classical.size(); ++i) md += "---|";
+    for (size_t i = 0; i < against.size(); ++i) md += "---|";
     md += "\n";
     for (const RatePoint& p : c.knotcast.points) {
       std::snprintf(b, sizeof b, "| %s | %.2f |", p.setting.c_str(), p.kbps);
       md += b;
-      for (const CodecCurve& k : c.classical) {
-        md += " " + Cell(SavingAt(k, p, false), "%.2fx");
-        if (face) md += " / " + Cell(SavingAt(k, p, true), "%.2fx");
+      for (const CodecCurve* k : against) {
+        md += " " + Cell(SavingAt(*k, p, false), "%.2fx");
+        if (face) md += " / " + Cell(SavingAt(*k, p, true), "%.2fx");
         md += " |";
       }
       md += "\n";
@@ -237,22 +266,27 @@ std::string MarkdownReport(const std::vector<ClipResult>& clips) {
 std::vector<PlotPanel> Panels(const std::vector<ClipResult>& clips) {
   std::vector<PlotPanel> panels;
   for (const ClipResult& c : clips) {
-    for (int psnr = 0; psnr < 2; ++psnr) {
-      PlotPanel p;
-      p.title = Base(c.input) + (psnr ? ": rate - PSNR, full frame" : ": rate - SSIM, full frame");
-      p.y_label = psnr ? "PSNR, dB" : "SSIM (All)";
-      auto series = [&](const CodecCurve& k) {
-        PlotSeries s;
-        s.name = k.codec;
-        for (const RatePoint& q : k.points) s.points.push_back({q.kbps, psnr ? q.full.psnr : q.full.ssim});
-        p.series.push_back(s);
-      };
-      series(c.knotcast);
-      for (const CodecCurve& k : c.classical) series(k);
-      p.has_baseline = true;
-      p.baseline = psnr ? c.frozen_full.psnr : c.frozen_full.ssim;
-      p.baseline_label = "frozen first frame";
-      panels.push_back(p);
+    for (int best_of = 0; best_of < 2; ++best_of) {
+      if (best_of && c.classical_any_size.empty()) continue;
+      for (int psnr = 0; psnr < 2; ++psnr) {
+        PlotPanel p;
+        p.title = Base(c.input) + (psnr ? ": rate - PSNR" : ": rate - SSIM") +
+                  (best_of ? ", codecs at any size/rate (best)" : ", full frame");
+        p.y_label = psnr ? "PSNR, dB" : "SSIM (All)";
+        auto series = [&](const CodecCurve& k, bool front) {
+          PlotSeries s;
+          s.name = k.codec;
+          for (const RatePoint& q : k.points) s.points.push_back({q.kbps, psnr ? q.full.psnr : q.full.ssim});
+          if (front) s.points = ParetoFront(s.points);
+          p.series.push_back(s);
+        };
+        series(c.knotcast, false);
+        for (const CodecCurve& k : best_of ? c.classical_any_size : c.classical) series(k, best_of);
+        p.has_baseline = true;
+        p.baseline = psnr ? c.frozen_full.psnr : c.frozen_full.ssim;
+        p.baseline_label = "frozen first frame";
+        panels.push_back(p);
+      }
     }
   }
   return panels;
@@ -350,6 +384,7 @@ JsonObject ClipResult::Json() const {
   };
   curve_json(knotcast, true);
   for (const CodecCurve& k : classical) curve_json(k, false);
+  for (const CodecCurve& k : classical_any_size) curve_json(k, false);
   j.Add("codecs", codecs);
   return j;
 }
@@ -367,13 +402,14 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
   if (ec) return IoError("cannot create " + work);
   const std::string log = work + "/ffmpeg.log";
   Progress progress{&config};
-  progress.total = int(config.inputs.size() * (config.kbps.size() + 2 + config.codecs.size() * 7));
+  progress.total = int(config.inputs.size() * (config.kbps.size() + 2 + config.codecs.size() * 12));
 
   std::vector<ClipResult> clips;
   for (size_t n = 0; n < config.inputs.size(); ++n) {
     const std::string& input = config.inputs[n];
     ClipResult clip;
     clip.input = input;
+    uint32_t fps_num = 30, fps_den = 1;
     // One source for every codec: the frames as knotcast reads them, in y4m.
     const std::string src = work + "/source" + std::to_string(n) + ".y4m";
     progress.Say(Base(input) + ": reading");
@@ -390,6 +426,7 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
       }
       KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
       clip.width = in.value()->width(), clip.height = in.value()->height();
+      fps_num = in.value()->fps_num(), fps_den = in.value()->fps_den();
       clip.duration_s = clip.frames * double(in.value()->fps_den()) / in.value()->fps_num();
     }
     ++progress.done;
@@ -446,30 +483,76 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
       ++progress.done;
     }
     for (ClassicalCodec codec : config.codecs) {
-      CodecCurve curve;
-      curve.codec = CodecName(codec);
+      CodecCurve plain, any;
+      plain.codec = CodecName(codec);
+      any.codec = plain.codec + " any size/rate";
       const CodecLadder ladder = LadderOf(codec);
-      const std::string stream = work + "/" + curve.codec + "." + Extension(codec);
-      for (int crf = ladder.worst; crf >= ladder.best && int(curve.points.size()) < config.max_codec_points;
-           crf -= ladder.step) {
-        progress.Say(Base(input) + ": " + curve.codec + " crf " + std::to_string(crf));
-        const auto t0 = Clock::now();
-        KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(src) + " " +
-                                               EncoderArgs(codec, crf) + " " + ShellQuote(stream),
-                                           log, curve.codec + " encoding"));
-        RatePoint p;
-        p.setting = "crf " + std::to_string(crf);
-        p.seconds = Since(t0);
-        auto bytes = PayloadBytes(stream, codec);
-        if (!bytes.ok()) return bytes.status();
-        p.kbps = bytes.value() * 8.0 / clip.duration_s / 1000.0;
-        auto m = MeasurePoint(src, stream, clip.face, p);
-        if (!m.ok()) return m.status();
-        curve.points.push_back(m.value());
-        ++progress.done;
-        if (Covers(curve, clip.knotcast, !clip.face.whole())) break;
+      const std::string stream = work + "/" + plain.codec + "." + Extension(codec);
+      double knotcast_low = 1e300, knotcast_high = 0;
+      for (const RatePoint& p : clip.knotcast.points)
+        knotcast_low = std::min(knotcast_low, p.kbps), knotcast_high = std::max(knotcast_high, p.kbps);
+      for (const Variant& v : kVariants) {
+        const int w = (clip.width / v.size) & ~1, h = (clip.height / v.size) & ~1;
+        if (v.size > 1 && std::min(w, h) < 32) continue;
+        if (v.size > 1 || v.step > 1) {
+          // Only where the full ladder cannot come down to knotcast's rates.
+          if (plain.points.empty() || plain.points.front().kbps <= knotcast_low) break;
+        }
+        // The variant's source: smaller, fewer frames, at the lower frame rate.
+        std::string variant_src = src;
+        if (v.size > 1 || v.step > 1) {
+          variant_src = work + "/variant.y4m";
+          char vf[256];
+          std::snprintf(vf, sizeof vf, "select='not(mod(n,%d))',setpts=N/(%u/%u*TB),scale=%d:%d:flags=area",
+                        v.step, fps_num, fps_den * v.step, w, h);
+          KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(src) +
+                                                 " -vf " + ShellQuote(vf) + " -r " + std::to_string(fps_num) + "/" +
+                                                 std::to_string(fps_den * v.step) + " -pix_fmt yuv420p " +
+                                                 ShellQuote(variant_src),
+                                             log, "making a smaller source"));
+        }
+        int points = 0;
+        for (int crf = ladder.worst; crf >= ladder.best && points < config.max_codec_points; crf -= ladder.step) {
+          progress.Say(Base(input) + ": " + plain.codec + " crf " + std::to_string(crf) + v.Name());
+          const auto t0 = Clock::now();
+          KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(variant_src) +
+                                                 " " + EncoderArgs(codec, crf) + " " + ShellQuote(stream),
+                                             log, plain.codec + " encoding"));
+          RatePoint p;
+          p.setting = "crf " + std::to_string(crf) + v.Name();
+          p.seconds = Since(t0);
+          auto bytes = PayloadBytes(stream, codec);
+          if (!bytes.ok()) return bytes.status();
+          p.kbps = bytes.value() * 8.0 / clip.duration_s / 1000.0;
+          // Measured at the clip's size and frame count: upscaled, each frame held for `step`.
+          std::string shown = stream;
+          if (v.size > 1 || v.step > 1) {
+            shown = work + "/shown.y4m";
+            char vf[256];
+            std::snprintf(vf, sizeof vf, "setpts=N*%d/(%u/%u*TB),scale=%d:%d:flags=bicubic,fps=%u/%u,tpad=stop_mode=clone:stop=%d",
+                          v.step, fps_num, fps_den, clip.width, clip.height, fps_num, fps_den, v.step);
+            KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(stream) +
+                                                   " -vf " + ShellQuote(vf) + " -frames:v " +
+                                                   std::to_string(clip.frames) + " -pix_fmt yuv420p " +
+                                                   ShellQuote(shown),
+                                               log, "restoring a smaller stream"));
+          }
+          auto m = MeasurePoint(src, shown, clip.face, p);
+          if (!m.ok()) return m.status();
+          ++points;
+          ++progress.done;
+          any.points.push_back(m.value());
+          if (v.size == 1 && v.step == 1) {
+            plain.points.push_back(m.value());
+            if (Covers(plain, clip.knotcast, !clip.face.whole())) break;
+          } else if (m->kbps >= 1.2 * knotcast_high) {
+            break;
+          }
+        }
       }
-      clip.classical.push_back(curve);
+      std::sort(any.points.begin(), any.points.end(), [](const RatePoint& a, const RatePoint& b) { return a.kbps < b.kbps; });
+      clip.classical.push_back(plain);
+      if (any.points.size() > plain.points.size()) clip.classical_any_size.push_back(any);
     }
     clips.push_back(clip);
     // The report so far, so that a long run leaves something to read.

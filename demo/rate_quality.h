@@ -40,7 +40,7 @@ struct RateQualityConfig {
 };
 
 struct RatePoint {
-  std::string setting;  // "8 kbit/s" or "crf 41"
+  std::string setting;  // "8 kbit/s", "crf 41" or "crf 41, 1/2 size, 1/2 rate"
   double kbps = 0;      // bytes x 8 / duration
   Quality full, face;
   double seconds = 0;   // encoding time
@@ -60,7 +60,14 @@ struct ClipResult {
   Region face;  // whole: no face region
   Quality frozen_full, frozen_face;
   CodecCurve knotcast;
+  // Per codec: its constant-quality ladder at the clip's size and frame rate
+  // (DESIGN.md's main comparison), and, where that ladder cannot reach down
+  // to knotcast's rates, the harder comparison: the same ladder also at half
+  // and quarter size and frame rate (upscaled and repeated for measuring),
+  // every point in one curve, of which the BD figures take the best at each
+  // rate (the Pareto front).
   std::vector<CodecCurve> classical;
+  std::vector<CodecCurve> classical_any_size;
   JsonObject Json() const;  // the points, the BD-rates and the savings
 };
 
