@@ -8,6 +8,8 @@
 
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
+#include <functional>
 #include <map>
 #include <initializer_list>
 #include <set>
@@ -23,6 +25,7 @@
 #include "pipeline.h"
 #include "quality.h"
 #include "rate_quality.h"
+#include "speed_suite.h"
 #include "streaming.h"
 #include "video_io.h"
 
@@ -626,6 +629,14 @@ bool ParseRates(const std::string& list, std::vector<double>* out) {
   return !out->empty() && out->size() <= 32;
 }
 
+std::function<void(const std::string&)> ProgressLine() {
+  const bool tty = isatty(fileno(stderr));
+  return [tty](const std::string& line) {
+    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
+    else std::fprintf(stderr, "%s\n", line.c_str());
+  };
+}
+
 int BenchRateQuality(Args& a) {
   kd::RateQualityConfig c;
   std::string err;
@@ -642,13 +653,9 @@ int BenchRateQuality(Args& a) {
   if (c.inputs.empty()) c.inputs = {kDefaultClip, kSecondClip};
   c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
   c.keep_streams = a.flags.count("--keep") > 0;
-  const bool tty = isatty(fileno(stderr));
-  c.progress = [tty](const std::string& line) {
-    if (tty) std::fprintf(stderr, "\r\033[K%s", line.c_str());
-    else std::fprintf(stderr, "%s\n", line.c_str());
-  };
+  c.progress = ProgressLine();
   auto r = kd::RunRateQuality(c);
-  if (tty) std::fprintf(stderr, "\r\033[K");
+  if (isatty(fileno(stderr))) std::fprintf(stderr, "\r\033[K");
   if (!r.ok()) return Fail(r.status());
   for (const kd::ClipResult& clip : r.value()) {
     std::printf("%s:", clip.input.c_str());
@@ -661,6 +668,88 @@ int BenchRateQuality(Args& a) {
   }
   std::printf("report: %s/report.md, %s/report.json, %s/rd.png\n", c.out_dir.c_str(), c.out_dir.c_str(),
               c.out_dir.c_str());
+  return 0;
+}
+
+// "320x180,640x360,..."
+bool ParseSizes(const std::string& list, std::vector<std::pair<int, int>>* out) {
+  out->clear();
+  size_t start = 0;
+  while (start <= list.size()) {
+    const size_t comma = std::min(list.find(',', start), list.size());
+    int w = 0, h = 0;
+    char tail;
+    if (std::sscanf(list.substr(start, comma - start).c_str(), "%dx%d%c", &w, &h, &tail) != 2 || w < 64 || h < 64 ||
+        w > 4096 || h > 4096)
+      return false;
+    out->emplace_back(w & ~1, h & ~1);
+    start = comma + 1;
+  }
+  return !out->empty() && out->size() <= 16;
+}
+
+int BenchScaling(Args& a) {
+  kd::ScalingConfig c;
+  std::string err;
+  if (!NumberOption(a, "--kbps", 0.5, 10000, &c.kbps, &err) || !NumberOption(a, "--frames", 2, 1e7, &c.max_frames, &err))
+    return Fail(err);
+  a.options.erase("--kbps");
+  if (a.options.count("--sizes") && !ParseSizes(a.options["--sizes"], &c.sizes))
+    return Fail("--sizes must be a list like 320x180,640x360, each side 64..4096");
+  if (!EncodeOptionsFrom(a, &c.knotcast, &err)) return Fail(err);
+  if (a.positional.size() > 1) return Fail("the scaling suite takes one input");
+  c.input = a.positional.empty() ? kDefaultClip : a.positional[0];
+  c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
+  c.progress = ProgressLine();
+  auto r = kd::RunScaling(c);
+  if (isatty(fileno(stderr))) std::fprintf(stderr, "\r\033[K");
+  if (!r.ok()) return Fail(r.status());
+  for (const kd::ScalingRow& row : r.value()) {
+    std::printf("%dx%d: knotcast %.2f kbit/s SSIM %.4f; x264 needs ", row.width, row.height, row.knotcast.kbps,
+                row.knotcast.full.ssim);
+    if (row.x264_kbps.ok()) std::printf("%.2f kbit/s at that size", row.x264_kbps.value());
+    else std::printf("more than its floor %.2f kbit/s at that size", row.x264_floor_kbps);
+    if (row.x264_any_size_kbps.ok()) std::printf(", %.2f at any size/rate", row.x264_any_size_kbps.value());
+    std::printf("\n");
+  }
+  std::printf("report: %s/scaling.md, %s/scaling.json, %s/scaling.png\n", c.out_dir.c_str(), c.out_dir.c_str(),
+              c.out_dir.c_str());
+  return 0;
+}
+
+int BenchSpeed(Args& a) {
+  kd::SpeedConfig c;
+  std::string err;
+  if (!NumberOption(a, "--kbps", 0.5, 10000, &c.kbps, &err) || !NumberOption(a, "--frames", 2, 1e7, &c.max_frames, &err) ||
+      !NumberOption(a, "--repeats", 1, 15, &c.repeats, &err))
+    return Fail(err);
+  if (a.positional.size() > 1) return Fail("the speed suite takes one input");
+  c.input = a.positional.empty() ? kDefaultClip : a.positional[0];
+  std::error_code ec;
+  const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
+  if (ec) return Fail("cannot find the knotcast program's own path");
+  c.knotcast_program = self.string();
+  c.benchmark_program = (self.parent_path() / "knotcast_bench").string();
+  char dir_template[] = "/tmp/knotcast-speed-XXXXXX";
+  if (!mkdtemp(dir_template)) return Fail("cannot create a temporary directory");
+  c.work_dir = dir_template;
+  c.progress = ProgressLine();
+  auto r = kd::RunSpeed(c);
+  if (isatty(fileno(stderr))) std::fprintf(stderr, "\r\033[K");
+  std::filesystem::remove_all(c.work_dir, ec);
+  if (!r.ok()) return Fail(r.status());
+  if (a.flags.count("--json")) {
+    std::printf("%s\n", r->Json().c_str());
+    return 0;
+  }
+  std::printf("%zu frames of %dx%d, one thread each, whole processes, median of %d runs:\n", r->frames, r->width,
+              r->height, c.repeats);
+  std::printf("  encode: knotcast %.1f fps (%.2f kbit/s), x264 ultrafast/zerolatency %.1f fps (crf %d, %.1f kbit/s): %.2fx\n",
+              r->knotcast_encode_fps, r->knotcast_kbps, r->x264_encode_fps, c.x264_crf, r->x264_kbps, r->encode_ratio());
+  std::printf("  decode: knotcast %.1f fps, FFmpeg H.264 %.1f fps: %.2fx\n", r->knotcast_decode_fps, r->h264_decode_fps,
+              r->decode_ratio());
+  if (!r->benchmark_note.empty()) std::printf("  Google Benchmark: %s\n", r->benchmark_note.c_str());
+  else std::printf("  Google Benchmark: knotcast_bench ran (use --json for its figures)\n");
   return 0;
 }
 
@@ -732,20 +821,35 @@ int Bench(int argc, char** argv) {
   Args a;
   std::string err;
   if (!Parse(argc, argv, 2,
-             With(kEncodeValueOptions, {"--suite", "--out", "--codecs", "--roi", "--frames", "--max-points"}),
+             With(kEncodeValueOptions,
+                  {"--suite", "--out", "--codecs", "--roi", "--frames", "--max-points", "--sizes", "--repeats"}),
              With(kEncodeFlags, {"--json", "--keep"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
   const std::string suite = a.options.count("--suite") ? a.options["--suite"] : "rd";
   a.options.erase("--suite");
-  if (suite == "rd") return BenchRateQuality(a);
+  if (suite == "rd") {
+    if (a.options.count("--sizes")) return Fail("--sizes is an option of the scaling suite");
+    return BenchRateQuality(a);
+  }
+  if (suite == "speed") {
+    for (const char* o : {"--codecs", "--roi", "--max-points", "--sizes", "--out"})
+      if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the speed suite");
+    return BenchSpeed(a);
+  }
+  if (a.options.count("--repeats")) return Fail("--repeats is an option of the speed suite");
+  if (suite == "scaling") {
+    for (const char* o : {"--codecs", "--roi", "--max-points"})
+      if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the scaling suite");
+    return BenchScaling(a);
+  }
   if (suite == "params") {
-    for (const char* o : {"--out", "--codecs", "--roi", "--frames", "--max-points", "--packet-interval"})
+    for (const char* o : {"--out", "--codecs", "--roi", "--frames", "--max-points", "--packet-interval", "--sizes"})
       if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the params suite");
     if (a.flags.count("--keep")) return Fail("--keep is not an option of the params suite");
     return BenchParams(a);
   }
-  return Fail("unknown bench suite " + suite + " (rd, params)");
+  return Fail("unknown bench suite " + suite + " (rd, scaling, speed, params)");
 }
 
 int main(int argc, char** argv) {

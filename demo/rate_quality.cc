@@ -174,6 +174,12 @@ JsonObject PointJson(const RatePoint& p, bool face) {
 
 double JsonNumber(const Result<double>& r) { return r.ok() ? r.value() : std::nan(""); }
 
+std::string Number(double v) {
+  char b[32];
+  std::snprintf(b, sizeof b, "%g", v);
+  return b;
+}
+
 std::string Cell(const Result<double>& r, const char* format) {
   if (!r.ok()) return "n/a";
   char b[64];
@@ -402,7 +408,17 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
   if (ec) return IoError("cannot create " + work);
   const std::string log = work + "/ffmpeg.log";
   Progress progress{&config};
-  progress.total = int(config.inputs.size() * (config.kbps.size() + 2 + config.codecs.size() * 12));
+  // Jobs: per clip the source, knotcast's points, the baseline and each
+  // codec's points, guessed at 12 until some codecs have run.
+  double points_per_codec = 12;
+  int codecs_run = 0, codec_points = 0;
+  auto estimate = [&](size_t clip, size_t codec) {
+    const int per_clip = int(config.kbps.size()) + 2;
+    const double per_codec_clip = double(config.codecs.size()) * points_per_codec;
+    progress.total = progress.done + int((config.codecs.size() - codec) * points_per_codec +
+                                         (config.inputs.size() - clip - 1) * (per_clip + per_codec_clip));
+  };
+  progress.total = int(config.inputs.size() * (config.kbps.size() + 2 + config.codecs.size() * points_per_codec));
 
   std::vector<ClipResult> clips;
   for (size_t n = 0; n < config.inputs.size(); ++n) {
@@ -482,7 +498,9 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
       }
       ++progress.done;
     }
-    for (ClassicalCodec codec : config.codecs) {
+    for (size_t codec_index = 0; codec_index < config.codecs.size(); ++codec_index) {
+      const ClassicalCodec codec = config.codecs[codec_index];
+      estimate(n, codec_index);
       CodecCurve plain, any;
       plain.codec = CodecName(codec);
       any.codec = plain.codec + " any size/rate";
@@ -551,6 +569,8 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
         }
       }
       std::sort(any.points.begin(), any.points.end(), [](const RatePoint& a, const RatePoint& b) { return a.kbps < b.kbps; });
+      ++codecs_run, codec_points += int(any.points.size());
+      points_per_codec = double(codec_points) / codecs_run;
       clip.classical.push_back(plain);
       if (any.points.size() > plain.points.size()) clip.classical_any_size.push_back(any);
     }
@@ -565,6 +585,95 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
   }
   if (!config.keep_streams) std::filesystem::remove_all(work, ec);
   return clips;
+}
+
+Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
+  if (config.sizes.empty()) return InvalidArgument("bench: no sizes");
+  if (!(config.kbps > 0 && config.kbps <= 10000)) return InvalidArgument("bench: the rate must be in (0, 10000] kbit/s");
+  std::error_code ec;
+  std::filesystem::create_directories(config.out_dir + "/work", ec);
+  if (ec) return IoError("cannot create " + config.out_dir);
+  const std::string log = config.out_dir + "/work/ffmpeg.log";
+  // The clip once, as knotcast reads it.
+  const std::string src = config.out_dir + "/work/clip.y4m";
+  {
+    auto in = VideoSource::Open(config.input);
+    if (!in.ok()) return in.status();
+    auto out = VideoSink::Create(src, in.value()->width(), in.value()->height(), in.value()->fps_num(),
+                                 in.value()->fps_den());
+    if (!out.ok()) return out.status();
+    cv::Mat f;
+    for (size_t n = 0; (config.max_frames == 0 || n < config.max_frames) && in.value()->Read(&f); ++n)
+      KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f));
+    KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
+  }
+  std::vector<ScalingRow> rows;
+  std::string md = "# knotcast resolution scaling\n\n" + Base(config.input) +
+                   " scaled and centre-cropped to each size (Lanczos); knotcast at " + Number(config.kbps) +
+                   " kbit/s; x264 veryslow/tune ssim at the same full-frame SSIM.\n\n"
+                   "| size | knotcast kbit/s | SSIM | x264 kbit/s, same size | x264 kbit/s, any size/rate | x264 floor kbit/s |\n"
+                   "|---|---|---|---|---|---|\n";
+  std::string json = "{\"suite\": \"scaling\", \"input\": " + JsonObject::Quote(config.input) + ", \"rows\": [\n";
+  PlotPanel panel;
+  panel.title = Base(config.input) + ": bitrate for knotcast's SSIM at each size";
+  panel.x_label = "picture size, megapixels (log scale)";
+  panel.y_label = "kbit/s";
+  PlotSeries k_series{"knotcast", {}}, x_series{"x264 same size", {}}, a_series{"x264 any size/rate", {}};
+  for (const auto& [w, h] : config.sizes) {
+    if (w < 64 || h < 64 || w > 4096 || h > 4096) return InvalidArgument("bench: sizes must be 64..4096 on a side");
+    const std::string name = std::to_string(w) + "x" + std::to_string(h);
+    const std::string scaled = config.out_dir + "/work/" + name + ".y4m";
+    if (config.progress) config.progress("scaling to " + name);
+    KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(src) + " -vf " +
+                                           ShellQuote("scale=" + std::to_string(w) + ":" + std::to_string(h) +
+                                                      ":force_original_aspect_ratio=increase:flags=lanczos,crop=" +
+                                                      std::to_string(w) + ":" + std::to_string(h)) +
+                                           " -pix_fmt yuv420p " + ShellQuote(scaled),
+                                       log, "scaling"));
+    RateQualityConfig rq;
+    rq.inputs = {scaled};
+    rq.out_dir = config.out_dir + "/" + name;
+    rq.codecs = {ClassicalCodec::kX264};
+    rq.kbps = {config.kbps};
+    rq.knotcast = config.knotcast;
+    rq.progress = config.progress;
+    auto r = RunRateQuality(rq);
+    if (!r.ok()) return r.status();
+    const ClipResult& c = r->front();
+    ScalingRow row;
+    row.width = w, row.height = h;
+    row.knotcast = c.knotcast.points.front();
+    if (!c.classical.empty() && !c.classical.front().points.empty()) {
+      row.x264_kbps = RateAtQuality(c.classical.front().Curve(false, false), row.knotcast.full.ssim);
+      row.x264_floor_kbps = c.classical.front().points.front().kbps;
+    }
+    const CodecCurve& any = c.classical_any_size.empty() ? c.classical.front() : c.classical_any_size.front();
+    row.x264_any_size_kbps = RateAtQuality(any.Curve(false, false), row.knotcast.full.ssim);
+    rows.push_back(row);
+    char b[512];
+    std::snprintf(b, sizeof b, "| %s | %.2f | %.4f | %s | %s | %.2f |\n", name.c_str(), row.knotcast.kbps,
+                  row.knotcast.full.ssim, Cell(row.x264_kbps, "%.2f").c_str(), Cell(row.x264_any_size_kbps, "%.2f").c_str(),
+                  row.x264_floor_kbps);
+    md += b;
+    JsonObject j;
+    j.Add("width", double(w)).Add("height", double(h)).Add("knotcast_kbps", row.knotcast.kbps);
+    j.Add("knotcast_ssim", row.knotcast.full.ssim).Add("x264_kbps", JsonNumber(row.x264_kbps));
+    j.Add("x264_any_size_kbps", JsonNumber(row.x264_any_size_kbps)).Add("x264_floor_kbps", row.x264_floor_kbps);
+    json += (rows.size() > 1 ? ",\n" : "") + j.str();
+    const double mp = w * double(h) / 1e6;
+    k_series.points.push_back({mp, row.knotcast.kbps});
+    if (row.x264_kbps.ok()) x_series.points.push_back({mp, row.x264_kbps.value()});
+    if (row.x264_any_size_kbps.ok()) a_series.points.push_back({mp, row.x264_any_size_kbps.value()});
+  }
+  md += "\nx264 at its own size cannot go below its floor (CRF 51); where knotcast's SSIM is under what the floor "
+        "gives, the same-size figure is n/a and the floor is the least it would need.\n";
+  json += "\n]}\n";
+  panel.series = {k_series, x_series, a_series};
+  KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/scaling.json", json));
+  KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/scaling.md", md));
+  KNOTCAST_RETURN_IF_ERROR(WritePlot(config.out_dir + "/scaling.png", {panel}, 1));
+  std::filesystem::remove_all(config.out_dir + "/work", ec);
+  return rows;
 }
 
 }  // namespace knotcast::demo

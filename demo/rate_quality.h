@@ -74,6 +74,30 @@ struct ClipResult {
 // Runs the suite over every input; writes DIR/report.json, DIR/report.md and DIR/rd.png.
 Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config);
 
+// Resolution scaling: one clip scaled (and cropped to the aspect) to each
+// size, knotcast at one rate there, and the rate x264 (veryslow, tune ssim)
+// needs for the same full-frame SSIM: at its own size and frame rate, and at
+// any of the smaller ones. DIR/scaling.json, DIR/scaling.md, DIR/scaling.png.
+struct ScalingConfig {
+  std::string input;
+  std::string out_dir;
+  std::vector<std::pair<int, int>> sizes = {{320, 180}, {640, 360}, {1280, 720}, {1920, 1080}};
+  double kbps = 8;
+  size_t max_frames = 0;
+  EncodeOptions knotcast;
+  std::function<void(const std::string&)> progress;
+};
+
+struct ScalingRow {
+  int width = 0, height = 0;
+  RatePoint knotcast;
+  Result<double> x264_kbps = InvalidArgument("not measured");           // same size and rate
+  Result<double> x264_any_size_kbps = InvalidArgument("not measured");  // best of any size and rate
+  double x264_floor_kbps = 0;  // its ladder's lowest rate at the same size
+};
+
+Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config);
+
 // The saving at equal quality at a knotcast point: the rate `codec` needs for
 // the point's quality over the point's rate (an error beyond its ladder).
 Result<double> SavingAt(const CodecCurve& codec, const RatePoint& point, bool face);
