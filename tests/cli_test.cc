@@ -401,6 +401,36 @@ TEST_F(CliTest, BenchRateQualityReportsAgreeWithPlainFfmpeg) {
   }
 }
 
+TEST_F(CliTest, BenchScalingAndSpeedSuitesReport) {
+  WriteClip("clip.y4m", 30);
+  const RunResult sc = Knotcast({"bench", "--suite", "scaling", "clip.y4m", "--out", P("sc").string(), "--sizes",
+                                 "128x72,256x144", "--kbps", "6"},
+                                300);
+  ASSERT_EQ(sc.code, 0) << Describe(sc);
+  const std::string json = ReadText(P("sc/scaling.json"));
+  EXPECT_NE(json.find("\"width\": 128"), std::string::npos) << json;
+  EXPECT_NE(json.find("\"width\": 256"), std::string::npos) << json;
+  EXPECT_GT(JsonNumber(json, "knotcast_kbps"), 0);
+  EXPECT_FALSE(cv::imread(P("sc/scaling.png").string()).empty());
+  EXPECT_FALSE(fs::exists(P("sc/work"))) << "the scaled clips are removed";
+
+  const RunResult sp = Knotcast({"bench", "--suite", "speed", "clip.y4m", "--repeats", "1", "--json"}, 300);
+  ASSERT_EQ(sp.code, 0) << Describe(sp);
+  for (const char* key : {"knotcast_encode_fps", "knotcast_decode_fps", "x264_ultrafast_encode_fps", "h264_decode_fps",
+                          "encode_ratio_vs_x264_ultrafast", "decode_ratio_vs_h264"})
+    EXPECT_GT(JsonNumber(sp.out, key), 0) << key << ": " << sp.out.substr(0, 400);
+  EXPECT_NEAR(JsonNumber(sp.out, "encode_ratio_vs_x264_ultrafast"),
+              JsonNumber(sp.out, "knotcast_encode_fps") / JsonNumber(sp.out, "x264_ultrafast_encode_fps"), 1e-3);
+  for (const std::vector<std::string>& args :
+       {std::vector<std::string>{"bench", "--suite", "scaling", "clip.y4m", "--sizes", "10x10"},
+        {"bench", "--suite", "speed", "clip.y4m", "--repeats", "0"},
+        {"bench", "--suite", "speed", "clip.y4m", "--codecs", "x264"}}) {
+    const RunResult bad = Knotcast(args);
+    EXPECT_NE(bad.code, 0) << args[4];
+    EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
+  }
+}
+
 TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
   WriteClip("clip.y4m", 30);
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
