@@ -426,22 +426,23 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
     ClipResult clip;
     clip.input = input;
     uint32_t fps_num = 30, fps_den = 1;
-    // One source for every codec: the frames as knotcast reads them, in y4m.
+    // One source for every codec: the frames as knotcast reads them, in y4m,
+    // cropped to even sizes (what 4:2:0 encoders take).
     const std::string src = work + "/source" + std::to_string(n) + ".y4m";
     progress.Say(Base(input) + ": reading");
     {
       auto in = VideoSource::Open(input);
       if (!in.ok()) return in.status();
-      auto out = VideoSink::Create(src, in.value()->width(), in.value()->height(), in.value()->fps_num(),
-                                   in.value()->fps_den());
+      clip.width = in.value()->width() & ~1, clip.height = in.value()->height() & ~1;
+      if (clip.width < 16 || clip.height < 16) return InvalidArgument(input + ": too small a picture");
+      auto out = VideoSink::Create(src, clip.width, clip.height, in.value()->fps_num(), in.value()->fps_den());
       if (!out.ok()) return out.status();
       cv::Mat f;
       while ((config.max_frames == 0 || clip.frames < config.max_frames) && in.value()->Read(&f)) {
-        KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f));
+        KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f(cv::Rect(0, 0, clip.width, clip.height))));
         ++clip.frames;
       }
       KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
-      clip.width = in.value()->width(), clip.height = in.value()->height();
       fps_num = in.value()->fps_num(), fps_den = in.value()->fps_den();
       clip.duration_s = clip.frames * double(in.value()->fps_den()) / in.value()->fps_num();
     }

@@ -79,13 +79,15 @@ Result<SpeedResult> RunSpeed(const SpeedConfig& c) {
   {
     auto in = VideoSource::Open(c.input);
     if (!in.ok()) return in.status();
-    r.width = in.value()->width(), r.height = in.value()->height();
+    // Even sizes, which 4:2:0 encoders take.
+    r.width = in.value()->width() & ~1, r.height = in.value()->height() & ~1;
+    if (r.width < 16 || r.height < 16) return InvalidArgument(c.input + ": too small a picture");
     fps_num = in.value()->fps_num(), fps_den = in.value()->fps_den();
     auto out = VideoSink::Create(src, r.width, r.height, fps_num, fps_den);
     if (!out.ok()) return out.status();
     cv::Mat f;
     while ((c.max_frames == 0 || r.frames < c.max_frames) && in.value()->Read(&f)) {
-      KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f));
+      KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f(cv::Rect(0, 0, r.width, r.height))));
       ++r.frames;
     }
     KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
