@@ -1,4 +1,4 @@
-add_library(knotcast_demo_support STATIC bd_rate.cc pipeline.cc quality.cc rate_quality.cc rd_plot.cc speed_suite.cc streaming.cc video_io.cc)
+add_library(knotcast_demo_support STATIC bd_rate.cc pipeline.cc quality.cc rate_quality.cc rd_plot.cc speed_suite.cc streaming.cc synthetic_clip.cc video_io.cc)
 target_include_directories(knotcast_demo_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(knotcast_demo_support PUBLIC knotcast_codec knotcast_tracker knotcast_net opencv_core opencv_imgproc
                                                    opencv_videoio opencv_highgui opencv_imgcodecs)

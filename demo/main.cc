@@ -78,7 +78,9 @@ const char* kBenchHelp =
     "constant-quality ladders that bracket knotcast's range (one keyframe, one thread, raw streams),\n"
     "measured with FFmpeg's ssim and psnr filters, full frame and face. Writes DIR/report.json,\n"
     "DIR/report.md and DIR/rd.png, with BD-rates and the saving at equal SSIM. Inputs default to\n"
-    "OpenCV's Megamind.avi and vtest.avi (opencv-doc).\n"
+    "OpenCV's Megamind.avi and vtest.avi (opencv-doc) and 'synthetic', a 320x240 textured scene\n"
+    "moving by a known smooth deformation, made on the spot. Where a codec's ladder cannot come down\n"
+    "to knotcast's rates it also runs at 1/2 and 1/4 size and frame rate (\"any size/rate\").\n"
     "  --out DIR         where the report goes (default knotcast-bench)\n"
     "  --codecs LIST     of x264 (veryslow, tune ssim), x264rt (veryfast, zerolatency), vp9 (libvpx-vp9\n"
     "                    good), av1 (libaom-av1) (default: all four)\n"
@@ -650,7 +652,7 @@ int BenchRateQuality(Args& a) {
     return Fail(err);
   if (!EncodeOptionsFrom(a, &c.knotcast, &err)) return Fail(err);
   c.inputs = a.positional;
-  if (c.inputs.empty()) c.inputs = {kDefaultClip, kSecondClip};
+  if (c.inputs.empty()) c.inputs = {kDefaultClip, kSecondClip, kd::kSyntheticInput};
   c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
   c.keep_streams = a.flags.count("--keep") > 0;
   c.progress = ProgressLine();

@@ -11,6 +11,7 @@
 #include <opencv2/core.hpp>
 
 #include "rd_plot.h"
+#include "synthetic_clip.h"
 #include "video_io.h"
 
 namespace knotcast::demo {
@@ -430,8 +431,16 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
     // cropped to even sizes (what 4:2:0 encoders take).
     const std::string src = work + "/source" + std::to_string(n) + ".y4m";
     progress.Say(Base(input) + ": reading");
+    std::string readable = input;
+    if (input == kSyntheticInput) {
+      // A textured scene moving by a known smooth deformation (demo/synthetic_clip.h), 10 s at 30 fps.
+      ClipConfig sc;
+      sc.width = 320, sc.height = 240, sc.frames = 300;
+      readable = work + "/synthetic.y4m";
+      KNOTCAST_RETURN_IF_ERROR(SyntheticClip(sc).WriteVideo(readable));
+    }
     {
-      auto in = VideoSource::Open(input);
+      auto in = VideoSource::Open(readable);
       if (!in.ok()) return in.status();
       clip.width = in.value()->width() & ~1, clip.height = in.value()->height() & ~1;
       if (clip.width < 16 || clip.height < 16) return InvalidArgument(input + ": too small a picture");

@@ -25,6 +25,9 @@ const char* CodecName(ClassicalCodec c);
 // "x264,x264rt,vp9,av1" (any subset, any order).
 bool ParseCodecs(const std::string& list, std::vector<ClassicalCodec>* out, std::string* error);
 
+// An input of this name is a synthetic clip made on the spot (320x240, 10 s).
+inline constexpr const char* kSyntheticInput = "synthetic";
+
 struct RateQualityConfig {
   std::vector<std::string> inputs;
   std::string out_dir;  // report.json, report.md, rd.png; work/ inside for the streams

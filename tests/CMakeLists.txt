@@ -2,10 +2,7 @@
 find_package(GTest REQUIRED)
 include(GoogleTest)
 
-# The synthetic clip with known motion, shared by the tracker, round-trip and CLI tests.
-add_library(knotcast_synthetic_clip STATIC synthetic_clip.cc)
-target_include_directories(knotcast_synthetic_clip PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(knotcast_synthetic_clip PUBLIC knotcast_codec knotcast_demo_support opencv_core opencv_imgproc)
+# The synthetic clip with known motion (demo/synthetic_clip.h) comes with knotcast_demo_support.
 
 # knotcast_add_test(NAME SOURCE [INTERNAL] [LIBS ...]): INTERNAL tests also see codec/src.
 function(knotcast_add_test name source)
@@ -27,11 +24,11 @@ knotcast_add_test(tps_warp_test tps_warp_test.cc INTERNAL)
 knotcast_add_test(range_coder_test range_coder_test.cc INTERNAL)
 knotcast_add_test(knot_coding_test knot_coding_test.cc INTERNAL)
 knotcast_add_test(container_test container_test.cc INTERNAL)
-knotcast_add_test(decoder_test decoder_test.cc INTERNAL LIBS knotcast_synthetic_clip)
-knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::AOM knotcast_synthetic_clip)
-knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_synthetic_clip)
-knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_synthetic_clip)
-knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_synthetic_clip)
+knotcast_add_test(decoder_test decoder_test.cc INTERNAL LIBS knotcast_demo_support)
+knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::AOM knotcast_demo_support)
+knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_demo_support)
+knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_demo_support)
+knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_demo_support)
 knotcast_add_test(seq_window_test seq_window_test.cc)
 if(TARGET knotcast_demo_support)
   knotcast_add_test(bd_rate_test bd_rate_test.cc LIBS knotcast_demo_support)
@@ -39,7 +36,7 @@ endif()
 target_include_directories(seq_window_test PRIVATE ${PROJECT_SOURCE_DIR}/net/src)
 
 if(TARGET knotcast)
-  knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_synthetic_clip)
+  knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_demo_support)
   target_compile_definitions(cli_test PRIVATE KNOTCAST_BIN="$<TARGET_FILE:knotcast>")
   add_dependencies(cli_test knotcast)
 endif()

@@ -159,13 +159,13 @@ class CliTest : public ::testing::Test {
   // A synthetic clip as y4m; returns its path.
   fs::path WriteClip(const std::string& name, int frames, uint32_t fps_num = 30, uint32_t fps_den = 1, int w = 240,
                      int h = 176) {
-    testing::ClipConfig c;
+    demo::ClipConfig c;
     c.frames = frames;
     c.fps_num = fps_num;
     c.fps_den = fps_den;
     c.width = w;
     c.height = h;
-    const testing::SyntheticClip clip(c);
+    const demo::SyntheticClip clip(c);
     const fs::path p = P(name);
     const Status st = clip.WriteVideo(p.string());
     EXPECT_TRUE(st.ok()) << st.message();

@@ -25,7 +25,7 @@
 namespace knotcast {
 namespace {
 
-using testing::MeanAbsDiff;
+using demo::MeanAbsDiff;
 
 using Clock = std::chrono::steady_clock;
 

@@ -26,7 +26,7 @@ namespace knotcast {
 namespace {
 
 namespace fs = std::filesystem;
-using testing::SyntheticClip;
+using demo::SyntheticClip;
 
 class NetTest : public ::testing::Test {
  protected:
@@ -34,7 +34,7 @@ class NetTest : public ::testing::Test {
     char tmpl[] = "/tmp/knotcast_net_XXXXXX";
     ASSERT_NE(mkdtemp(tmpl), nullptr);
     dir_ = tmpl;
-    testing::ClipConfig c;
+    demo::ClipConfig c;
     c.frames = 90;  // 3 s at 30 fps
     c.shift_x = 3, c.shift_y = 2, c.rotation_deg = 1;
     clip_ = std::make_unique<SyntheticClip>(c);
@@ -100,7 +100,7 @@ class NetTest : public ::testing::Test {
     cv::Mat f;
     double sum = 0;
     int n = 0;
-    while (v.value()->Read(&f) && n < clip_->frames()) sum += testing::Ssim(f, clip_->Frame(n++));
+    while (v.value()->Read(&f) && n < clip_->frames()) sum += demo::Ssim(f, clip_->Frame(n++));
     return n ? sum / n : 0;
   }
 

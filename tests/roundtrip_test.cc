@@ -26,12 +26,12 @@
 namespace knotcast {
 namespace {
 
-using testing::ClipConfig;
-using testing::GroundTruthKnots;
-using testing::MatOf;
-using testing::MeanAbsDiff;
-using testing::SyntheticClip;
-using testing::ViewOf;
+using demo::ClipConfig;
+using demo::GroundTruthKnots;
+using demo::MatOf;
+using demo::MeanAbsDiff;
+using demo::SyntheticClip;
+using demo::ViewOf;
 
 constexpr int kFrames = 60;
 
@@ -124,9 +124,9 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       EXPECT_EQ(pic.height, 176);
       if (::testing::Test::HasFailure()) return false;
       const cv::Mat shown = MatOf(pic);
-      out.ssim += testing::Ssim(shown, frames[t]);
+      out.ssim += demo::Ssim(shown, frames[t]);
       out.psnr += Mse(shown, frames[t]);
-      out.frozen_ssim += testing::Ssim(frames[0], frames[t]);
+      out.frozen_ssim += demo::Ssim(frames[0], frames[t]);
       out.frozen_psnr += Mse(frames[0], frames[t]);
       out.packets.push_back(e.packet);
       ++out.frames;
@@ -404,7 +404,7 @@ struct EveryFramePipeline {
 // the first view can draw.
 // The clip `c` with a dark ellipse in the middle, `height(t)` pixels tall at
 // frame t (none at 0).
-std::vector<cv::Mat> FramesWithMouth(testing::ClipConfig c, int count, const std::function<int(int)>& height) {
+std::vector<cv::Mat> FramesWithMouth(demo::ClipConfig c, int count, const std::function<int(int)>& height) {
   c.frames = count;
   const SyntheticClip clip(c);
   std::vector<cv::Mat> f;
@@ -451,7 +451,7 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
 // ellipse (a mouth) that opens at once and closes again every second: two
 // appearances that alternate.
 std::vector<cv::Mat> BlinkingFrames(int count) {
-  testing::ClipConfig c;
+  demo::ClipConfig c;
   c.shift_x = 2.0, c.shift_y = 1.0, c.rotation_deg = 0.5, c.bump_amplitude = 1.5;
   return FramesWithMouth(c, count, [](int t) { return (t / 30) % 2 == 1 ? 22 : 0; });
 }
@@ -529,7 +529,7 @@ TEST(RoundTripTest, ViewMemoryReturnsToASceneSeenBefore) {
   // knots relocated by the tracker, instead of a third keyframe. The decoder
   // follows byte for byte; the pictures after the return are as good as a
   // new keyframe's.
-  testing::ClipConfig ca, cb;
+  demo::ClipConfig ca, cb;
   ca.frames = cb.frames = 120;
   ca.shift_x = cb.shift_x = 2.0, ca.shift_y = cb.shift_y = 1.0, ca.rotation_deg = cb.rotation_deg = 0.5;
   cb.seed = 7;
@@ -556,7 +556,7 @@ TEST(RoundTripTest, ToneFollowsExposureDrift) {
   // carry a gain and offset per channel keep the picture's colours, which
   // the knots alone cannot; fixed quality, no view updates, so only the tone
   // differs. The decoder follows the encoder byte for byte.
-  testing::ClipConfig c;
+  demo::ClipConfig c;
   c.frames = 90;
   const SyntheticClip clip(c);
   std::vector<cv::Mat> frames;
@@ -681,7 +681,7 @@ TEST(RoundTripTest, SceneCutKeyframeAndLossRecovery) {
   // decoder that loses a parameter packet conceals and drifts from the
   // encoder, then is back in step from the keyframe on.
   const SyntheticClip a;
-  testing::ClipConfig cb;
+  demo::ClipConfig cb;
   cb.seed = 99;
   const SyntheticClip b(cb);
   std::vector<cv::Mat> frames;

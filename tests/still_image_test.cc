@@ -17,7 +17,7 @@
 namespace knotcast {
 namespace {
 
-using testing::MeanAbsDiff;
+using demo::MeanAbsDiff;
 
 // Smooth gradients with a few edges: something like a picture, so that the
 // size of a coded picture falls with its quality the way it does on video.

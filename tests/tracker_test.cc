@@ -16,8 +16,8 @@
 namespace knotcast {
 namespace {
 
-using testing::SyntheticClip;
-using testing::ViewOf;
+using demo::SyntheticClip;
+using demo::ViewOf;
 
 std::unique_ptr<Tracker> MakeTracker(TrackerConfig config = {}) {
   config.detect_face = false;
@@ -311,7 +311,7 @@ TEST(TrackerTest, LostKnotsAreRepairedNotDropped) {
 
 TEST(TrackerTest, ReseedOnCutChangesGeneration) {
   const SyntheticClip a;
-  testing::ClipConfig other;
+  demo::ClipConfig other;
   other.seed = 777;
   const SyntheticClip b(other);
   auto tracker = MakeTracker();
@@ -340,7 +340,7 @@ TEST(TrackerTest, ReseedOnCutChangesGeneration) {
 TEST(TrackerTest, DarkPictureStillGetsTheKnotsAskedFor) {
   // A dim, low-contrast picture with four bright corners: the strong corners
   // alone are far fewer than asked for; weaker ones make up the rest.
-  testing::ClipConfig dim;
+  demo::ClipConfig dim;
   dim.noise_sigma = 0.3;
   cv::Mat frame = SyntheticClip(dim).Frame(0);
   frame = frame * 0.25;  // texture of about 11 grey levels against corners of 255

@@ -7,7 +7,7 @@
 
 #include "video_io.h"
 
-namespace knotcast::testing {
+namespace knotcast::demo {
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
@@ -224,4 +224,4 @@ double Ssim(const cv::Mat& a, const cv::Mat& b) {
 
 double Psnr(const cv::Mat& a, const cv::Mat& b) { return cv::PSNR(a, b); }
 
-}  // namespace knotcast::testing
+}  // namespace knotcast::demo

@@ -11,8 +11,8 @@
 // Frames are rendered by backward mapping: pixel q of frame t shows the
 // texture at F_t^-1(q), sampled bilinearly from the noise-free texture, so
 // Forward() is exactly where a point of frame 0 is in frame t.
-#ifndef KNOTCAST_TESTS_SYNTHETIC_CLIP_H_
-#define KNOTCAST_TESTS_SYNTHETIC_CLIP_H_
+#ifndef KNOTCAST_DEMO_SYNTHETIC_CLIP_H_
+#define KNOTCAST_DEMO_SYNTHETIC_CLIP_H_
 
 #include <cstdint>
 #include <string>
@@ -24,7 +24,7 @@
 #include "knotcast/image.h"
 #include "knotcast/status.h"
 
-namespace knotcast::testing {
+namespace knotcast::demo {
 
 struct ClipConfig {
   int width = 240;             // pixels
@@ -114,6 +114,6 @@ double Psnr(const cv::Mat& a, const cv::Mat& b);
 // Mean absolute difference of two pictures of one size, over all channels.
 double MeanAbsDiff(const Image& a, const Image& b);
 
-}  // namespace knotcast::testing
+}  // namespace knotcast::demo
 
-#endif  // KNOTCAST_TESTS_SYNTHETIC_CLIP_H_
+#endif  // KNOTCAST_DEMO_SYNTHETIC_CLIP_H_
