@@ -23,7 +23,7 @@ FrameView ViewOf(const cv::Mat& m) {
 }  // namespace
 
 Status WriteTextFile(const std::string& path, const std::string& text) {
-  const std::string tmp = path + ".part";
+  const std::string tmp = PartialPath(path);
   {
     std::ofstream f(tmp, std::ios::trunc);
     f << text << "\n";
@@ -33,11 +33,7 @@ Status WriteTextFile(const std::string& path, const std::string& text) {
       return IoError("cannot write " + path);
     }
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    return IoError("cannot write " + path);
-  }
-  return Status::Ok();
+  return MoveIntoPlace(tmp, path);
 }
 
 JsonObject EncodeStats::Json() const {

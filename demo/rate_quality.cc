@@ -210,33 +210,26 @@ std::string MarkdownReport(const std::vector<ClipResult>& clips) {
     else md += ".\n\n";
     md += face ? "| codec | setting | kbit/s | SSIM | PSNR dB | face SSIM | face PSNR dB |\n|---|---|---|---|---|---|---|\n"
                : "| codec | setting | kbit/s | SSIM | PSNR dB |\n|---|---|---|---|---|\n";
-    auto rows = [&](const CodecCurve& curve) {
-      for (const RatePoint& p : curve.points) {
-        if (face)
-          std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f | %.4f | %.2f |\n", curve.codec.c_str(),
-                        p.setting.c_str(), p.kbps, p.full.ssim, p.full.psnr, p.face.ssim, p.face.psnr);
-        else
-          std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f |\n", curve.codec.c_str(), p.setting.c_str(),
-                        p.kbps, p.full.ssim, p.full.psnr);
-        md += b;
-      }
+    auto row = [&](const std::string& codec, const RatePoint& p) {
+      if (face)
+        std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f | %.4f | %.2f |\n", codec.c_str(), p.setting.c_str(),
+                      p.kbps, p.full.ssim, p.full.psnr, p.face.ssim, p.face.psnr);
+      else
+        std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f |\n", codec.c_str(), p.setting.c_str(), p.kbps,
+                      p.full.ssim, p.full.psnr);
+      md += b;
     };
-    rows(c.knotcast);
-    for (const CodecCurve& k : c.classical) rows(k);
+    for (const RatePoint& p : c.knotcast.points) row(c.knotcast.codec, p);
     std::vector<const CodecCurve*> against;
-    for (const CodecCurve& k : c.classical) against.push_back(&k);
+    for (const CodecCurve& k : c.classical) {
+      against.push_back(&k);
+      for (const RatePoint& p : k.points) row(k.codec, p);
+    }
     for (const CodecCurve& k : c.classical_any_size) {
       against.push_back(&k);
+      // Its points at the clip's size and rate are the plain ladder's, listed above.
       for (const RatePoint& p : k.points)
-        if (p.setting.find("size") != std::string::npos || p.setting.find("rate") != std::string::npos) {
-          if (face)
-            std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f | %.4f | %.2f |\n", k.codec.c_str(),
-                          p.setting.c_str(), p.kbps, p.full.ssim, p.full.psnr, p.face.ssim, p.face.psnr);
-          else
-            std::snprintf(b, sizeof b, "| %s | %s | %.2f | %.4f | %.2f |\n", k.codec.c_str(), p.setting.c_str(),
-                          p.kbps, p.full.ssim, p.full.psnr);
-          md += b;
-        }
+        if (p.setting.find("size") != std::string::npos || p.setting.find("rate") != std::string::npos) row(k.codec, p);
     }
     md += "\nBD-rate of knotcast against each codec:\n\n";
     md += face ? "| against | BD-rate SSIM | BD-rate PSNR | BD-rate face SSIM |\n|---|---|---|---|\n"
@@ -408,6 +401,14 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
   std::filesystem::create_directories(work, ec);
   if (ec) return IoError("cannot create " + work);
   const std::string log = work + "/ffmpeg.log";
+  // work/ goes however the run ends, unless it is to be kept.
+  struct RemoveWork {
+    std::string dir;
+    ~RemoveWork() {
+      std::error_code e;
+      if (!dir.empty()) std::filesystem::remove_all(dir, e);
+    }
+  } remove_work{config.keep_streams ? std::string() : work};
   Progress progress{&config};
   // Jobs: per clip the source, knotcast's points, the baseline and each
   // codec's points, guessed at 12 until some codecs have run.
@@ -440,20 +441,11 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
       KNOTCAST_RETURN_IF_ERROR(SyntheticClip(sc).WriteVideo(readable));
     }
     {
-      auto in = VideoSource::Open(readable);
-      if (!in.ok()) return in.status();
-      clip.width = in.value()->width() & ~1, clip.height = in.value()->height() & ~1;
-      if (clip.width < 16 || clip.height < 16) return InvalidArgument(input + ": too small a picture");
-      auto out = VideoSink::Create(src, clip.width, clip.height, in.value()->fps_num(), in.value()->fps_den());
-      if (!out.ok()) return out.status();
-      cv::Mat f;
-      while ((config.max_frames == 0 || clip.frames < config.max_frames) && in.value()->Read(&f)) {
-        KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f(cv::Rect(0, 0, clip.width, clip.height))));
-        ++clip.frames;
-      }
-      KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
-      fps_num = in.value()->fps_num(), fps_den = in.value()->fps_den();
-      clip.duration_s = clip.frames * double(in.value()->fps_den()) / in.value()->fps_num();
+      auto info = CopyToY4m(readable, src, config.max_frames, true);
+      if (!info.ok()) return info.status();
+      clip.width = info->width, clip.height = info->height, clip.frames = info->frames;
+      fps_num = info->fps_num, fps_den = info->fps_den;
+      clip.duration_s = info->duration_s();
     }
     ++progress.done;
     clip.face = config.roi;
@@ -593,7 +585,6 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
     KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/report.md", MarkdownReport(clips)));
     KNOTCAST_RETURN_IF_ERROR(WritePlot(config.out_dir + "/rd.png", Panels(clips), 2));
   }
-  if (!config.keep_streams) std::filesystem::remove_all(work, ec);
   return clips;
 }
 
@@ -607,15 +598,8 @@ Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
   // The clip once, as knotcast reads it.
   const std::string src = config.out_dir + "/work/clip.y4m";
   {
-    auto in = VideoSource::Open(config.input);
-    if (!in.ok()) return in.status();
-    auto out = VideoSink::Create(src, in.value()->width(), in.value()->height(), in.value()->fps_num(),
-                                 in.value()->fps_den());
-    if (!out.ok()) return out.status();
-    cv::Mat f;
-    for (size_t n = 0; (config.max_frames == 0 || n < config.max_frames) && in.value()->Read(&f); ++n)
-      KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f));
-    KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
+    auto info = CopyToY4m(config.input, src, config.max_frames, false);
+    if (!info.ok()) return info.status();
   }
   std::vector<ScalingRow> rows;
   std::string md = "# knotcast resolution scaling\n\n" + Base(config.input) +

@@ -6,6 +6,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "video_io.h"
+
 namespace knotcast::demo {
 namespace {
 
@@ -153,20 +155,14 @@ Status WritePlot(const std::string& path, const std::vector<PlotPanel>& panels, 
     cv::Mat cell = sheet(cv::Rect(int(i % cols) * kPanelW, int(i / cols) * kPanelH, kPanelW, kPanelH));
     DrawPanel(cell, panels[i]);
   }
-  const size_t slash = path.find_last_of('/');
-  const std::string tmp = (slash == std::string::npos ? "" : path.substr(0, slash + 1)) + ".part-" +
-                          (slash == std::string::npos ? path : path.substr(slash + 1));
+  const std::string tmp = PartialPath(path);
   try {
     if (!cv::imwrite(tmp, sheet)) return IoError("cannot write " + path);
   } catch (const cv::Exception&) {
     std::remove(tmp.c_str());
     return IoError("cannot write " + path);
   }
-  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
-    std::remove(tmp.c_str());
-    return IoError("cannot write " + path);
-  }
-  return Status::Ok();
+  return MoveIntoPlace(tmp, path);
 }
 
 }  // namespace knotcast::demo

@@ -75,24 +75,10 @@ Result<SpeedResult> RunSpeed(const SpeedConfig& c) {
   std::filesystem::create_directories(c.work_dir, ec);
   if (ec) return IoError("cannot create " + c.work_dir);
   const std::string log = c.work_dir + "/speed.log", src = c.work_dir + "/clip.y4m";
-  uint32_t fps_num = 30, fps_den = 1;
-  {
-    auto in = VideoSource::Open(c.input);
-    if (!in.ok()) return in.status();
-    // Even sizes, which 4:2:0 encoders take.
-    r.width = in.value()->width() & ~1, r.height = in.value()->height() & ~1;
-    if (r.width < 16 || r.height < 16) return InvalidArgument(c.input + ": too small a picture");
-    fps_num = in.value()->fps_num(), fps_den = in.value()->fps_den();
-    auto out = VideoSink::Create(src, r.width, r.height, fps_num, fps_den);
-    if (!out.ok()) return out.status();
-    cv::Mat f;
-    while ((c.max_frames == 0 || r.frames < c.max_frames) && in.value()->Read(&f)) {
-      KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f(cv::Rect(0, 0, r.width, r.height))));
-      ++r.frames;
-    }
-    KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
-  }
-  const double duration = r.frames * double(fps_den) / fps_num;
+  auto info = CopyToY4m(c.input, src, c.max_frames, true);
+  if (!info.ok()) return info.status();
+  r.width = info->width, r.height = info->height, r.frames = info->frames;
+  const double duration = info->duration_s();
   const std::string kc = c.work_dir + "/k.kc", kdec = c.work_dir + "/k.y4m", x = c.work_dir + "/x.264",
                     xdec = c.work_dir + "/x.y4m";
   char rate[32];

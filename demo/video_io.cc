@@ -15,14 +15,39 @@ std::string Extension(const std::string& path) {
   return e;
 }
 
-std::string TempName(const std::string& path) {
+}  // namespace
+
+std::string PartialPath(const std::string& path) {
   const size_t slash = path.find_last_of('/');
   const std::string dir = slash == std::string::npos ? "" : path.substr(0, slash + 1);
   const std::string name = slash == std::string::npos ? path : path.substr(slash + 1);
-  return dir + ".part-" + name;  // keeps the extension, which OpenCV's writer needs
+  return dir + ".part-" + name;
 }
 
-}  // namespace
+Status MoveIntoPlace(const std::string& partial, const std::string& path) {
+  if (std::rename(partial.c_str(), path.c_str()) == 0) return Status::Ok();
+  std::remove(partial.c_str());
+  return IoError("cannot write " + path);
+}
+
+Result<ClipInfo> CopyToY4m(const std::string& input, const std::string& output, size_t max_frames, bool even) {
+  auto in = VideoSource::Open(input);
+  if (!in.ok()) return in.status();
+  ClipInfo info;
+  info.width = in.value()->width(), info.height = in.value()->height();
+  if (even) info.width &= ~1, info.height &= ~1;
+  if (info.width < 16 || info.height < 16) return InvalidArgument(input + ": too small a picture");
+  info.fps_num = in.value()->fps_num(), info.fps_den = in.value()->fps_den();
+  auto out = VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
+  if (!out.ok()) return out.status();
+  cv::Mat f;
+  while ((max_frames == 0 || info.frames < max_frames) && in.value()->Read(&f)) {
+    KNOTCAST_RETURN_IF_ERROR(out.value()->Write(f(cv::Rect(0, 0, info.width, info.height))));
+    ++info.frames;
+  }
+  KNOTCAST_RETURN_IF_ERROR(out.value()->Close());
+  return info;
+}
 
 void RationalFps(double fps, uint32_t* num, uint32_t* den) {
   *num = 30;
@@ -75,7 +100,7 @@ Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, in
                                                      uint32_t fps_den) {
   std::unique_ptr<VideoSink> s(new VideoSink());
   s->path_ = path;
-  s->tmp_ = TempName(path);
+  s->tmp_ = PartialPath(path);
   s->width_ = width;
   s->height_ = height;
   const std::string ext = Extension(path);
@@ -140,7 +165,7 @@ Status VideoSink::Close() {
     if (!ok) return IoError("cannot write " + path_);
   }
   if (writer_.isOpened()) writer_.release();
-  if (std::rename(tmp_.c_str(), path_.c_str()) != 0) return IoError("cannot write " + path_);
+  KNOTCAST_RETURN_IF_ERROR(MoveIntoPlace(tmp_, path_));
   closed_ = true;
   return Status::Ok();
 }

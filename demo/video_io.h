@@ -58,6 +58,24 @@ class VideoSink {
 // The frame rate as a fraction, e.g. 23.976 -> 24000/1001.
 void RationalFps(double fps, uint32_t* num, uint32_t* den);
 
+// Where an output is written before it is whole: ".part-NAME" beside it
+// (the extension kept, which OpenCV's writers need).
+std::string PartialPath(const std::string& path);
+// Renames the finished `partial` to `path`; on failure removes it.
+Status MoveIntoPlace(const std::string& partial, const std::string& path);
+
+// What CopyToY4m wrote.
+struct ClipInfo {
+  int width = 0, height = 0;
+  size_t frames = 0;
+  uint32_t fps_num = 30, fps_den = 1;
+  double duration_s() const { return frames * double(fps_den) / fps_num; }
+};
+// Copies `input` (any video OpenCV reads) to the y4m file `output`, frames
+// as knotcast reads them: the first `max_frames` (0: all), cropped to even
+// sizes when `even` (what 4:2:0 encoders take).
+Result<ClipInfo> CopyToY4m(const std::string& input, const std::string& output, size_t max_frames, bool even);
+
 }  // namespace knotcast::demo
 
 #endif  // KNOTCAST_DEMO_VIDEO_IO_H_

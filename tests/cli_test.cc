@@ -390,15 +390,13 @@ TEST_F(CliTest, BenchRateQualityReportsAgreeWithPlainFfmpeg) {
   EXPECT_NEAR(JsonNumber(point, "ssim"), std::stod(m[1]), 0.002);
   std::printf("x264 crf 51: report %.3f kbit/s SSIM %.4f; by hand %.3f kbit/s SSIM %.4f\n", JsonNumber(point, "kbps"),
               JsonNumber(point, "ssim"), kbps, std::stod(m[1]));
-  // Bad settings: one line, non-zero.
-  for (const std::vector<std::string>& args : {std::vector<std::string>{"bench", "clip.y4m", "--codecs", "x265"},
-                                                {"bench", "clip.y4m", "--kbps", "6,,8"},
-                                                {"bench", "clip.y4m", "--max-points", "1"},
-                                                {"bench", "--suite", "params", "clip.y4m", "--codecs", "x264"}}) {
-    const RunResult bad = Knotcast(args);
-    EXPECT_NE(bad.code, 0) << args[2];
-    EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
-  }
+  // Bad settings: one line, non-zero, no report.
+  for (const std::vector<std::string>& args :
+       {std::vector<std::string>{"bench", "clip.y4m", "--out", "bad", "--codecs", "x265"},
+        {"bench", "clip.y4m", "--out", "bad", "--kbps", "6,,8"},
+        {"bench", "clip.y4m", "--out", "bad", "--max-points", "1"},
+        {"bench", "--suite", "params", "clip.y4m", "--codecs", "x264"}})
+    ExpectCleanFailure(Knotcast(args), P("bad"), args[4] + " " + args[5]);
 }
 
 TEST_F(CliTest, BenchScalingAndSpeedSuitesReport) {
@@ -422,13 +420,10 @@ TEST_F(CliTest, BenchScalingAndSpeedSuitesReport) {
   EXPECT_NEAR(JsonNumber(sp.out, "encode_ratio_vs_x264_ultrafast"),
               JsonNumber(sp.out, "knotcast_encode_fps") / JsonNumber(sp.out, "x264_ultrafast_encode_fps"), 1e-3);
   for (const std::vector<std::string>& args :
-       {std::vector<std::string>{"bench", "--suite", "scaling", "clip.y4m", "--sizes", "10x10"},
+       {std::vector<std::string>{"bench", "--suite", "scaling", "clip.y4m", "--sizes", "10x10", "--out", "bad"},
         {"bench", "--suite", "speed", "clip.y4m", "--repeats", "0"},
-        {"bench", "--suite", "speed", "clip.y4m", "--codecs", "x264"}}) {
-    const RunResult bad = Knotcast(args);
-    EXPECT_NE(bad.code, 0) << args[4];
-    EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
-  }
+        {"bench", "--suite", "speed", "clip.y4m", "--codecs", "x264"}})
+    ExpectCleanFailure(Knotcast(args), P("bad"), args[4]);
 }
 
 TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
