@@ -45,7 +45,8 @@ const char* kUsage =
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE]\n"
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
     "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
-    "  bench --suite params [INPUT...] [--knots N] [--step S] [--kbps N] [--packet-rate R] [--json]\n"
+    "  bench [INPUT...] --out DIR [--codecs LIST] [--kbps LIST] [--roi x,y,w,h]   rate-quality against\n"
+    "         x264/VP9/AV1; bench --suite scaling|speed|params ...\n"
     "Run `knotcast COMMAND --help` for details.\n";
 
 const char* kSendHelp =
@@ -73,6 +74,8 @@ const char* kRecvHelp =
 
 const char* kBenchHelp =
     "usage: knotcast bench [INPUT...] --out DIR [options]              rate-quality (the default suite)\n"
+    "       knotcast bench --suite scaling [INPUT] --out DIR [--sizes WxH,...] [--kbps N] [--frames N]\n"
+    "       knotcast bench --suite speed [INPUT] [--kbps N] [--repeats N] [--frames N] [--json]\n"
     "       knotcast bench --suite params [INPUT...] [options]\n"
     "Rate-quality: knotcast at a ladder of --kbps and each classical codec through ffmpeg at\n"
     "constant-quality ladders that bracket knotcast's range (one keyframe, one thread, raw streams),\n"
@@ -90,6 +93,12 @@ const char* kBenchHelp =
     "  --max-points N    classical points per codec and clip, 2..30 (default 10)\n"
     "  --keep            keep DIR/work (the streams, the decoded videos and ffmpeg's log)\n"
     "  --knots N, ... as for encode\n"
+    "Scaling: INPUT (default Megamind.avi) scaled and centre-cropped to each size (default 320x180,\n"
+    "640x360, 1280x720, 1920x1080), knotcast at --kbps (default 8) and the rate x264 veryslow needs for\n"
+    "the same SSIM, at that size and at any smaller size/rate: DIR/scaling.json, .md and .png.\n"
+    "Speed: whole-process encode and decode of INPUT (default Megamind.avi) by knotcast, x264\n"
+    "ultrafast/zerolatency and FFmpeg's H.264 decoder, one thread each, the median of --repeats runs\n"
+    "(default 3), as ratios; with knotcast_bench beside the program, its Google Benchmark figures too.\n"
     "Params: what the knots cost: encodes each INPUT (default: OpenCV's Megamind.avi) and reports the\n"
     "parameter bits per frame (knot packets' bytes x 8 / frames that are not keyframes), knots, packets\n"
     "a second and the bitrate. Nothing is written but a temporary file, removed afterwards.\n"
