@@ -612,6 +612,7 @@ Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
   panel.title = Base(config.input) + ": bitrate for knotcast's SSIM at each size";
   panel.x_label = "picture size, megapixels (log scale)";
   panel.y_label = "kbit/s";
+  panel.legend_top_left = true;
   PlotSeries k_series{"knotcast", {}}, x_series{"x264 same size", {}}, a_series{"x264 any size/rate", {}};
   for (const auto& [w, h] : config.sizes) {
     if (w < 64 || h < 64 || w > 4096 || h > 4096) return InvalidArgument("bench: sizes must be 64..4096 on a side");

@@ -108,8 +108,7 @@ void DrawPanel(cv::Mat& img, const PlotPanel& p) {
   if (p.has_baseline) {
     for (int x = kLeft; x < kLeft + W; x += 12) cv::line(img, {x, py(p.baseline)}, {std::min(x + 6, kLeft + W), py(p.baseline)}, {90, 90, 90}, 1);
   }
-  // Curves, then the legend in the lower right corner (rate-quality curves
-  // rise to the right, so it is the emptiest), on white.
+  // Curves, then the legend on white.
   for (size_t i = 0; i < p.series.size(); ++i) {
     const PlotSeries& s = p.series[i];
     const cv::Scalar c = kColours[i % std::size(kColours)];
@@ -126,7 +125,8 @@ void DrawPanel(cv::Mat& img, const PlotPanel& p) {
   for (const PlotSeries& s : p.series) widest = std::max(widest, TextWidth(s.name, 0.5));
   if (p.has_baseline) widest = std::max(widest, TextWidth(p.baseline_label, 0.5));
   const int box_w = widest + 60, box_h = entries * 22 + 8;
-  const cv::Rect box(kLeft + W - box_w - 8, kTop + H - box_h - 8, box_w, box_h);
+  const cv::Rect box = p.legend_top_left ? cv::Rect(kLeft + 8, kTop + 8, box_w, box_h)
+                                          : cv::Rect(kLeft + W - box_w - 8, kTop + H - box_h - 8, box_w, box_h);
   cv::rectangle(img, box, kWhite, -1);
   cv::rectangle(img, box, {190, 190, 190}, 1);
   int legend_y = box.y + 20;

@@ -23,6 +23,7 @@ struct PlotPanel {
   double baseline = 0;
   std::string baseline_label;
   bool log_x = true;
+  bool legend_top_left = false;  // else bottom right, where rate-quality curves leave room
 };
 
 // Panels in a grid of `columns`, each 720x480 pixels; the file appears whole or not at all.
