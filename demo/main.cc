@@ -755,10 +755,18 @@ int BenchSpeed(Args& a) {
   }
   std::printf("%zu frames of %dx%d, one thread each, whole processes, median of %d runs:\n", r->frames, r->width,
               r->height, c.repeats);
-  std::printf("  encode: knotcast %.1f fps (%.2f kbit/s), x264 ultrafast/zerolatency %.1f fps (crf %d, %.1f kbit/s): %.2fx\n",
-              r->knotcast_encode_fps, r->knotcast_kbps, r->x264_encode_fps, c.x264_crf, r->x264_kbps, r->encode_ratio());
-  std::printf("  decode: knotcast %.1f fps, FFmpeg H.264 %.1f fps: %.2fx\n", r->knotcast_decode_fps, r->h264_decode_fps,
-              r->decode_ratio());
+  auto verdict = [](double ratio, double goal) {
+    char b[96];
+    if (ratio >= goal) std::snprintf(b, sizeof b, "goal >= %.1fx met", goal);
+    else std::snprintf(b, sizeof b, "goal >= %.1fx NOT met: %.0f %% short", goal, 100 * (1 - ratio / goal));
+    return std::string(b);
+  };
+  std::printf("  encode: knotcast %.1f fps (%.2f kbit/s), x264 ultrafast/zerolatency %.1f fps (crf %d, %.1f kbit/s): "
+              "%.2fx (%s)\n",
+              r->knotcast_encode_fps, r->knotcast_kbps, r->x264_encode_fps, c.x264_crf, r->x264_kbps, r->encode_ratio(),
+              verdict(r->encode_ratio(), kd::SpeedResult::kEncodeGoal).c_str());
+  std::printf("  decode: knotcast %.1f fps, FFmpeg H.264 %.1f fps: %.2fx (%s)\n", r->knotcast_decode_fps,
+              r->h264_decode_fps, r->decode_ratio(), verdict(r->decode_ratio(), kd::SpeedResult::kDecodeGoal).c_str());
   if (!r->benchmark_note.empty()) std::printf("  Google Benchmark: %s\n", r->benchmark_note.c_str());
   else std::printf("  Google Benchmark: knotcast_bench ran (use --json for its figures)\n");
   return 0;

@@ -61,6 +61,9 @@ std::string SpeedResult::Json() const {
   j.Add("knotcast_encode_fps", knotcast_encode_fps).Add("knotcast_decode_fps", knotcast_decode_fps);
   j.Add("x264_ultrafast_encode_fps", x264_encode_fps).Add("h264_decode_fps", h264_decode_fps);
   j.Add("encode_ratio_vs_x264_ultrafast", encode_ratio()).Add("decode_ratio_vs_h264", decode_ratio());
+  j.Add("encode_goal", kEncodeGoal).Add("decode_goal", kDecodeGoal);
+  j.Add("encode_goal_met", encode_ratio() >= kEncodeGoal ? "yes" : "no");
+  j.Add("decode_goal_met", decode_ratio() >= kDecodeGoal ? "yes" : "no");
   j.Add("knotcast_kbps", knotcast_kbps).Add("x264_kbps", x264_kbps);
   std::string s = j.str();
   s.pop_back();

@@ -33,6 +33,8 @@ struct SpeedResult {
   double knotcast_kbps = 0, x264_kbps = 0;
   std::string benchmark_json;  // knotcast_bench's --benchmark_format=json output, or empty
   std::string benchmark_note;  // why it is empty
+  // The project's goals: encode at least twice x264 ultrafast, decode at least as fast as H.264.
+  static constexpr double kEncodeGoal = 2.0, kDecodeGoal = 1.0;
   double encode_ratio() const { return x264_encode_fps > 0 ? knotcast_encode_fps / x264_encode_fps : 0; }
   double decode_ratio() const { return h264_decode_fps > 0 ? knotcast_decode_fps / h264_decode_fps : 0; }
   std::string Json() const;
