@@ -1,4 +1,5 @@
 add_library(knotcast_codec
+  src/animation.cc
   src/container.cc
   src/decoder.cc
   src/encoder.cc

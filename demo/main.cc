@@ -22,6 +22,9 @@
 #include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "animate_command.h"
+#include "animation_suite.h"
+#include "command_line.h"
 #include "pipeline.h"
 #include "quality.h"
 #include "rate_quality.h"
@@ -30,6 +33,13 @@
 #include "video_io.h"
 
 namespace kd = knotcast::demo;
+using kd::Args;
+using kd::ChoiceOption;
+using kd::Fail;
+using kd::NumberOption;
+using kd::Parse;
+using kd::SameFile;
+using kd::ToNumber;
 
 namespace {
 
@@ -167,14 +177,6 @@ const char* kDemoHelp =
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker found)\n"
     "  --json FILE       write the report as JSON too\n";
 
-struct Args {
-  std::vector<std::string> positional;
-  std::map<std::string, std::string> options;
-  std::set<std::string> flags;
-};
-
-// Parses argv into positionals, --key value options and flags; false on an
-// unknown option or a missing value.
 // What encode, demo and bench take from encode's options (EncodeOptionsFrom).
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
@@ -184,87 +186,6 @@ const std::set<std::string> kEncodeValueOptions = {
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
   return names;
-}
-
-bool Parse(int argc, char** argv, int first, const std::set<std::string>& with_value,
-           const std::set<std::string>& flag_names, Args* a, std::string* error) {
-  for (int i = first; i < argc; ++i) {
-    std::string s = argv[i];
-    if (s == "-h" || s == "--help") {
-      a->flags.insert("help");
-    } else if (s.size() > 1 && s[0] == '-') {
-      if (with_value.count(s)) {
-        if (i + 1 >= argc) {
-          *error = s + " needs a value";
-          return false;
-        }
-        a->options[s] = argv[++i];
-      } else if (flag_names.count(s)) {
-        a->flags.insert(s);
-      } else {
-        *error = "unknown option " + s;
-        return false;
-      }
-    } else {
-      a->positional.push_back(s);
-    }
-  }
-  return true;
-}
-
-bool ToNumber(const std::string& s, double lo, double hi, double* v) {
-  char* end = nullptr;
-  const double d = std::strtod(s.c_str(), &end);
-  if (s.empty() || *end != '\0' || !(d >= lo && d <= hi)) return false;
-  *v = d;
-  return true;
-}
-
-int Fail(const std::string& msg) {
-  std::fprintf(stderr, "knotcast: %s\n", msg.c_str());
-  return 1;
-}
-
-int Fail(const knotcast::Status& s) { return Fail(s.message()); }
-
-// True when both paths name one existing file (writing would destroy the input).
-bool SameFile(const std::string& a, const std::string& b) {
-  struct stat sa, sb;
-  return stat(a.c_str(), &sa) == 0 && stat(b.c_str(), &sb) == 0 && sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
-}
-
-// Reads option `name` into *out when given; false (with *err set) when it is
-// not a number in [lo, hi].
-template <typename T>
-bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out, std::string* err) {
-  const auto it = a.options.find(name);
-  if (it == a.options.end()) return true;
-  double v;
-  if (!ToNumber(it->second, lo, hi, &v)) {
-    char range[96];
-    std::snprintf(range, sizeof range, "%s must be a number %g..%g", name, lo, hi);
-    *err = range;
-    return false;
-  }
-  *out = static_cast<T>(v);
-  return true;
-}
-
-// Reads option `name` into *out when given (and sets *given); false (with
-// *err set) when it is none of the two `choices`.
-template <typename T>
-bool ChoiceOption(const Args& a, const char* name, const std::pair<const char*, T> (&choices)[2], T* out,
-                  std::string* err, bool* given = nullptr) {
-  const auto it = a.options.find(name);
-  if (it == a.options.end()) return true;
-  for (const auto& [word, value] : choices)
-    if (it->second == word) {
-      *out = value;
-      if (given) *given = true;
-      return true;
-    }
-  *err = std::string(name) + " must be " + choices[0].first + " or " + choices[1].first;
-  return false;
 }
 
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
@@ -836,12 +757,117 @@ int BenchParams(Args& a) {
   return 0;
 }
 
+// A directory for a suite's temporary files, removed with everything in it.
+class TempDir {
+ public:
+  TempDir() {
+    std::string t = (std::filesystem::temp_directory_path() / "knotcast-XXXXXX").string();
+    if (mkdtemp(t.data())) path_ = t;
+  }
+  ~TempDir() {
+    std::error_code ec;
+    if (!path_.empty()) std::filesystem::remove_all(path_, ec);
+  }
+  const std::string& path() const { return path_; }
+
+ private:
+  std::string path_;
+};
+
+int BenchAnimation(Args& a) {
+  int every = 4;
+  double frames = 0;
+  std::string err;
+  if (!NumberOption(a, "--every", 2, 1000, &every, &err) || !NumberOption(a, "--frames", 0, 1e7, &frames, &err))
+    return Fail(err);
+  if (a.options.count("--out") || a.options.count("--examples"))
+    return Fail("the animation suite takes --every and --frames only");
+  std::vector<std::string> clips = a.positional;
+  if (clips.empty()) clips = {kDefaultClip, kSecondClip};
+  const bool json = a.flags.count("--json") > 0;
+  auto multi = kd::RunMultiD();
+  if (!multi.ok()) return Fail(multi.status());
+  TempDir work;
+  if (work.path().empty()) return Fail("cannot make a temporary directory");
+  std::vector<kd::InbetweenResult> inb;
+  for (const auto& clip : clips) {
+    auto r = kd::RunInbetween(clip, every, size_t(frames), work.path(), knotcast::KnotMapSettings{});
+    if (!r.ok()) return Fail(clip + ": " + r.status().message());
+    inb.push_back(*r);
+  }
+  auto retarget = kd::RunRetargetAccuracy(clips[0]);
+  if (!retarget.ok()) return Fail(clips[0] + ": " + retarget.status().message());
+  if (json) {
+    std::vector<kd::JsonObject> m, i;
+    for (const auto& r : *multi) m.push_back(kd::ToJson(r));
+    for (const auto& r : inb) i.push_back(kd::ToJson(r));
+    std::printf("%s\n", kd::JsonObject()
+                            .Add("multi_d", m)
+                            .Add("inbetween_every", double(every))
+                            .Add("inbetween", i)
+                            .Add("retarget", kd::ToJson(*retarget))
+                            .str()
+                            .c_str());
+    return 0;
+  }
+  std::printf("Multi-D in-betweening: synthetic head, 5 examples (rotation 0-60 deg x expression 0-1),\n"
+              "error at the 116 unseen points of an 11 x 11 grid (head %.0f px tall)\n", kd::HeadExampleParams().size() ? 200.0 : 0.0);
+  std::printf("  %-22s %-8s %10s %10s %10s\n", "kernel", "network", "mean px", "max px", "mean %");
+  for (const auto& r : *multi)
+    std::printf("  %-22s %-8s %10.3f %10.3f %10.3f\n", r.kernel.c_str(), r.network.c_str(), r.mean_error_px, r.max_error_px,
+                r.mean_error_pct);
+  std::printf("1-D in-betweening: every %d-th tracked frame a key\n", every);
+  for (const auto& r : inb)
+    std::printf("  %s: %zu in-betweens of %zu knots from %zu keys: knot error median %.3f px, p90 %.3f px;\n"
+                "    SSIM %.4f (PSNR %.2f dB); last key held %.4f (%.2f dB); cross-fade %.4f\n",
+                r.clip.c_str(), r.inbetweens, r.knots, r.keys, r.median_error_px, r.p90_error_px, r.ssim, r.psnr,
+                r.ssim_hold, r.psnr_hold, r.ssim_fade);
+  const auto& t = *retarget;
+  std::printf("Retargeting (synthetic truth from %s's first frame, target face %.0f px wide):\n"
+              "  automatic correspondence: median %.2f px, p90 %.2f px (similarity alone %.2f px; aligned by %s)\n",
+              clips[0].c_str(), t.face_width_px, t.match_median_px, t.match_p90_px, t.match_similarity_median_px,
+              t.eyes ? "the eyes" : "the face boxes");
+  for (const auto& r : t.rows)
+    std::printf("  %-10s %-16s median %.2f px (%.2f %% of the face), p90 %.2f px\n", r.correspondence.c_str(),
+                r.mode.c_str(), r.median_error_px, r.median_error_pct, r.p90_error_px);
+  return 0;
+}
+
+int BenchNaivePixels(Args& a) {
+  int examples = 40;
+  std::string err;
+  if (!NumberOption(a, "--examples", 4, 2000, &examples, &err)) return Fail(err);
+  if (a.options.count("--every") || a.options.count("--frames") || !a.positional.empty())
+    return Fail("the naive-pixels suite takes --examples, --out and --json only");
+  const std::string dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
+  std::error_code ec;
+  std::filesystem::create_directories(dir, ec);
+  if (ec) return Fail("cannot make " + dir);
+  const std::string picture = dir + "/naive_pixels.png";
+  auto rows = kd::RunNaivePixels(examples, picture);
+  if (!rows.ok()) return Fail(rows.status());
+  if (a.flags.count("--json")) {
+    std::vector<kd::JsonObject> j;
+    for (const auto& r : *rows) j.push_back(kd::ToJson(r));
+    std::printf("%s\n", kd::JsonObject().Add("examples", double(examples)).Add("picture", picture).Add("rows", j).str().c_str());
+    return 0;
+  }
+  std::printf("Naive pixel learning (Appendix 2): a wire-frame cube from %d directions on the sphere, 8 unseen\n"
+              "views; pictures in %s\n", examples, picture.c_str());
+  std::printf("  %-20s %-7s %8s %11s %8s %7s\n", "network", "learned", "RMSE", "brightness", "ghosts", "SSIM");
+  for (const auto& r : *rows)
+    std::printf("  %-20s %-7s %8.2f %11.3f %8.3f %7.3f\n", r.network.c_str(), r.learned.c_str(), r.rmse, r.brightness,
+                r.ghost_share, r.ssim);
+  return 0;
+}
+
 int Bench(int argc, char** argv) {
   Args a;
   std::string err;
   if (!Parse(argc, argv, 2,
              With(kEncodeValueOptions,
-                  {"--suite", "--out", "--codecs", "--roi", "--frames", "--max-points", "--sizes", "--repeats"}),
+                  {"--suite", "--out", "--codecs", "--roi", "--frames", "--max-points", "--sizes", "--repeats",
+                   "--every", "--examples"}),
              With(kEncodeFlags, {"--json", "--keep"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kBenchHelp, stdout), 0;
@@ -856,6 +882,14 @@ int Bench(int argc, char** argv) {
       if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the speed suite");
     return BenchSpeed(a);
   }
+  if (suite == "animation" || suite == "naive-pixels") {
+    for (const auto& [o, v] : a.options)
+      if (o != "--frames" && o != "--every" && o != "--examples" && o != "--out")
+        return Fail(o + " is not an option of the " + suite + " suite");
+    return suite == "animation" ? BenchAnimation(a) : BenchNaivePixels(a);
+  }
+  if (a.options.count("--every") || a.options.count("--examples"))
+    return Fail("--every and --examples are options of the animation and naive-pixels suites");
   if (a.options.count("--repeats")) return Fail("--repeats is an option of the speed suite");
   if (suite == "scaling") {
     for (const char* o : {"--codecs", "--roi", "--max-points"})
@@ -868,7 +902,7 @@ int Bench(int argc, char** argv) {
     if (a.flags.count("--keep")) return Fail("--keep is not an option of the params suite");
     return BenchParams(a);
   }
-  return Fail("unknown bench suite " + suite + " (rd, scaling, speed, params)");
+  return Fail("unknown bench suite " + suite + " (rd, scaling, speed, params, animation, naive-pixels)");
 }
 
 int main(int argc, char** argv) {
@@ -886,6 +920,7 @@ int main(int argc, char** argv) {
     if (cmd == "send") return Send(argc, argv);
     if (cmd == "recv") return Recv(argc, argv);
     if (cmd == "bench") return Bench(argc, argv);
+    if (cmd == "animate") return kd::Animate(argc, argv);
     if (cmd == "-h" || cmd == "--help" || cmd == "help") return std::fputs(kUsage, stdout), 0;
   } catch (const std::exception& e) {
     return Fail(std::string("internal error: ") + e.what());

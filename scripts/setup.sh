@@ -23,6 +23,7 @@ readonly KNOTCAST_PACKAGES=(
   libeigen3-dev libasio-dev
   protobuf-compiler libprotobuf-dev
   libaom-dev
+  nlohmann-json3-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   ffmpeg
 )

@@ -1,0 +1,111 @@
+// The command line's small parts shared by the `knotcast` commands: options,
+// numbers in a range, one-line failures.
+#ifndef KNOTCAST_DEMO_COMMAND_LINE_H_
+#define KNOTCAST_DEMO_COMMAND_LINE_H_
+
+#include <sys/stat.h>
+
+#include <cstdio>
+#include <cstdlib>
+#include <map>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "knotcast/status.h"
+
+namespace knotcast::demo {
+
+struct Args {
+  std::vector<std::string> positional;
+  std::map<std::string, std::string> options;
+  std::set<std::string> flags;
+};
+
+// Parses argv into positionals, --key value options and flags; false on an
+// unknown option or a missing value.
+inline bool Parse(int argc, char** argv, int first, const std::set<std::string>& with_value,
+           const std::set<std::string>& flag_names, Args* a, std::string* error) {
+  for (int i = first; i < argc; ++i) {
+    std::string s = argv[i];
+    if (s == "-h" || s == "--help") {
+      a->flags.insert("help");
+    } else if (s.size() > 1 && s[0] == '-') {
+      if (with_value.count(s)) {
+        if (i + 1 >= argc) {
+          *error = s + " needs a value";
+          return false;
+        }
+        a->options[s] = argv[++i];
+      } else if (flag_names.count(s)) {
+        a->flags.insert(s);
+      } else {
+        *error = "unknown option " + s;
+        return false;
+      }
+    } else {
+      a->positional.push_back(s);
+    }
+  }
+  return true;
+}
+
+inline bool ToNumber(const std::string& s, double lo, double hi, double* v) {
+  char* end = nullptr;
+  const double d = std::strtod(s.c_str(), &end);
+  if (s.empty() || *end != '\0' || !(d >= lo && d <= hi)) return false;
+  *v = d;
+  return true;
+}
+
+inline int Fail(const std::string& msg) {
+  std::fprintf(stderr, "knotcast: %s\n", msg.c_str());
+  return 1;
+}
+
+inline int Fail(const Status& s) { return Fail(s.message()); }
+
+// True when both paths name one existing file (writing would destroy the input).
+inline bool SameFile(const std::string& a, const std::string& b) {
+  struct stat sa, sb;
+  return stat(a.c_str(), &sa) == 0 && stat(b.c_str(), &sb) == 0 && sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
+}
+
+// Reads option `name` into *out when given; false (with *err set) when it is
+// not a number in [lo, hi].
+template <typename T>
+inline bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out, std::string* err) {
+  const auto it = a.options.find(name);
+  if (it == a.options.end()) return true;
+  double v;
+  if (!ToNumber(it->second, lo, hi, &v)) {
+    char range[96];
+    std::snprintf(range, sizeof range, "%s must be a number %g..%g", name, lo, hi);
+    *err = range;
+    return false;
+  }
+  *out = static_cast<T>(v);
+  return true;
+}
+
+// Reads option `name` into *out when given (and sets *given); false (with
+// *err set) when it is none of the two `choices`.
+template <typename T>
+inline bool ChoiceOption(const Args& a, const char* name, const std::pair<const char*, T> (&choices)[2], T* out,
+                  std::string* err, bool* given = nullptr) {
+  const auto it = a.options.find(name);
+  if (it == a.options.end()) return true;
+  for (const auto& [word, value] : choices)
+    if (it->second == word) {
+      *out = value;
+      if (given) *given = true;
+      return true;
+    }
+  *err = std::string(name) + " must be " + choices[0].first + " or " + choices[1].first;
+  return false;
+}
+
+}  // namespace knotcast::demo
+
+#endif  // KNOTCAST_DEMO_COMMAND_LINE_H_
