@@ -30,6 +30,7 @@ knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_de
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_demo_support)
 knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_demo_support)
 knotcast_add_test(seq_window_test seq_window_test.cc)
+knotcast_add_test(animation_test animation_test.cc LIBS knotcast_tracker knotcast_demo_support)
 if(TARGET knotcast_demo_support)
   knotcast_add_test(bd_rate_test bd_rate_test.cc LIBS knotcast_demo_support)
 endif()
