@@ -280,7 +280,9 @@ TEST(AnimationFiguresTest, RetargetingOnSyntheticTruth) {
   EXPECT_LT(acc->match_median_px, acc->match_similarity_median_px);  // the flow refines the similarity
   EXPECT_LT(acc->match_median_px, 0.02 * acc->face_width_px);
   for (const auto& r : acc->rows) {
-    if (r.mode == "scale-modulated") EXPECT_LT(r.median_error_pct, 1.0) << r.correspondence;
+    if (r.mode == "scale-modulated") {
+      EXPECT_LT(r.median_error_pct, 1.0) << r.correspondence;
+    }
   }
 }
 

@@ -803,6 +803,101 @@ TEST_F(CliTest, DemoReportsBetterThanFrozen) {
   EXPECT_EQ(ParseY4m(P("d/decoded.y4m")).frames, 30);
 }
 
+TEST_F(CliTest, AnimateKeysThenInbetween) {
+  WriteClip("clip.y4m", 25);
+  const RunResult k = Knotcast({"animate", "keys", "clip.y4m", "-o", "keys.json", "--every", "4"});
+  ASSERT_EQ(k.code, 0) << Describe(k);
+  const std::string keys = ReadText(P("keys.json"));
+  EXPECT_NE(keys.find("\"knots\""), std::string::npos);
+  EXPECT_TRUE(fs::exists(P("keys-0000.png")) && fs::exists(P("keys-0024.png")));
+  // Keys at frames 0, 4, ..., 24 at 30 fps: 25 frames back at 30 fps.
+  const RunResult in = Knotcast({"animate", "inbetween", "--keys", "keys.json", "-o", "out.y4m"});
+  ASSERT_EQ(in.code, 0) << Describe(in);
+  EXPECT_NE(in.out.find("25 frames from 7 keys"), std::string::npos) << in.out;
+  const RunResult half = Knotcast({"animate", "inbetween", "--keys", "keys.json", "-o", "half.y4m", "--fps", "15",
+                                   "--kernel", "gaussian", "--warp", "tps"});
+  ASSERT_EQ(half.code, 0) << Describe(half);
+  EXPECT_NE(half.out.find("13 frames"), std::string::npos) << half.out;
+
+  // Bad keys files: one line, nothing written.
+  auto bad = [&](const std::string& text, const std::string& what) {
+    WriteBytes(P("bad.json"), std::vector<uint8_t>(text.begin(), text.end()));
+    ExpectCleanFailure(Knotcast({"animate", "inbetween", "--keys", "bad.json", "-o", "bad.y4m"}), P("bad.y4m"), what);
+  };
+  bad("{\"keys\": [", "truncated JSON");
+  bad("[1, 2]", "not an object");
+  bad("{\"keys\": [{\"time\": 0, \"image\": \"keys-0000.png\", \"knots\": [[1, 2]]}]}", "one key");
+  bad("{\"keys\": [{\"time\": 0, \"image\": \"keys-0000.png\", \"knots\": [[1, 2]]},"
+      " {\"time\": 1, \"image\": \"missing.png\", \"knots\": [[1, 2]]}]}", "missing image");
+  bad("{\"keys\": [{\"time\": 0, \"image\": \"keys-0000.png\", \"knots\": [[1, 2]]},"
+      " {\"time\": 1, \"image\": \"keys-0004.png\", \"knots\": [[1, 2], [3, 4]]}]}", "knot counts differ");
+  bad("{\"keys\": [{\"time\": 0, \"image\": \"keys-0000.png\", \"knots\": [[1, \"x\"]]},"
+      " {\"time\": 1, \"image\": \"keys-0004.png\", \"knots\": [[1, 2]]}]}", "a knot is not a number");
+  bad("{\"keys\": [{\"time\": 0, \"image\": \"keys-0000.png\", \"knots\": [[1, 2]]},"
+      " {\"time\": 0, \"image\": \"keys-0004.png\", \"knots\": [[1, 2]]}]}", "same time");
+  bad("{\"fps\": -3, \"keys\": []}", "bad fps");
+  ExpectCleanFailure(Knotcast({"animate", "inbetween", "--keys", "keys.json", "-o", "bad.y4m", "--kernel", "spline"}),
+                     P("bad.y4m"), "bad kernel");
+  ExpectCleanFailure(Knotcast({"animate", "inbetween", "--keys", "nothere.json", "-o", "bad.y4m"}), P("bad.y4m"),
+                     "missing keys file");
+  ExpectCleanFailure(Knotcast({"animate", "frobnicate"}), P("bad.y4m"), "unknown animate command");
+}
+
+TEST_F(CliTest, AnimateLearnWritesAContactSheet) {
+  ASSERT_EQ(Knotcast({"animate", "head-examples", "-o", "ex.json"}).code, 0);
+  const RunResult r = Knotcast({"animate", "learn", "--examples", "ex.json", "-o", "sheet.png", "--grid", "5",
+                                "--video", "path.y4m", "--path-frames", "10", "--network", "hyperbf",
+                                "--kernel", "multiquadric"});
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  EXPECT_NE(r.out.find("5 examples framed"), std::string::npos) << r.out;
+  const cv::Mat sheet = cv::imread(P("sheet.png").string());
+  EXPECT_EQ(sheet.cols, 5 * (320 + 6) + 6);
+  EXPECT_EQ(sheet.rows, 5 * (320 + 6) + 6);
+  EXPECT_TRUE(fs::exists(P("path.y4m")));
+  auto bad = [&](const std::string& text, const std::string& what) {
+    WriteBytes(P("bad.json"), std::vector<uint8_t>(text.begin(), text.end()));
+    ExpectCleanFailure(Knotcast({"animate", "learn", "--examples", "bad.json", "-o", "bad.png"}), P("bad.png"), what);
+  };
+  bad("{\"examples\": [{\"params\": [0], \"knots\": [[1, 2]]}, {\"params\": [1], \"knots\": [[1, 3]]}]}",
+      "no size or edges");
+  bad("{\"width\": 64, \"height\": 64, \"edges\": [[0, 5]], \"examples\": [{\"params\": [0], \"knots\": [[1, 2]]},"
+      " {\"params\": [1], \"knots\": [[1, 3]]}]}", "edge out of range");
+  bad("{\"width\": 64, \"height\": 64, \"edges\": [[0, 0]], \"examples\": [{\"params\": [0], \"knots\": [[1, 2]]},"
+      " {\"params\": [1, 2], \"knots\": [[1, 3]]}]}", "param counts differ");
+  bad("{\"width\": 64, \"height\": 64, \"edges\": [[0, 0]], \"examples\": [{\"params\": [0], \"knots\": [[1, 2]]},"
+      " {\"params\": [0], \"knots\": [[1, 3]]}]}", "two examples at one point");
+}
+
+TEST_F(CliTest, AnimateRetargetDrivesAnotherFace) {
+  // Megamind.avi's woman (frame 40) driven by its man (frames 210-249).
+  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  cv::VideoCapture cap(data);
+  ASSERT_TRUE(cap.isOpened());
+  cv::Mat f;
+  for (int i = 0; i <= 40; ++i) cap.read(f);
+  ASSERT_TRUE(cv::imwrite(P("woman.png").string(), f));
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
+                         " -vf \"select='between(n,210,249)'\" -vsync 0 -pix_fmt yuv420p " + P("man.y4m").string())
+                            .c_str()),
+            0);
+  const RunResult r = Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "woman.png", "-o",
+                                "out.y4m", "--mode", "scaled", "--side-by-side"},
+                               120);
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  EXPECT_NE(r.out.find("40 frames"), std::string::npos) << r.out;
+  EXPECT_TRUE(fs::exists(P("out.y4m")));
+  // No face in the target: a clean refusal that says what to give instead.
+  cv::Mat flat(200, 200, CV_8UC3, cv::Scalar(90, 120, 150));
+  ASSERT_TRUE(cv::imwrite(P("flat.png").string(), flat));
+  const RunResult nf = Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "flat.png", "-o", "bad.y4m"});
+  ExpectCleanFailure(nf, P("bad.y4m"), "no face");
+  EXPECT_NE(nf.err.find("--target-knots"), std::string::npos) << nf.err;
+  WriteBytes(P("few.json"), {'{', '"', 'k', 'n', 'o', 't', 's', '"', ':', '[', '[', '1', ',', '2', ']', ']', '}'});
+  ExpectCleanFailure(Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "woman.png", "-o",
+                               "bad.y4m", "--target-knots", "few.json"}),
+                     P("bad.y4m"), "knot count differs");
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
