@@ -4,7 +4,7 @@ target_include_directories(knotcast_demo_support PUBLIC ${CMAKE_CURRENT_SOURCE_D
 find_package(nlohmann_json 3 REQUIRED)
 target_link_libraries(knotcast_demo_support PRIVATE nlohmann_json::nlohmann_json)
 target_link_libraries(knotcast_demo_support PUBLIC knotcast_codec knotcast_tracker knotcast_net opencv_core opencv_imgproc
-                                                   opencv_videoio opencv_highgui opencv_imgcodecs)
+                                                   opencv_videoio opencv_video opencv_highgui opencv_imgcodecs)
 
 add_executable(knotcast main.cc)
 target_link_libraries(knotcast PRIVATE knotcast_demo_support)

@@ -10,7 +10,9 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/video/tracking.hpp>
 
+#include "animation_suite.h"
 #include "command_line.h"
 #include "knotcast/animation.h"
 #include "knotcast/face_match.h"
@@ -29,16 +31,19 @@ constexpr double kPi = 3.14159265358979323846;
 constexpr std::uintmax_t kMaxJsonBytes = 64u << 20;
 
 const char* kAnimateHelp =
-    "usage: knotcast animate keys INPUT -o KEYS.json [--every N] [--frames N] [--knots N] [--no-face]\n"
+    "usage: knotcast animate keys INPUT -o KEYS.json [--every N] [--frames N] [--knots N] [--no-face] [--grid N]\n"
     "       knotcast animate inbetween --keys KEYS.json -o OUT [--fps N] [--kernel K] [--shape E] [--warp mesh|tps]\n"
     "       knotcast animate learn --examples EX.json -o SHEET.png [--grid N] [--video OUT] [--path-frames N]\n"
     "                              [--kernel K] [--network rbf|hyperbf] [--shape E]\n"
     "       knotcast animate head-examples -o EX.json\n"
     "       knotcast animate retarget --prototype VIDEO --target IMAGE -o OUT [--target-knots JSON]\n"
-    "                              [--prototype-knots JSON] [--mode parallel|scaled] [--frames N] [--side-by-side]\n"
+    "                              [--prototype-knots JSON] [--mode scaled|parallel] [--smooth L] [--frames N]\n"
+    "                              [--side-by-side]\n"
     "Animation from examples: knots are learned from a few examples, pictures are the examples warped to them.\n"
     "keys: tracks INPUT and writes every N-th frame (default 4) as a key: KEYS.json and a PNG per key\n"
     "  beside it (KEYS-0000.png, ...). The knots are never reseeded, so every key has the same ones.\n"
+    "  --grid N: N x N knots on a grid, each moved by dense optical flow (DIS) from frame to frame,\n"
+    "  instead of the tracker's --knots corners: small moving figures get knots of their own.\n"
     "inbetween: the frames between the keys of KEYS.json at --fps (default: the file's fps, else 25):\n"
     "  knots by an RBF in time (--kernel, default cubic: the natural cubic spline), pictures by warping\n"
     "  the two keys around each time to those knots and cross-fading them.\n"
@@ -52,11 +57,15 @@ const char* kAnimateHelp =
     "  the nearest example's image warped to the knots when images are given.\n"
     "head-examples: the synthetic wire-frame head's five examples (rotation 0-60 degrees x expression\n"
     "  0-1, the corners and the centre) as EX.json, for learn.\n"
-    "retarget: animates the face in IMAGE with the motion of the face in VIDEO (parallel deformation,\n"
-    "  the paper's eq. 5; --mode scaled: modulated by the change in size, footnote 2). The prototype's\n"
+    "retarget: animates the face in IMAGE with the motion of the face in VIDEO by parallel deformation\n"
+    "  (the paper's eq. 5), by default modulated by size (footnote 2: the motion scaled by the target's\n"
+    "  size over the prototype's, a zoom of the prototype a zoom of the target); --mode parallel adds the\n"
+    "  prototype's displacements unscaled, which tears a smaller face apart. The prototype's\n"
     "  knots are tracked from its first frame; the target's are found automatically (faces aligned by\n"
     "  their eyes, then dense optical flow) unless --target-knots gives them, one per prototype knot\n"
     "  ({\"knots\": [[x, y], ...]}; with --prototype-knots the same points on the prototype's first frame).\n"
+    "  --smooth L smooths the target's displacements by a thin-plate spline (default 0.1; 0: none), which\n"
+    "  keeps tracking noise from turning small triangles over; --side-by-side puts the prototype beside it.\n"
     "  Kernels: gaussian, multiquadric, inverse-multiquadric, thin-plate, cubic.\n";
 
 Status ReadJson(const std::string& path, json* out) {
@@ -144,10 +153,11 @@ bool SettingsFrom(const Args& a, KnotMapSettings* s, std::string* err) {
 
 int Keys(const Args& a) {
   if (a.positional.size() != 2 || !a.options.count("-o")) return Fail("animate keys needs INPUT and -o KEYS.json");
-  int every = 4, knots = 48;
+  int every = 4, knots = 48, grid = 0;
   double frames = 0;
   std::string err;
   if (!NumberOption(a, "--every", 1, 1000, &every, &err) || !NumberOption(a, "--frames", 0, 1e7, &frames, &err) ||
+      !NumberOption(a, "--grid", 0, 32, &grid, &err) ||
       !NumberOption(a, "--knots", 4, double(kMaxAnimationKnots), &knots, &err))
     return Fail(err);
   auto source = VideoSource::Open(a.positional[1]);
@@ -172,13 +182,37 @@ int Keys(const Args& a) {
     for (const auto& p : written) std::remove(p.c_str());
     return Fail(s);
   };
-  cv::Mat m;
+  cv::Mat m, grey, prev_grey, flow;
   bool started = false;
   size_t first_key = 0;
+  cv::Ptr<cv::DISOpticalFlow> dis;
+  std::vector<Knot> grid_knots;
+  if (grid > 0) {
+    dis = cv::DISOpticalFlow::create(cv::DISOpticalFlow::PRESET_MEDIUM);
+    const int w = (*source)->width(), h = (*source)->height();
+    for (int j = 0; j < grid; ++j)
+      for (int i = 0; i < grid; ++i) grid_knots.push_back({float((i + 0.5) * w / grid), float((j + 0.5) * h / grid)});
+  }
   for (size_t f = 0; (frames == 0 || f < size_t(frames)) && (*source)->Read(&m); ++f) {
     const FrameView v{m.data, m.cols, m.rows, std::ptrdiff_t(m.step)};
-    // Keys start at the first frame with knots (a black frame has no corners to seed on).
-    auto ks = started ? (*tracker)->Track(v) : (*tracker)->Reseed(v);
+    Result<KnotSet> ks = KnotSet{};
+    if (grid > 0) {
+      // Knots on a grid, each moved by the dense optical flow at its place.
+      cv::cvtColor(m, grey, cv::COLOR_BGR2GRAY);
+      if (!prev_grey.empty()) {
+        dis->calc(prev_grey, grey, flow);
+        for (Knot& k : grid_knots) {
+          const int x = std::clamp(int(std::lround(k.x)), 0, flow.cols - 1), y = std::clamp(int(std::lround(k.y)), 0, flow.rows - 1);
+          const cv::Vec2f d = flow.at<cv::Vec2f>(y, x);
+          k.x += d[0], k.y += d[1];
+        }
+      }
+      std::swap(prev_grey, grey);
+      ks->knots = grid_knots;
+    } else {
+      // Keys start at the first frame with knots (a black frame has no corners to seed on).
+      ks = started ? (*tracker)->Track(v) : (*tracker)->Reseed(v);
+    }
     if (!ks.ok()) return fail(ks.status());
     if (!started && ks->knots.empty()) continue;
     if (!started) started = true, first_key = f;
@@ -438,12 +472,12 @@ Result<std::vector<Knot>> KnotsFile(const std::string& path) {
 int Retarget(const Args& a) {
   if (!a.options.count("--prototype") || !a.options.count("--target") || !a.options.count("-o"))
     return Fail("animate retarget needs --prototype VIDEO, --target IMAGE and -o OUT");
-  DeformationMode mode = DeformationMode::kParallel;
-  double max_frames = 0;
+  DeformationMode mode = DeformationMode::kScaleModulated;
+  double max_frames = 0, smoothing = kRetargetSmoothing;
   std::string err;
-  if (!ChoiceOption(a, "--mode", {{"parallel", DeformationMode::kParallel}, {"scaled", DeformationMode::kScaleModulated}},
+  if (!ChoiceOption(a, "--mode", {{"scaled", DeformationMode::kScaleModulated}, {"parallel", DeformationMode::kParallel}},
                     &mode, &err) ||
-      !NumberOption(a, "--frames", 0, 1e7, &max_frames, &err))
+      !NumberOption(a, "--frames", 0, 1e7, &max_frames, &err) || !NumberOption(a, "--smooth", 0, 1e3, &smoothing, &err))
     return Fail(err);
   if (a.options.count("--prototype-knots") && !a.options.count("--target-knots"))
     return Fail("--prototype-knots needs --target-knots (the same points on the target)");
@@ -501,7 +535,8 @@ int Retarget(const Args& a) {
                                 (*source)->fps_den());
   if (!sink.ok()) return Fail(sink.status());
   cv::Mat frame = first, out;
-  size_t n = 0;
+  size_t n = 0, folded_frames = 0;
+  double folded_sum = 0, folded_max = 0;
   do {
     KnotSet ks;
     if (n == 0) {
@@ -511,10 +546,14 @@ int Retarget(const Args& a) {
       if (!t.ok()) return Fail(t.status());
       ks = std::move(t).value();
     }
-    auto moved = deform->Apply(pick(ks.knots));
+    auto deformed = deform->Apply(pick(ks.knots));
+    if (!deformed.ok()) return Fail(deformed.status());
+    auto moved = SmoothDisplacements(target_ref, *deformed, smoothing);
     if (!moved.ok()) return Fail(moved.status());
     auto pic = WarpView(view, *moved, WarpMethod::kMesh);
     if (!pic.ok()) return Fail(pic.status());
+    const double folded = FoldedTriangleShare(view, *moved);
+    folded_sum += folded, folded_max = std::max(folded_max, folded), folded_frames += folded > 0;
     if (side) {
       cv::Mat small;
       cv::resize(frame, small, cv::Size(proto_w, target->height), 0, 0, cv::INTER_AREA);
@@ -528,8 +567,10 @@ int Retarget(const Args& a) {
   } while ((max_frames == 0 || n < size_t(max_frames)) && (*source)->Read(&frame));
   const Status st = (*sink)->Close();
   if (!st.ok()) return Fail(st);
-  std::printf("%zu frames, %zu knots driving the target (size ratio %.2f), in %s\n", n, used.size(),
-              deform->size_ratio(), a.options.at("-o").c_str());
+  std::printf("%zu frames, %zu knots driving the target (size ratio %.2f), in %s; mesh folded in %zu frames\n"
+              "(triangles turned over: mean %.2f %%, worst %.2f %%)\n",
+              n, used.size(), deform->size_ratio(), a.options.at("-o").c_str(), folded_frames,
+              100 * folded_sum / double(n), 100 * folded_max);
   return 0;
 }
 
@@ -551,7 +592,7 @@ int Animate(int argc, char** argv) {
   if (!Parse(argc, argv, 2,
              {"-o", "--every", "--frames", "--knots", "--keys", "--fps", "--kernel", "--shape", "--warp", "--examples",
               "--grid", "--video", "--path-frames", "--network", "--prototype", "--target", "--target-knots",
-              "--prototype-knots", "--mode"},
+              "--prototype-knots", "--mode", "--smooth"},
              {"--no-face", "--side-by-side"}, &a, &err))
     return Fail(err);
   if (a.positional.empty() || a.flags.count("help")) return std::fputs(kAnimateHelp, stdout), a.positional.empty() && !a.flags.count("help");

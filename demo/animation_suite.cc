@@ -302,18 +302,22 @@ Result<RetargetAccuracy> RunRetargetAccuracy(const std::string& face_clip) {
   }
   for (const char* corr : {"by hand", "automatic"}) {
     const std::vector<Knot>& target_ref = std::string(corr) == "by hand" ? truth : match->knots;
-    for (DeformationMode mode : {DeformationMode::kParallel, DeformationMode::kScaleModulated}) {
+    for (int variant = 0; variant < 3; ++variant) {
+      const DeformationMode mode = variant == 0 ? DeformationMode::kParallel : DeformationMode::kScaleModulated;
+      const double smoothing = variant == 2 ? kRetargetSmoothing : 0.0;
       auto d = ParallelDeformation::Create(R, target_ref, mode);
       if (!d.ok()) return d.status();
       std::vector<double> err;
       for (const auto& o : motion) {
-        auto got = d->Apply(o);
+        auto deformed = d->Apply(o);
+        if (!deformed.ok()) return deformed.status();
+        auto got = SmoothDisplacements(target_ref, *deformed, smoothing);
         if (!got.ok()) return got.status();
         for (size_t i = 0; i < o.size(); ++i) err.push_back(Distance((*got)[i], A(o[i])));
       }
       RetargetRow row;
       row.correspondence = corr;
-      row.mode = mode == DeformationMode::kParallel ? "parallel" : "scale-modulated";
+      row.mode = variant == 0 ? "parallel" : variant == 1 ? "scale-modulated" : "scale-modulated, smoothed";
       row.median_error_px = Quantile(err, 0.5);
       row.p90_error_px = Quantile(err, 0.9);
       row.median_error_pct = 100 * row.median_error_px / acc.face_width_px;

@@ -42,6 +42,12 @@ Result<InbetweenResult> RunInbetween(const std::string& clip, int every, size_t 
 // smooth deformation, a target made from it by a known similarity and bump;
 // the retargeted knots against the target's true ones, for both modes and
 // for knots matched by hand (exact) and automatically (MatchFaceKnots).
+// The retargeted motion's default smoothing (SmoothDisplacements): on
+// Megamind's man driving its woman (half his size) 0 / 0.01 / 0.1 / 1 left
+// 3.1 / 1.7 / 0 / 0 % of the triangles turned over, and 1 kept little more
+// than the head's rigid motion.
+constexpr double kRetargetSmoothing = 0.1;
+
 struct RetargetRow {
   std::string correspondence, mode;
   double median_error_px = 0, p90_error_px = 0;

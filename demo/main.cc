@@ -828,7 +828,7 @@ int BenchAnimation(Args& a) {
               clips[0].c_str(), t.face_width_px, t.match_median_px, t.match_p90_px, t.match_similarity_median_px,
               t.eyes ? "the eyes" : "the face boxes");
   for (const auto& r : t.rows)
-    std::printf("  %-10s %-16s median %.2f px (%.2f %% of the face), p90 %.2f px\n", r.correspondence.c_str(),
+    std::printf("  %-10s %-26s median %.2f px (%.2f %% of the face), p90 %.2f px\n", r.correspondence.c_str(),
                 r.mode.c_str(), r.median_error_px, r.median_error_pct, r.p90_error_px);
   return 0;
 }

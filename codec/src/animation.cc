@@ -178,6 +178,24 @@ Result<Image> WarpView(const KnotView& view, const std::vector<Knot>& knots, War
   return out;
 }
 
+double FoldedTriangleShare(const KnotView& view, const std::vector<Knot>& knots) {
+  if (!CheckView(view).ok() || knots.size() != view.knots.size() || !AllFinite(knots)) return 1.0;
+  const int w = view.image.width, h = view.image.height;
+  std::vector<Knot> src = RimKnots(w, h), dst = src;
+  src.insert(src.end(), view.knots.begin(), view.knots.end());
+  dst.insert(dst.end(), knots.begin(), knots.end());
+  const std::vector<Triangle> tris = MeshOf(src, w, h);
+  if (tris.empty()) return 0.0;
+  auto orient = [](const std::vector<Knot>& k, const Triangle& t) {
+    return (double(k[t.b].x) - k[t.a].x) * (double(k[t.c].y) - k[t.a].y) -
+           (double(k[t.b].y) - k[t.a].y) * (double(k[t.c].x) - k[t.a].x);
+  };
+  size_t folded = 0;
+  for (const Triangle& t : tris)
+    if (orient(src, t) * orient(dst, t) <= 0) ++folded;
+  return double(folded) / double(tris.size());
+}
+
 Result<Image> BlendViews(const std::vector<const KnotView*>& views, const std::vector<double>& weights,
                          const std::vector<Knot>& knots, WarpMethod method) {
   if (views.empty() || views.size() != weights.size()) return InvalidArgument("animation: one weight per view");
@@ -285,6 +303,33 @@ Result<std::vector<Knot>> ParallelDeformation::Apply(const std::vector<Knot>& pr
     const double x = sigma * target_[i].x + rho * (double(now[i].x) - sigma * proto_[i].x);
     const double y = sigma * target_[i].y + rho * (double(now[i].y) - sigma * proto_[i].y);
     out[i] = {float(x + bx), float(y + by)};
+  }
+  return out;
+}
+
+Result<std::vector<Knot>> SmoothDisplacements(const std::vector<Knot>& reference, const std::vector<Knot>& moved,
+                                              double lambda) {
+  if (reference.size() != moved.size() || reference.size() > kMaxAnimationKnots)
+    return InvalidArgument("animation: reference and moved knots differ in count");
+  if (!(lambda >= 0) || !std::isfinite(lambda)) return InvalidArgument("animation: smoothing must be finite and >= 0");
+  if (lambda == 0 || reference.size() < 4) return moved;
+  RbfSamples s;
+  s.dims = 2, s.outputs = 2;
+  for (size_t i = 0; i < reference.size(); ++i) {
+    s.x.push_back(reference[i].x), s.x.push_back(reference[i].y);
+    s.y.push_back(double(moved[i].x) - reference[i].x), s.y.push_back(double(moved[i].y) - reference[i].y);
+  }
+  RbfSettings rs;
+  rs.kernel = RbfKernel::kThinPlateSpline;
+  rs.polynomial = RbfPolynomial::kLinear;
+  rs.lambda = lambda;
+  auto model = RbfModel::Fit(s, rs);
+  if (!model.ok()) return model.status();
+  std::vector<Knot> out(reference.size());
+  for (size_t i = 0; i < reference.size(); ++i) {
+    double d[2];
+    model->Evaluate(&s.x[2 * i], d);
+    out[i] = {float(reference[i].x + d[0]), float(reference[i].y + d[1])};
   }
   return out;
 }

@@ -96,6 +96,10 @@ enum class WarpMethod {
 // background stays where it is and every pixel is covered.
 Result<Image> WarpView(const KnotView& view, const std::vector<Knot>& knots, WarpMethod method);
 
+// The share of the view's mesh triangles (rim included) that `knots` turn
+// over: where the warp folds the picture onto itself. 0 for a clean warp.
+double FoldedTriangleShare(const KnotView& view, const std::vector<Knot>& knots);
+
 // Several views (same picture size, same knot count) each warped to `knots`
 // and blended pixel by pixel with `weights` (>= 0, not all 0; normalised).
 Result<Image> BlendViews(const std::vector<const KnotView*>& views, const std::vector<double>& weights,
@@ -166,6 +170,13 @@ class ParallelDeformation {
   Knot proto_centre_, target_centre_;
   double proto_radius_ = 1, rho_ = 1;
 };
+
+// `moved` with its displacements from `reference` smoothed by a thin-plate
+// spline over the reference positions (regularisation `lambda`, inputs at
+// unit RMS radius; 0 returns `moved`): tracking noise that would turn
+// small triangles over is taken out, the motion of the whole is kept.
+Result<std::vector<Knot>> SmoothDisplacements(const std::vector<Knot>& reference, const std::vector<Knot>& moved,
+                                              double lambda);
 
 // Knots relative to their barycentre, and the barycentre.
 std::vector<Knot> BarycentricKnots(const std::vector<Knot>& knots, Knot* barycentre);
