@@ -13,6 +13,7 @@
 #include <opencv2/video/tracking.hpp>
 
 #include "animation_suite.h"
+#include "avatar.h"
 #include "command_line.h"
 #include "knotcast/animation.h"
 #include "knotcast/face_match.h"
@@ -109,18 +110,6 @@ json KnotsTo(const std::vector<Knot>& knots) {
   json a = json::array();
   for (const Knot& k : knots) a.push_back({std::round(k.x * 100) / 100, std::round(k.y * 100) / 100});
   return a;
-}
-
-Result<Image> LoadImage(const std::string& path) {
-  std::error_code ec;
-  if (!fs::is_regular_file(path, ec)) return IoError("cannot read image " + path);
-  const cv::Mat m = cv::imread(path, cv::IMREAD_COLOR);
-  if (m.empty()) return InvalidArgument(path + " is not an image OpenCV reads");
-  if (m.cols < 16 || m.rows < 16 || m.cols > 8192 || m.rows > 8192)
-    return InvalidArgument(path + ": image size out of range (16..8192)");
-  Image im(m.cols, m.rows);
-  m.copyTo(cv::Mat(m.rows, m.cols, CV_8UC3, im.pixels.data()));
-  return im;
 }
 
 cv::Mat AsMat(const Image& im) { return cv::Mat(im.height, im.width, CV_8UC3, const_cast<uint8_t*>(im.pixels.data())); }
@@ -261,7 +250,7 @@ int Inbetween(const Args& a) {
     if (!k.is_object() || !k.contains("time") || !FiniteNumber(k["time"], &key.time) || std::abs(key.time) > 1e6)
       return Fail(where + " has no finite time");
     if (!k.contains("image") || !k["image"].is_string()) return Fail(where + " has no image");
-    auto im = LoadImage(Relative(path, k["image"].get<std::string>()));
+    auto im = LoadPicture(Relative(path, k["image"].get<std::string>()));
     if (!im.ok()) return Fail(im.status());
     auto kn = KnotsFrom(k.value("knots", json()), where);
     if (!kn.ok()) return Fail(kn.status());
@@ -325,7 +314,7 @@ Result<ExampleSet> ReadExamples(const std::string& path) {
     set.examples.knots.push_back(std::move(kn).value());
     if (e.contains("image")) {
       if (!e["image"].is_string()) return InvalidArgument(where + ": image must be a path");
-      auto im = LoadImage(Relative(path, e["image"].get<std::string>()));
+      auto im = LoadPicture(Relative(path, e["image"].get<std::string>()));
       if (!im.ok()) return im.status();
       set.images.push_back(std::move(im).value());
     }
@@ -481,7 +470,7 @@ int Retarget(const Args& a) {
     return Fail(err);
   if (a.options.count("--prototype-knots") && !a.options.count("--target-knots"))
     return Fail("--prototype-knots needs --target-knots (the same points on the target)");
-  auto target = LoadImage(a.options.at("--target"));
+  auto target = LoadPicture(a.options.at("--target"));
   if (!target.ok()) return Fail(target.status());
   auto source = VideoSource::Open(a.options.at("--prototype"));
   if (!source.ok()) return Fail(source.status());

@@ -11,6 +11,7 @@
 #include <filesystem>
 #include <functional>
 #include <map>
+#include <optional>
 #include <initializer_list>
 #include <set>
 #include <string>
@@ -53,7 +54,7 @@ const char* kUsage =
     "         [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE]\n"
-    "  recv --listen PORT -o OUT.y4m [--show] [--json FILE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
+    "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
     "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench [INPUT...] --out DIR [--codecs LIST] [--kbps LIST] [--roi x,y,w,h]   rate-quality against\n"
     "         x264/VP9/AV1; bench --suite scaling|speed|params ...\n"
@@ -72,7 +73,7 @@ const char* kSendHelp =
     "  and encode's options (see encode --help)\n";
 
 const char* kRecvHelp =
-    "usage: knotcast recv --listen PORT -o OUT.y4m [--show] [--json FILE]\n"
+    "usage: knotcast recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE]\n"
     "       knotcast recv --stdin -o OUT.y4m < IN.kc\n"
     "Receives one stream from knotcast send and writes every frame it rebuilds (lost records are\n"
     "concealed: the output never stops); ends when the sender says so or after 3 s of silence.\n"
@@ -80,7 +81,10 @@ const char* kRecvHelp =
     "  -o OUT            y4m, avi or mp4, written whole or not at all\n"
     "  --show            also show the frames in a window, when a display exists\n"
     "  --stdin           read a .kc file's packets from standard input instead of the network\n"
-    "  --json FILE       write the figures as JSON\n";
+    "  --json FILE       write the figures as JSON\n"
+    "  --avatar IMAGE    show the face in IMAGE moved by the stream's knots instead of the stream's\n"
+    "                    pictures (parallel deformation, modulated by size; the face found again at each\n"
+    "                    keyframe); OUT then has IMAGE's size\n";
 
 const char* kBenchHelp =
     "usage: knotcast bench [INPUT...] --out DIR [options]              rate-quality (the default suite)\n"
@@ -349,11 +353,27 @@ int Send(int argc, char** argv) {
 int Recv(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--listen", "-o", "--json"}, {"--show", "--stdin"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--listen", "-o", "--json", "--avatar"}, {"--show", "--stdin"}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kRecvHelp, stdout), 0;
   if (!a.positional.empty()) return Fail("recv takes no INPUT (see --help)");
   if (!a.options.count("-o")) return Fail("recv needs -o OUT");
   const std::string out = a.options["-o"];
+  std::optional<kd::AvatarDriver> avatar;
+  if (a.options.count("--avatar")) {
+    auto picture = kd::LoadPicture(a.options["--avatar"]);
+    if (!picture.ok()) return Fail(picture.status());
+    auto driver = kd::AvatarDriver::Create(*picture, knotcast::DeformationMode::kScaleModulated, kd::kRetargetSmoothing);
+    if (!driver.ok()) return Fail(driver.status());
+    avatar = std::move(driver).value();
+  }
+  kd::AvatarDriver* avatar_ptr = avatar ? &*avatar : nullptr;
+  auto avatar_note = [&] {
+    if (!avatar) return;
+    std::printf("avatar: %llu frames driven by the stream's knots, %llu shown still, %llu correspondences found%s%s\n",
+                (unsigned long long)avatar->frames_driven(), (unsigned long long)avatar->frames_still(),
+                (unsigned long long)avatar->matches(), avatar->last_problem().empty() ? "" : "; last problem: ",
+                avatar->last_problem().c_str());
+  };
   if (a.flags.count("--stdin")) {
     if (a.options.count("--listen")) return Fail("give --listen or --stdin, not both");
     // The packets of a .kc file, through the decoder the network path uses.
@@ -365,16 +385,18 @@ int Recv(int argc, char** argv) {
     bool ok = true;
     while ((n = read(0, buf.data(), buf.size())) > 0) ok = ok && write(fd, buf.data(), size_t(n)) == n;
     close(fd);
-    auto ds = ok ? kd::DecodeFile(tmp, out) : knotcast::Result<kd::DecodeStats>(knotcast::IoError("cannot read stdin"));
+    auto ds = ok ? kd::DecodeFile(tmp, out, avatar_ptr)
+                 : knotcast::Result<kd::DecodeStats>(knotcast::IoError("cannot read stdin"));
     unlink(tmp);
     if (!ds.ok()) return Fail(ds.status());
     std::printf("received %zu frames from stdin\n", ds->frames);
+    avatar_note();
     return 0;
   }
   knotcast::net::ReceiverConfig rc;
   if (!NumberOption(a, "--listen", 1, 65535, &rc.port, &err)) return Fail(err);
   if (!a.options.count("--listen")) return Fail("recv needs --listen PORT or --stdin");
-  auto r = kd::ReceiveToFile(rc, out, a.flags.count("--show") > 0);
+  auto r = kd::ReceiveToFile(rc, out, a.flags.count("--show") > 0, nullptr, nullptr, avatar_ptr);
   if (!r.ok()) return Fail(r.status());
   const auto& s = r->net;
   std::printf("received %llu frames (%llu concealed), %llu datagrams, %llu dropped; latency p50 %.1f ms p99 %.1f ms; "
@@ -382,6 +404,7 @@ int Recv(int argc, char** argv) {
               (unsigned long long)s.frames, (unsigned long long)s.concealed, (unsigned long long)s.datagrams,
               (unsigned long long)s.dropped, 1000 * Percentile(s.latencies_s, 0.5), 1000 * Percentile(s.latencies_s, 0.99),
               s.longest_freeze_s);
+  avatar_note();
   if (a.options.count("--json")) {
     auto w = kd::WriteTextFile(a.options["--json"], NetJson(s).str());
     if (!w.ok()) return Fail(w);

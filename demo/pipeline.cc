@@ -195,14 +195,15 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   return st;
 }
 
-Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output) {
+Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output, AvatarDriver* avatar) {
   auto reader = ContainerReader::Open(input);
   if (!reader.ok()) return reader.status();
   const StreamInfo& info = reader.value()->stream();
   if (info.frame_count == 0) return Corrupt(input + " holds no frames");
   auto decoder = Decoder::Create(info);
   if (!decoder.ok()) return decoder.status();
-  auto sink = VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
+  auto sink = avatar ? VideoSink::Create(output, avatar->width(), avatar->height(), info.fps_num, info.fps_den)
+                     : VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
   if (!sink.ok()) return sink.status();
   DecodeStats st;
   std::vector<uint8_t> packet;
@@ -215,7 +216,8 @@ Result<DecodeStats> DecodeFile(const std::string& input, const std::string& outp
     const Image& pic = decoder.value()->picture();  // the picture is rendered here
     st.codec_seconds += Seconds(t0, Clock::now());
     if (!s.ok()) return Status(s.code(), input + ": frame " + std::to_string(st.frames) + ": " + s.message());
-    const cv::Mat m(pic.height, pic.width, CV_8UC3, const_cast<uint8_t*>(pic.pixels.data()));
+    const Image& shown = avatar ? avatar->Drive(*decoder.value()) : pic;
+    const cv::Mat m(shown.height, shown.width, CV_8UC3, const_cast<uint8_t*>(shown.pixels.data()));
     KNOTCAST_RETURN_IF_ERROR(sink.value()->Write(m));
     ++st.frames;
   }

@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "avatar.h"
 #include "json.h"
 #include "knotcast/encoder.h"
 #include "knotcast/tracker.h"
@@ -88,7 +89,8 @@ struct DecodeStats {
 using LiveRecords = std::function<Status(const StreamInfo&, const std::vector<EncodedFrame>&, Encoder*)>;
 Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& options,
                                const LiveRecords& live = {});
-Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output);
+// With `avatar`, what is written is the avatar driven by the stream's knots.
+Result<DecodeStats> DecodeFile(const std::string& input, const std::string& output, AvatarDriver* avatar = nullptr);
 
 Status WriteTextFile(const std::string& path, const std::string& text);
 

@@ -65,7 +65,7 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
 }
 
 Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std::string& output, bool show,
-                                    std::atomic<int>* ready, const std::atomic<bool>* stop) {
+                                    std::atomic<int>* ready, const std::atomic<bool>* stop, AvatarDriver* avatar) {
   auto receiver = net::Receiver::Create(config);
   if (!receiver.ok()) return receiver.status();
   if (ready) ready->store(receiver.value()->port());
@@ -77,12 +77,14 @@ Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std
   const Status st = receiver.value()->Run(
       [&](const StreamInfo& info, const net::ReceivedFrame& f) -> Status {
         if (!sink) {
-          auto s = VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
+          auto s = avatar ? VideoSink::Create(output, avatar->width(), avatar->height(), info.fps_num, info.fps_den)
+                          : VideoSink::Create(output, info.width, info.height, info.fps_num, info.fps_den);
           if (!s.ok()) return s.status();
           sink = std::move(s.value());
           out.stream = info;
         }
-        const cv::Mat view(f.picture->height, f.picture->width, CV_8UC3, const_cast<uint8_t*>(f.picture->pixels.data()));
+        const Image& shown = avatar && f.decoder ? avatar->Drive(*f.decoder) : *f.picture;
+        const cv::Mat view(shown.height, shown.width, CV_8UC3, const_cast<uint8_t*>(shown.pixels.data()));
         KNOTCAST_RETURN_IF_ERROR(sink->Write(view));
         if (window) {
           cv::imshow("knotcast", view);

@@ -7,6 +7,7 @@
 #include <atomic>
 #include <string>
 
+#include "avatar.h"
 #include "knotcast/net.h"
 #include "pipeline.h"
 
@@ -28,9 +29,11 @@ struct ReceiveResult {
 };
 // Receives one stream on `config.port` (or the port `ready` is told of,
 // when 0) and writes every frame to `output` (y4m, avi, mp4); with `show`
-// also in a window when a display exists.
+// also in a window when a display exists. With `avatar`, what is written and
+// shown is the avatar driven by the stream's knots, not the stream's pictures.
 Result<ReceiveResult> ReceiveToFile(const net::ReceiverConfig& config, const std::string& output, bool show,
-                                    std::atomic<int>* ready = nullptr, const std::atomic<bool>* stop = nullptr);
+                                    std::atomic<int>* ready = nullptr, const std::atomic<bool>* stop = nullptr,
+                                    AvatarDriver* avatar = nullptr);
 
 // The share of frames of `a` and `b` (two videos of one size) that are equal
 // pixel for pixel, and the longest run of unequal frames, in frames.

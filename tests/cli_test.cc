@@ -60,6 +60,21 @@ void WriteBytes(const fs::path& p, const std::vector<uint8_t>& d) {
   f.write(reinterpret_cast<const char*>(d.data()), std::streamsize(d.size()));
 }
 
+// Megamind.avi's woman (frame 40) as woman.png and 40 frames of its man
+// (210-249) as man.y4m.
+void WriteFaces(const fs::path& woman, const fs::path& man) {
+  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  cv::VideoCapture cap(data);
+  ASSERT_TRUE(cap.isOpened());
+  cv::Mat f;
+  for (int i = 0; i <= 40; ++i) cap.read(f);
+  ASSERT_TRUE(cv::imwrite(woman.string(), f));
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
+                         " -vf \"select='between(n,210,249)'\" -vsync 0 -pix_fmt yuv420p " + man.string())
+                            .c_str()),
+            0);
+}
+
 std::string Describe(const RunResult& r) {
   std::string s = r.timed_out ? "timed out" : r.signaled ? "killed by signal " + std::to_string(r.signal)
                                                            : "exit " + std::to_string(r.code);
@@ -772,6 +787,40 @@ TEST_F(CliTest, SendAndRecvOverLoopbackAndFromStdin) {
                      "recv --stdin of something that is not a .kc file");
 }
 
+TEST_F(CliTest, RecvAvatarShowsAnotherFaceMovedByTheStream) {
+  // The man's stream drives the woman's picture: over loopback and from a
+  // .kc file alike, every frame is the avatar's size, and it moves.
+  WriteFaces(P("woman.png"), P("man.y4m"));
+  ASSERT_EQ(Knotcast({"encode", "man.y4m", "-o", "man.kc"}).code, 0);
+  const RunResult piped = Knotcast({"recv", "--stdin", "-o", "piped.y4m", "--avatar", "woman.png"}, 60, "", P("man.kc"));
+  ASSERT_EQ(piped.code, 0) << Describe(piped);
+  EXPECT_NE(piped.out.find("40 frames driven by the stream's knots, 0 shown still, 1 correspondences"),
+            std::string::npos) << piped.out;
+  cv::VideoCapture got(P("piped.y4m").string());
+  cv::Mat first, f, woman = cv::imread(P("woman.png").string());
+  ASSERT_TRUE(got.read(first));
+  EXPECT_EQ(first.size(), woman.size());
+  double most = 0;
+  while (got.read(f)) most = std::max(most, cv::norm(f, first, cv::NORM_L1) / double(f.total()));
+  EXPECT_GT(most, 1.0);  // mean absolute change per pixel, summed over channels
+
+  const int port = FreeUdpPort();
+  ASSERT_GT(port, 0);
+  RunResult received;
+  std::thread recv([&] {
+    received = Knotcast({"recv", "--listen", std::to_string(port), "-o", "net.y4m", "--avatar", "woman.png"}, 60, "recv");
+  });
+  std::this_thread::sleep_for(std::chrono::milliseconds(300));
+  const RunResult sent = Knotcast({"send", "man.y4m", "--to", "127.0.0.1:" + std::to_string(port)}, 60, "send");
+  recv.join();
+  ASSERT_EQ(sent.code, 0) << Describe(sent);
+  ASSERT_EQ(received.code, 0) << Describe(received);
+  EXPECT_NE(received.out.find("avatar: 40 frames driven"), std::string::npos) << received.out;
+  EXPECT_EQ(ParseY4m(P("net.y4m")).frames, 40);
+  ExpectCleanFailure(Knotcast({"recv", "--stdin", "-o", "bad.y4m", "--avatar", "missing.png"}, 60, "", P("man.kc")),
+                     P("bad.y4m"), "missing avatar");
+}
+
 TEST_F(CliTest, SendAndRecvRefuseBadArguments) {
   WriteClip("clip.y4m", 5);
   const fs::path none = P("never");
@@ -869,17 +918,7 @@ TEST_F(CliTest, AnimateLearnWritesAContactSheet) {
 }
 
 TEST_F(CliTest, AnimateRetargetDrivesAnotherFace) {
-  // Megamind.avi's woman (frame 40) driven by its man (frames 210-249).
-  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
-  cv::VideoCapture cap(data);
-  ASSERT_TRUE(cap.isOpened());
-  cv::Mat f;
-  for (int i = 0; i <= 40; ++i) cap.read(f);
-  ASSERT_TRUE(cv::imwrite(P("woman.png").string(), f));
-  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
-                         " -vf \"select='between(n,210,249)'\" -vsync 0 -pix_fmt yuv420p " + P("man.y4m").string())
-                            .c_str()),
-            0);
+  WriteFaces(P("woman.png"), P("man.y4m"));
   const RunResult r = Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "woman.png", "-o",
                                 "out.y4m", "--mode", "scaled", "--side-by-side"},
                                120);

@@ -21,6 +21,22 @@ class DecoderImpl final : public Decoder {
   bool has_view() const override { return state_.has_view(); }
   bool knots_in_sync() const override { return state_.knots_in_sync(); }
   std::vector<uint32_t> StoredViews() const override { return state_.stored_at(); }
+  DecodedKnots knots() const override {
+    DecodedKnots k;
+    if (!state_.has_view()) return k;
+    const View& v = state_.view();
+    const std::vector<IntPoint>& now = state_.knots();
+    for (size_t i = size_t(v.border); i < v.knots_px.size() && i < now.size(); ++i) {
+      k.in_view.push_back(v.knots_px[i]);
+      k.now.push_back(Knot{now[i].x / float(kSubpixel), now[i].y / float(kSubpixel)});
+    }
+    k.family = v.family;
+    return k;
+  }
+  const Image& view_picture() const override {
+    static const Image kEmpty;
+    return state_.has_view() ? state_.view().image : kEmpty;
+  }
 
  private:
   mutable ReceiverState state_;  // picture() renders lazily

@@ -273,6 +273,7 @@ Status ReceiverImpl::Emit(const FrameSink& sink, uint32_t frame, const std::vect
   ReceivedFrame out;
   out.index = frame;
   out.picture = &decoder_->picture();
+  out.decoder = decoder_.get();
   out.concealed = concealed;
   if (!lost && sent_us > 0) {
     out.latency_s = double(int64_t(NowMicros()) - int64_t(sent_us)) / 1e6;

@@ -20,6 +20,17 @@ struct DecoderConfig {
   int max_views = kMaxViews;       // streams whose view memory holds more are refused, 1..kMaxViews
 };
 
+// The tracked knots a decoder holds (the fixed border knots left out), in
+// pixels: what an application needs to drive something else with the
+// sender's motion (an avatar, by parallel deformation).
+struct DecodedKnots {
+  std::vector<Knot> now;      // in the current picture
+  std::vector<Knot> in_view;  // where the same knots are in the view the picture is warped from
+  // Changes whenever a keyframe (or a knot refresh to another scene) brings
+  // other knots; the same value means the same knots, one for one.
+  uint32_t family = 0;
+};
+
 class Decoder {
  public:
   static Result<std::unique_ptr<Decoder>> Create(const StreamInfo& stream, const DecoderConfig& config = {});
@@ -46,6 +57,11 @@ class Decoder {
   // reports it (Encoder::AcknowledgeViews) so that the sender predicts only
   // from views it holds.
   virtual std::vector<uint32_t> StoredViews() const = 0;
+  // Empty (now and in_view) until the first keyframe.
+  virtual DecodedKnots knots() const = 0;
+  // The picture of the view shown (the one the knots are warped from), before
+  // the warp; empty until the first keyframe.
+  virtual const Image& view_picture() const = 0;
 };
 
 }  // namespace knotcast

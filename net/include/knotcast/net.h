@@ -13,6 +13,7 @@
 #include <string>
 #include <vector>
 
+#include "knotcast/decoder.h"
 #include "knotcast/image.h"
 #include "knotcast/status.h"
 #include "knotcast/stream.h"
@@ -106,6 +107,7 @@ struct ReceiverConfig {
 struct ReceivedFrame {
   uint32_t index = 0;
   const Image* picture = nullptr;   // what the decoder shows for this frame
+  const Decoder* decoder = nullptr;  // the decoder that made it (its knots, its view)
   bool concealed = false;           // its record was lost (or refused): the decoder held or in-betweened
   double latency_s = 0;             // from the sending of its record (or the one that told of it) to now
 };
