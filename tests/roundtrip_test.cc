@@ -240,6 +240,69 @@ TEST(RoundTripTest, GroundTruthSourceDecoderMatchesEncoder) {
   EXPECT_GE(r.psnr, kGoldenTruthPsnr - kPsnrMargin) << "golden figure";
 }
 
+// Passes another source's knots on and keeps the last set.
+class RecordingSource : public KnotSource {
+ public:
+  explicit RecordingSource(KnotSource* inner) : inner_(inner) {}
+  Result<KnotSet> Track(const FrameView& f) override { return Keep(inner_->Track(f)); }
+  Result<KnotSet> Reseed(const FrameView& f) override { return Keep(inner_->Reseed(f)); }
+  const KnotSet& last() const { return last_; }
+
+ private:
+  Result<KnotSet> Keep(Result<KnotSet> r) {
+    if (r.ok()) last_ = r.value();
+    return r;
+  }
+  KnotSource* inner_;
+  KnotSet last_;
+};
+
+TEST(RoundTripTest, DecoderReportsTheKnotsItShows) {
+  // What an application driving an avatar reads: the decoded knots, within
+  // the quantiser of the ones the encoder was given, and where they were in
+  // the view.
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  RecordingSource source(&truth);
+  EncoderConfig ec;
+  ec.packet_interval = 1;
+  ec.knot_rd_lambda = 0;
+  ec.stream = Stream();
+  auto enc = Encoder::Create(ec, &source);
+  ASSERT_TRUE(enc.ok()) << enc.status().message();
+  auto dec = Decoder::Create(ec.stream);
+  ASSERT_TRUE(dec.ok());
+  EXPECT_TRUE(dec.value()->knots().now.empty());
+  EXPECT_TRUE(dec.value()->view_picture().empty());
+  std::vector<Knot> first_view;
+  uint32_t family = 0;
+  for (int t = 0; t < 20; ++t) {
+    const cv::Mat& f = Frames()[t];
+    auto batch = enc.value()->Encode(FrameView{f.data, f.cols, f.rows, std::ptrdiff_t(f.step)});
+    ASSERT_TRUE(batch.ok()) << batch.status().message();
+    for (const EncodedFrame& e : batch.value()) ASSERT_TRUE(dec.value()->Decode(e.packet.data(), e.packet.size()).ok());
+    const DecodedKnots k = dec.value()->knots();
+    ASSERT_EQ(k.now.size(), source.last().knots.size());
+    ASSERT_EQ(k.in_view.size(), k.now.size());
+    EXPECT_EQ(dec.value()->view_picture().width, 240);
+    if (t == 0) first_view = k.in_view, family = k.family;
+    EXPECT_EQ(k.family, family);  // no keyframe since
+    // The stream keeps its own knot order: each decoded knot near one given.
+    double worst = 0;
+    for (const Knot& d : k.now) {
+      double nearest = 1e9;
+      for (const Knot& g : source.last().knots) nearest = std::min(nearest, double(std::hypot(d.x - g.x, d.y - g.y)));
+      worst = std::max(worst, nearest);
+    }
+    EXPECT_LT(worst, 1.0) << "frame " << t;
+  }
+  double moved = 0;
+  for (size_t i = 0; i < first_view.size(); ++i)
+    moved = std::max(moved, double(std::hypot(dec.value()->knots().now[i].x - first_view[i].x,
+                                              dec.value()->knots().now[i].y - first_view[i].y)));
+  EXPECT_GT(moved, 2.0);  // the clip moves: now and in_view differ
+}
+
 TEST(RoundTripTest, EveryFrameMatchesWithPacketInterval1) {
   // Knots in every frame: one record per Encode() call, and the decoder
   // compared with the encoder after every single frame.
