@@ -10,6 +10,7 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr double kHeadA = 0.75, kHeadB = 1.0, kHeadC = 0.8;  // ellipsoid semi-axes: x, y (down), z (to the camera)
 constexpr int kRingKnots = 16;
+constexpr double kRim = 0.92;  // the outline ring, as a share of the ellipsoid's half-axes
 
 struct Point3 {
   double x, y, z;
@@ -25,9 +26,11 @@ Point3 OnFace(double x, double y, double out = 0) {
 
 std::vector<Point3> HeadPoints(double e) {
   std::vector<Point3> p;
+  // The face's outline: a ring of vertices on the front surface near its
+  // rim, fixed on the head like every other vertex (a wire-frame mask).
   for (int i = 0; i < kRingKnots; ++i) {
     const double phi = 2 * kPi * i / kRingKnots;
-    p.push_back({kHeadA * std::cos(phi), kHeadB * std::sin(phi), 0});
+    p.push_back(OnFace(kRim * kHeadA * std::cos(phi), kRim * kHeadB * std::sin(phi)));
   }
   for (int side : {-1, 1}) {  // eyes: outer corner, top, inner corner, bottom
     const double cx = side * 0.3, cy = -0.12;
