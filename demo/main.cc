@@ -57,7 +57,8 @@ const char* kUsage =
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
     "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench [INPUT...] --out DIR [--codecs LIST] [--kbps LIST] [--roi x,y,w,h]   rate-quality against\n"
-    "         x264/VP9/AV1; bench --suite scaling|speed|params ...\n"
+    "         x264/VP9/AV1; bench --suite scaling|speed|params|animation|naive-pixels ...\n"
+    "  animate keys|inbetween|learn|head-examples|retarget ...   animation from examples\n"
     "Run `knotcast COMMAND --help` for details.\n";
 
 const char* kSendHelp =
@@ -91,6 +92,8 @@ const char* kBenchHelp =
     "       knotcast bench --suite scaling [INPUT] --out DIR [--sizes WxH,...] [--kbps N] [--frames N]\n"
     "       knotcast bench --suite speed [INPUT] [--kbps N] [--repeats N] [--frames N] [--json]\n"
     "       knotcast bench --suite params [INPUT...] [options]\n"
+    "       knotcast bench --suite animation [INPUT...] [--every N] [--frames N] [--json]\n"
+    "       knotcast bench --suite naive-pixels [--out DIR] [--examples N] [--json]\n"
     "Rate-quality: knotcast at a ladder of --kbps and each classical codec through ffmpeg at\n"
     "constant-quality ladders that bracket knotcast's range (one keyframe, one thread, raw streams),\n"
     "measured with FFmpeg's ssim and psnr filters, full frame and face. Writes DIR/report.json,\n"
@@ -122,7 +125,15 @@ const char* kBenchHelp =
     "  --packet-rate R   knot packets a second (default: automatic)\n"
     "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history,\n"
     "  --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
-    "  --json            print JSON instead of a table\n";
+    "  --json            print JSON instead of a table\n"
+    "Animation: multi-D in-betweening of the synthetic wire-frame head from 5 examples (knot error at\n"
+    "unseen parameters, per kernel, RBF and HyperBF), 1-D in-betweening of each INPUT (default\n"
+    "Megamind.avi and vtest.avi) with every --every-th (default 4) tracked frame a key (knot error\n"
+    "against the tracker, SSIM against the source), and retargeting on synthetic truth made from the\n"
+    "first INPUT's first face.\n"
+    "Naive-pixels: the paper's Appendix 2: a wire-frame cube's pictures learned directly from the view\n"
+    "direction (--examples directions, default 40) against its corners learned and drawn; writes\n"
+    "DIR/naive_pixels.png (default DIR knotcast-bench) and prints the errors.\n";
 
 const char* kEncodeHelp =
     "usage: knotcast encode INPUT -o OUT.kc [options]\n"
