@@ -584,7 +584,8 @@ int Animate(int argc, char** argv) {
               "--prototype-knots", "--mode", "--smooth"},
              {"--no-face", "--side-by-side"}, &a, &err))
     return Fail(err);
-  if (a.positional.empty() || a.flags.count("help")) return std::fputs(kAnimateHelp, stdout), a.positional.empty() && !a.flags.count("help");
+  if (a.flags.count("help")) return std::fputs(kAnimateHelp, stdout), 0;
+  if (a.positional.empty()) return Fail("animate needs a command: keys, inbetween, learn, head-examples or retarget");
   const std::string sub = a.positional[0];
   if (sub != "keys" && a.positional.size() > 1) return Fail("animate " + sub + " takes no argument " + a.positional[1]);
   if (sub == "keys") return Keys(a);
