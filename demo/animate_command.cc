@@ -119,14 +119,6 @@ std::string Relative(const std::string& base_file, const std::string& path) {
   return (fs::path(base_file).parent_path() / path).string();
 }
 
-Status WritePng(const std::string& path, const cv::Mat& m) {
-  const std::string partial = PartialPath(path);
-  if (!cv::imwrite(partial, m)) {
-    std::remove(partial.c_str());
-    return IoError("cannot write " + path);
-  }
-  return MoveIntoPlace(partial, path);
-}
 
 bool SettingsFrom(const Args& a, KnotMapSettings* s, std::string* err) {
   if (a.options.count("--kernel") && !ParseKernel(a.options.at("--kernel"), &s->kernel)) {
@@ -209,7 +201,7 @@ int Keys(const Args& a) {
     char name[32];
     std::snprintf(name, sizeof name, "-%04zu.png", f);
     const std::string png = stem + name;
-    const Status st = WritePng(png, m);
+    const Status st = WritePicture(png, m);
     if (!st.ok()) return fail(st);
     written.push_back(png);
     j["keys"].push_back({{"time", f / fps}, {"frame", f}, {"image", fs::path(png).filename().string()},
@@ -408,7 +400,7 @@ int Learn(const Args& a) {
         }
       }
     }
-  const Status ws = WritePng(a.options.at("-o"), sheet);
+  const Status ws = WritePicture(a.options.at("-o"), sheet);
   if (!ws.ok()) return Fail(ws);
   if (a.options.count("--video")) {
     auto sink = VideoSink::Create(a.options.at("--video"), set->width, set->height, 25, 1);

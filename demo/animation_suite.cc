@@ -67,14 +67,6 @@ double Ssim(const cv::Mat& a8, const cv::Mat& b8) {
   return cv::mean(s)[0];
 }
 
-Status WritePng(const std::string& path, const cv::Mat& picture) {
-  const std::string partial = PartialPath(path);
-  if (!cv::imwrite(partial, picture)) {
-    std::remove(partial.c_str());
-    return IoError("cannot write " + path);
-  }
-  return MoveIntoPlace(partial, path);
-}
 
 }  // namespace
 
@@ -445,7 +437,7 @@ Result<std::vector<NaivePixelRow>> RunNaivePixels(int examples, const std::strin
         bgr.copyTo(sheet(cv::Rect(label + c * (cell + gap), y, cell, cell)));
       }
     }
-    KNOTCAST_RETURN_IF_ERROR(WritePng(picture_path, sheet));
+    KNOTCAST_RETURN_IF_ERROR(WritePicture(picture_path, sheet));
   }
   return rows;
 }

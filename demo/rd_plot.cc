@@ -155,14 +155,7 @@ Status WritePlot(const std::string& path, const std::vector<PlotPanel>& panels, 
     cv::Mat cell = sheet(cv::Rect(int(i % cols) * kPanelW, int(i / cols) * kPanelH, kPanelW, kPanelH));
     DrawPanel(cell, panels[i]);
   }
-  const std::string tmp = PartialPath(path);
-  try {
-    if (!cv::imwrite(tmp, sheet)) return IoError("cannot write " + path);
-  } catch (const cv::Exception&) {
-    std::remove(tmp.c_str());
-    return IoError("cannot write " + path);
-  }
-  return MoveIntoPlace(tmp, path);
+  return WritePicture(path, sheet);
 }
 
 }  // namespace knotcast::demo

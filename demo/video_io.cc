@@ -2,6 +2,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
 namespace knotcast::demo {
@@ -168,6 +169,21 @@ Status VideoSink::Close() {
   KNOTCAST_RETURN_IF_ERROR(MoveIntoPlace(tmp_, path_));
   closed_ = true;
   return Status::Ok();
+}
+
+Status WritePicture(const std::string& path, const cv::Mat& picture) {
+  const std::string tmp = PartialPath(path);
+  bool written = false;
+  try {
+    written = cv::imwrite(tmp, picture);
+  } catch (const cv::Exception&) {
+    written = false;  // an extension OpenCV has no writer for
+  }
+  if (!written) {
+    std::remove(tmp.c_str());
+    return IoError("cannot write " + path);
+  }
+  return MoveIntoPlace(tmp, path);
 }
 
 }  // namespace knotcast::demo

@@ -64,6 +64,10 @@ std::string PartialPath(const std::string& path);
 // Renames the finished `partial` to `path`; on failure removes it.
 Status MoveIntoPlace(const std::string& partial, const std::string& path);
 
+// Writes a picture (PNG, JPEG, ... by the extension) through PartialPath,
+// so that a failure leaves nothing behind.
+Status WritePicture(const std::string& path, const cv::Mat& picture);
+
 // What CopyToY4m wrote.
 struct ClipInfo {
   int width = 0, height = 0;
