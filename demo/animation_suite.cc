@@ -257,8 +257,12 @@ Result<RetargetAccuracy> RunRetargetAccuracy(const std::string& face_clip) {
 
   // Knots on the face only: what drives the target.
   std::vector<Knot> R;
-  for (const Knot& k : seeded->knots)
-    if (k.x >= face.x && k.x < face.x + face.width && k.y >= face.y && k.y < face.y + face.height) R.push_back(k);
+  std::vector<size_t> face_knots;
+  for (size_t i = 0; i < seeded->knots.size(); ++i) {
+    const Knot& k = seeded->knots[i];
+    if (k.x >= face.x && k.x < face.x + face.width && k.y >= face.y && k.y < face.y + face.height)
+      R.push_back(k), face_knots.push_back(i);
+  }
   if (R.size() < 8) return InvalidArgument("retarget: too few knots on the face");
   std::vector<Knot> truth;
   for (const Knot& k : R) truth.push_back(A(k));
@@ -278,6 +282,40 @@ Result<RetargetAccuracy> RunRetargetAccuracy(const std::string& face_clip) {
   acc.match_median_px = Quantile(e, 0.5);
   acc.match_p90_px = Quantile(e, 0.9);
   acc.match_similarity_median_px = Quantile(es, 0.5);
+
+  // The same face in a later frame of the clip, where the tracker says where
+  // each knot went: the correspondence on real footage (another pose and
+  // expression of one face), against the tracked knots it did not repair.
+  {
+    KnotSet tracked = *seeded;
+    cv::Mat later;
+    Image later_image;
+    for (int f = 0; f < kRealGapFrames && (*source)->Read(&later); ++f) {
+      Image im = FromMat(later);
+      auto t = (*tracker)->Track(im.view());
+      if (!t.ok()) return t.status();
+      if (t->generation != seeded->generation) break;  // a cut: the frame before is the last of the shot
+      tracked = std::move(t).value();
+      later_image = std::move(im);
+      acc.real_gap_frames = f + 1;
+    }
+    if (acc.real_gap_frames > 0) {
+      auto real = MatchFaceKnots(proto.view(), R, later_image.view());
+      auto real_sim = MatchFaceKnots(proto.view(), R, later_image.view(), no_flow);
+      if (real.ok() && real_sim.ok()) {
+        std::vector<double> er, ers;
+        for (size_t i = 0; i < R.size(); ++i) {
+          if (tracked.repaired[face_knots[i]]) continue;
+          er.push_back(Distance(real->knots[i], tracked.knots[face_knots[i]]));
+          ers.push_back(Distance(real_sim->knots[i], tracked.knots[face_knots[i]]));
+        }
+        acc.real_match_median_px = Quantile(er, 0.5);
+        acc.real_match_p90_px = Quantile(er, 0.9);
+        acc.real_similarity_median_px = Quantile(ers, 0.5);
+        acc.real_knots = er.size();
+      }
+    }
+  }
 
   // The prototype's known motion over 2 s: the head moves and comes 10 %
   // closer, the jaw drops. The target's true motion is A of it.
@@ -484,6 +522,11 @@ JsonObject ToJson(const RetargetAccuracy& r) {
       .Add("match_median_px", r.match_median_px)
       .Add("match_p90_px", r.match_p90_px)
       .Add("match_similarity_only_median_px", r.match_similarity_median_px)
+      .Add("real_gap_frames", double(r.real_gap_frames))
+      .Add("real_knots", double(r.real_knots))
+      .Add("real_match_median_px", r.real_match_median_px)
+      .Add("real_match_p90_px", r.real_match_p90_px)
+      .Add("real_similarity_only_median_px", r.real_similarity_median_px)
       .Add("retargeted", rows);
 }
 

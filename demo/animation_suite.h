@@ -53,11 +53,17 @@ struct RetargetRow {
   double median_error_px = 0, p90_error_px = 0;
   double median_error_pct = 0;  // of the target face's width
 };
+constexpr int kRealGapFrames = 40;
 struct RetargetAccuracy {
   double match_median_px = 0, match_p90_px = 0;       // automatic correspondence against the truth
   double match_similarity_median_px = 0;              // the same with the similarity alone (no flow)
   double face_width_px = 0;
   bool eyes = false;
+  // The same face `real_gap_frames` later in the clip (at most
+  // kRealGapFrames, within the shot), against the tracker's knots there.
+  int real_gap_frames = 0;
+  size_t real_knots = 0;
+  double real_match_median_px = 0, real_match_p90_px = 0, real_similarity_median_px = 0;
   std::vector<RetargetRow> rows;
 };
 Result<RetargetAccuracy> RunRetargetAccuracy(const std::string& face_clip);

@@ -861,6 +861,9 @@ int BenchAnimation(Args& a) {
               "  automatic correspondence: median %.2f px, p90 %.2f px (similarity alone %.2f px; aligned by %s)\n",
               clips[0].c_str(), t.face_width_px, t.match_median_px, t.match_p90_px, t.match_similarity_median_px,
               t.eyes ? "the eyes" : "the face boxes");
+  std::printf("  on the same face %d frames later (against %zu tracked knots): median %.2f px, p90 %.2f px\n"
+              "    (similarity alone %.2f px)\n",
+              t.real_gap_frames, t.real_knots, t.real_match_median_px, t.real_match_p90_px, t.real_similarity_median_px);
   for (const auto& r : t.rows)
     std::printf("  %-10s %-26s median %.2f px (%.2f %% of the face), p90 %.2f px\n", r.correspondence.c_str(),
                 r.mode.c_str(), r.median_error_px, r.median_error_pct, r.p90_error_px);
