@@ -931,6 +931,24 @@ TEST_F(CliTest, AnimateRetargetDrivesAnotherFace) {
   const RunResult nf = Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "flat.png", "-o", "bad.y4m"});
   ExpectCleanFailure(nf, P("bad.y4m"), "no face");
   EXPECT_NE(nf.err.find("--target-knots"), std::string::npos) << nf.err;
+  // Knots given by hand on both (as for a cartoon, where no face is found):
+  // nine points on the man's face, the same on the target at half the size.
+  std::string proto = "{\"knots\": [", target = "{\"knots\": [";
+  for (int j = 0; j < 3; ++j)
+    for (int i = 0; i < 3; ++i) {
+      const int x = 280 + 60 * i, y = 150 + 80 * j;
+      proto += (i || j ? ", [" : "[") + std::to_string(x) + ", " + std::to_string(y) + "]";
+      target += (i || j ? ", [" : "[") + std::to_string(200 + x / 2) + ", " + std::to_string(60 + y / 2) + "]";
+    }
+  proto += "]}";
+  WriteBytes(P("proto.json"), std::vector<uint8_t>(proto.begin(), proto.end()));
+  const std::string target_end = target + "]}";
+  WriteBytes(P("target.json"), std::vector<uint8_t>(target_end.begin(), target_end.end()));
+  const RunResult byhand = Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "woman.png", "-o",
+                                     "byhand.y4m", "--prototype-knots", "proto.json", "--target-knots", "target.json"},
+                                    120);
+  ASSERT_EQ(byhand.code, 0) << Describe(byhand);
+  EXPECT_NE(byhand.out.find("40 frames, 9 knots driving the target (size ratio 0.50)"), std::string::npos) << byhand.out;
   WriteBytes(P("few.json"), {'{', '"', 'k', 'n', 'o', 't', 's', '"', ':', '[', '[', '1', ',', '2', ']', ']', '}'});
   ExpectCleanFailure(Knotcast({"animate", "retarget", "--prototype", "man.y4m", "--target", "woman.png", "-o",
                                "bad.y4m", "--target-knots", "few.json"}),
