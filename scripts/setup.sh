@@ -25,6 +25,7 @@ readonly KNOTCAST_PACKAGES=(
   libaom-dev
   nlohmann-json3-dev
   libgtest-dev libgmock-dev libbenchmark-dev
+  clang libclang-rt-14-dev
   ffmpeg
 )
 

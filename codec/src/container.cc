@@ -209,10 +209,16 @@ Result<std::unique_ptr<ContainerReader>> ContainerReader::Open(const std::string
   const std::streamoff size = f.tellg();
   if (size < 0) return IoError("cannot read " + path);
   if (uint64_t(size) > kMaxFileBytes) return Corrupt(path + " is larger than the limit");
-  std::unique_ptr<ContainerReader> r(new ContainerReader());
-  r->data_.resize(static_cast<size_t>(size));
+  std::vector<uint8_t> bytes(static_cast<size_t>(size));
   f.seekg(0);
-  if (size > 0 && !f.read(reinterpret_cast<char*>(r->data_.data()), size)) return IoError("cannot read " + path);
+  if (size > 0 && !f.read(reinterpret_cast<char*>(bytes.data()), size)) return IoError("cannot read " + path);
+  return FromBytes(std::move(bytes), path);
+}
+
+Result<std::unique_ptr<ContainerReader>> ContainerReader::FromBytes(std::vector<uint8_t> bytes, const std::string& path) {
+  if (uint64_t(bytes.size()) > kMaxFileBytes) return Corrupt(path + " is larger than the limit");
+  std::unique_ptr<ContainerReader> r(new ContainerReader());
+  r->data_ = std::move(bytes);
   if (r->data_.size() < sizeof(kMagic) || !std::equal(kMagic, kMagic + 4, r->data_.begin()))
     return Corrupt(path + " is not a knotcast file");
   size_t pos = sizeof(kMagic);

@@ -61,6 +61,8 @@ class ContainerWriter {
 class ContainerReader {
  public:
   static Result<std::unique_ptr<ContainerReader>> Open(const std::string& path);
+  // The same from a whole file's bytes in memory; `name` is what errors call it.
+  static Result<std::unique_ptr<ContainerReader>> FromBytes(std::vector<uint8_t> bytes, const std::string& name = "stream");
   const StreamInfo& stream() const { return stream_; }
   // The next packet; false at the clean end of the file.
   Result<bool> Next(std::vector<uint8_t>* packet);
