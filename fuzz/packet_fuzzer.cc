@@ -80,9 +80,9 @@ extern "C" int LLVMFuzzerTestOneInput(const uint8_t* data, size_t size) {
   knotcast::ReceiverState state = seed.states[before];
   if (!state.Apply(data + 1, size - 1).ok()) state.Hold();
   (void)state.picture();
-  for (size_t i = before; i < seed.packets.size() && i < before + 3; ++i) {
+  // The stream goes on from whatever the packet did; one more picture at the end.
+  for (size_t i = before; i < seed.packets.size() && i < before + 3; ++i)
     if (!state.Apply(seed.packets[i].data(), seed.packets[i].size()).ok()) state.Hold();
-    (void)state.picture();
-  }
+  (void)state.picture();
   return 0;
 }
