@@ -32,7 +32,7 @@ struct Seed {
 const Seed& TheSeed() {
   static const Seed seed = [] {
     Seed s;
-    const char* path = std::getenv("KNOTCAST_FUZZ_SEED");
+    const char* path = std::getenv("KNOTCAST_FUZZ_STREAM");
     auto reader = knotcast::ContainerReader::Open(path ? path : KNOTCAST_FUZZ_SEED_KC);
     if (!reader.ok()) {
       std::fprintf(stderr, "packet_fuzzer: %s\n", reader.status().message().c_str());

@@ -8,7 +8,9 @@
 # go to a temporary directory, the repository's corpus is only read). A crash,
 # a hang (10 s per input), a leak or a sanitizer report stops it: the input
 # is kept as build-fuzz/crashes/TARGET-*, and the script fails. The last
-# lines give each target's executions and coverage.
+# lines give each target's executions and coverage. The mutations follow
+# libFuzzer's seed KNOTCAST_FUZZ_RANDOM_SEED (default 1), so a run repeats the
+# first executions of every longer run with the same seed.
 set -Eeuo pipefail
 
 seconds="${1:-60}"
@@ -31,7 +33,8 @@ for target in container_decoder_fuzzer packet_fuzzer; do
   mkdir -p "$work/$target"
   log="$build/$target.log"
   echo "fuzz.sh: $target for $seconds s"
-  if "$build/bin/$target" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2560 -max_len=65536 \
+  if ASAN_OPTIONS="${ASAN_OPTIONS:-quarantine_size_mb=16}" \
+      "$build/bin/$target" -seed="${KNOTCAST_FUZZ_RANDOM_SEED:-1}" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2560 -max_len=65536 \
       -print_final_stats=1 -artifact_prefix="$build/crashes/$target-" \
       "$work/$target" "$root/fuzz/corpus/$target" >"$log" 2>&1; then
     result="ok"
