@@ -29,7 +29,7 @@ work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 summary=()
 status=0
-for target in container_decoder_fuzzer packet_fuzzer; do
+for target in container_decoder_fuzzer packet_fuzzer datagram_fuzzer; do
   mkdir -p "$work/$target"
   log="$build/$target.log"
   echo "fuzz.sh: $target for $seconds s"

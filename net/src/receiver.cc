@@ -7,6 +7,7 @@
 #include "knotcast/container.h"
 #include "knotcast/decoder.h"
 #include "knotcast/net.h"
+#include "datagram_feed.h"
 #include "seq_window.h"
 #include "udp_port.h"
 
@@ -29,6 +30,7 @@ class ReceiverImpl final : public Receiver {
   const ReceiverStats& stats() const override { return stats_; }
 
  private:
+  friend class FeedImpl;
   struct Slot {
     enum Kind { kUnknown, kEmpty, kRecord } kind = kUnknown;
     uint32_t fragments = 0, have = 0, first_seq = 0;
@@ -392,7 +394,34 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
   }
 }
 
+class FeedImpl final : public DatagramFeed {
+ public:
+  explicit FeedImpl(std::unique_ptr<ReceiverImpl> r) : r_(std::move(r)) {}
+  Status Feed(const uint8_t* bytes, size_t size, uint16_t from_port, const Receiver::FrameSink& sink, bool flush) override {
+    UdpPort::Datagram d;
+    d.bytes.assign(bytes, bytes + size);
+    d.from = asio::ip::udp::endpoint(asio::ip::address_v4::loopback(), from_port);
+    r_->Handle(d);
+    // Flushing conceals up to the stream's end, as Run() does at the end:
+    // only when the end is known, and not for millions of frames a header
+    // may claim (the fuzzer's inputs are a few hundred frames at most).
+    const bool bounded = r_->end_frame() != UINT32_MAX && r_->end_frame() - r_->next_out_ <= 10000;
+    return r_->Output(sink, flush && bounded);
+  }
+  const ReceiverStats& stats() const override { return r_->stats(); }
+
+ private:
+  std::unique_ptr<ReceiverImpl> r_;
+};
+
 }  // namespace
+
+Result<std::unique_ptr<DatagramFeed>> DatagramFeed::Create(const ReceiverConfig& config) {
+  auto r = Receiver::Create(config);
+  if (!r.ok()) return r.status();
+  return std::unique_ptr<DatagramFeed>(new FeedImpl(
+      std::unique_ptr<ReceiverImpl>(static_cast<ReceiverImpl*>(std::move(r).value().release()))));
+}
 
 Result<std::unique_ptr<Receiver>> Receiver::Create(const ReceiverConfig& config) {
   if (!(config.reorder_wait_s >= 0 && config.reorder_wait_s <= 10) ||
