@@ -53,8 +53,10 @@ const char* kUsage =
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
     "         [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
-    "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE]\n"
-    "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE]   or   recv --stdin -o OUT.y4m < IN.kc\n"
+    "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE] [--key FILE]\n"
+    "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE] [--key FILE]\n"
+    "       or   recv --stdin -o OUT.y4m < IN.kc\n"
+    "  keygen -o FILE     a new 32-byte key for send/recv --key (mode 0600)\n"
     "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench [INPUT...] --out DIR [--codecs LIST] [--kbps LIST] [--roi x,y,w,h]   rate-quality against\n"
     "         x264/VP9/AV1; bench --suite scaling|speed|params|animation|naive-pixels ...\n"
@@ -66,11 +68,13 @@ const char* kSendHelp =
     "Encodes INPUT at its frame rate (a live source) and streams it over UDP to a knotcast recv, in\n"
     "datagrams of at most 1200 bytes; serves the receiver's keyframe and refresh requests and NACKs.\n"
     "  --to HOST:PORT    the receiver (an IP address; use 127.0.0.1 for this machine)\n"
-    "  --impair SPEC     impair what is sent, e.g. loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,\n"
+    "  --impair SPEC     impair what is sent, e.g. loss=0.1,burst=3,reorder=0.05,dup=0.02,tamper=0.01,delay=40ms,\n"
     "                    jitter=20ms,rate=64kbit,seed=1 (every key optional)\n"
     "  --bundle N        up to N knot packets share a datagram, 1..16 (default 1): fewer headers on the\n"
     "                    wire for up to N-1 packet intervals more latency\n"
     "  --json FILE       write the figures as JSON\n"
+    "  --key FILE        seal every datagram both ways (ChaCha20-Poly1305) under the 32-byte key in FILE\n"
+    "                    (knotcast keygen); the receiver needs the same key\n"
     "  and encode's options (see encode --help)\n";
 
 const char* kRecvHelp =
@@ -83,6 +87,8 @@ const char* kRecvHelp =
     "  --show            also show the frames in a window, when a display exists\n"
     "  --stdin           read a .kc file's packets from standard input instead of the network\n"
     "  --json FILE       write the figures as JSON\n"
+    "  --key FILE        take only datagrams sealed under the key in FILE (send --key); the rest are\n"
+    "                    rejected and counted\n"
     "  --avatar IMAGE    show the face in IMAGE moved by the stream's knots instead of the stream's\n"
     "                    pictures (parallel deformation, modulated by size; the face found again at each\n"
     "                    keyframe); OUT then has IMAGE's size\n";
@@ -328,12 +334,18 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
 int Send(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json", "--bundle"}), kEncodeFlags, &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json", "--bundle", "--key"}), kEncodeFlags,
+             &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kSendHelp, stdout), 0;
   if (a.positional.size() != 1) return Fail("send takes one INPUT (see --help)");
   if (!a.options.count("--to")) return Fail("send needs --to HOST:PORT");
   knotcast::net::SenderConfig sc;
+  if (a.options.count("--key")) {
+    auto key = knotcast::net::ReadSealKey(a.options["--key"]);
+    if (!key.ok()) return Fail(key.status());
+    sc.key = std::move(key).value();
+  }
   if (!ParseHostPort(a.options["--to"], &sc.host, &sc.port)) return Fail("--to must be HOST:PORT with a port 1..65535");
   if (a.options.count("--impair")) {
     auto imp = knotcast::net::ParseImpairment(a.options["--impair"]);
@@ -361,10 +373,27 @@ int Send(int argc, char** argv) {
   return 0;
 }
 
+int Keygen(int argc, char** argv) {
+  Args a;
+  std::string err;
+  if (!Parse(argc, argv, 2, {"-o"}, {}, &a, &err)) return Fail(err);
+  if (a.flags.count("help"))
+    return std::fputs("usage: knotcast keygen -o FILE\nWrites a new random 32-byte key for send/recv --key, with file mode "
+                      "0600; never overwrites a file.\n",
+                      stdout),
+           0;
+  if (!a.positional.empty() || !a.options.count("-o")) return Fail("keygen needs -o FILE and nothing else");
+  const knotcast::Status st = knotcast::net::WriteNewSealKey(a.options["-o"]);
+  if (!st.ok()) return Fail(st);
+  std::printf("wrote a 32-byte key to %s (mode 0600)\n", a.options["-o"].c_str());
+  return 0;
+}
+
 int Recv(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, {"--listen", "-o", "--json", "--avatar"}, {"--show", "--stdin"}, &a, &err)) return Fail(err);
+  if (!Parse(argc, argv, 2, {"--listen", "-o", "--json", "--avatar", "--key"}, {"--show", "--stdin"}, &a, &err))
+    return Fail(err);
   if (a.flags.count("help")) return std::fputs(kRecvHelp, stdout), 0;
   if (!a.positional.empty()) return Fail("recv takes no INPUT (see --help)");
   if (!a.options.count("-o")) return Fail("recv needs -o OUT");
@@ -387,6 +416,7 @@ int Recv(int argc, char** argv) {
   };
   if (a.flags.count("--stdin")) {
     if (a.options.count("--listen")) return Fail("give --listen or --stdin, not both");
+    if (a.options.count("--key")) return Fail("--key is for --listen (a .kc file is not sealed)");
     // The packets of a .kc file, through the decoder the network path uses.
     char tmp[] = "/tmp/knotcast_stdin_XXXXXX";
     const int fd = mkstemp(tmp);
@@ -406,6 +436,11 @@ int Recv(int argc, char** argv) {
   }
   knotcast::net::ReceiverConfig rc;
   if (!NumberOption(a, "--listen", 1, 65535, &rc.port, &err)) return Fail(err);
+  if (a.options.count("--key")) {
+    auto key = knotcast::net::ReadSealKey(a.options["--key"]);
+    if (!key.ok()) return Fail(key.status());
+    rc.key = std::move(key).value();
+  }
   if (!a.options.count("--listen")) return Fail("recv needs --listen PORT or --stdin");
   auto r = kd::ReceiveToFile(rc, out, a.flags.count("--show") > 0, nullptr, nullptr, avatar_ptr);
   if (!r.ok()) return Fail(r.status());
@@ -415,6 +450,9 @@ int Recv(int argc, char** argv) {
               (unsigned long long)s.frames, (unsigned long long)s.concealed, (unsigned long long)s.datagrams,
               (unsigned long long)s.dropped, 1000 * Percentile(s.latencies_s, 0.5), 1000 * Percentile(s.latencies_s, 0.99),
               s.longest_freeze_s);
+  if (!rc.key.empty())
+    std::printf("sealed: %llu datagrams rejected (%llu of them replays)\n", (unsigned long long)s.rejected,
+                (unsigned long long)s.replayed);
   avatar_note();
   if (a.options.count("--json")) {
     auto w = kd::WriteTextFile(a.options["--json"], NetJson(s).str());
@@ -956,6 +994,7 @@ int main(int argc, char** argv) {
     if (cmd == "demo") return Demo(argc, argv);
     if (cmd == "send") return Send(argc, argv);
     if (cmd == "recv") return Recv(argc, argv);
+    if (cmd == "keygen") return Keygen(argc, argv);
     if (cmd == "bench") return Bench(argc, argv);
     if (cmd == "animate") return kd::Animate(argc, argv);
     if (cmd == "-h" || cmd == "--help" || cmd == "help") return std::fputs(kUsage, stdout), 0;

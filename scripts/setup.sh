@@ -24,6 +24,7 @@ readonly KNOTCAST_PACKAGES=(
   protobuf-compiler libprotobuf-dev
   libaom-dev
   nlohmann-json3-dev
+  libsodium-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   clang libclang-rt-14-dev
   ffmpeg

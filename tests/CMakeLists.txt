@@ -35,6 +35,8 @@ if(TARGET knotcast_demo_support)
   knotcast_add_test(bd_rate_test bd_rate_test.cc LIBS knotcast_demo_support)
 endif()
 target_include_directories(seq_window_test PRIVATE ${PROJECT_SOURCE_DIR}/net/src)
+knotcast_add_test(datagram_seal_test datagram_seal_test.cc LIBS knotcast_net)
+target_include_directories(datagram_seal_test PRIVATE ${PROJECT_SOURCE_DIR}/net/src)
 
 if(TARGET knotcast)
   knotcast_add_test(cli_test cli_test.cc INTERNAL LIBS knotcast_demo_support)

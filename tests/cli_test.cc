@@ -3,6 +3,7 @@
 // stderr and leftover files checked.
 #include <arpa/inet.h>
 #include <fcntl.h>
+#include <sys/stat.h>
 #include <netinet/in.h>
 #include <sys/socket.h>
 #include <gtest/gtest.h>
@@ -819,6 +820,46 @@ TEST_F(CliTest, RecvAvatarShowsAnotherFaceMovedByTheStream) {
   EXPECT_EQ(ParseY4m(P("net.y4m")).frames, 40);
   ExpectCleanFailure(Knotcast({"recv", "--stdin", "-o", "bad.y4m", "--avatar", "missing.png"}, 60, "", P("man.kc")),
                      P("bad.y4m"), "missing avatar");
+}
+
+TEST_F(CliTest, SealedSendAndRecvNeedTheSameKey) {
+  WriteClip("clip.y4m", 30);
+  const RunResult k = Knotcast({"keygen", "-o", "a.key"});
+  ASSERT_EQ(k.code, 0) << Describe(k);
+  struct stat st;
+  ASSERT_EQ(stat(P("a.key").c_str(), &st), 0);
+  EXPECT_EQ(st.st_mode & 0777, 0600u);
+  EXPECT_EQ(st.st_size, 32);
+  ASSERT_EQ(Knotcast({"keygen", "-o", "b.key"}).code, 0);
+  ExpectCleanFailure(Knotcast({"keygen", "-o", "a.key"}), P("never"), "keygen over an existing key");
+  EXPECT_EQ(ReadBytes(P("a.key")).size(), 32u) << "the existing key is untouched";
+  for (const std::string& recv_key : {std::string("a.key"), std::string("b.key")}) {
+    const int port = FreeUdpPort();
+    ASSERT_GT(port, 0);
+    RunResult received;
+    std::thread recv([&] {
+      received = Knotcast({"recv", "--listen", std::to_string(port), "-o", "got.y4m", "--key", recv_key}, 60, "recv");
+    });
+    std::this_thread::sleep_for(std::chrono::milliseconds(300));
+    const RunResult sent = Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:" + std::to_string(port), "--no-face",
+                                     "--key", "a.key"},
+                                    60, "send");
+    recv.join();
+    ASSERT_EQ(sent.code, 0) << Describe(sent);
+    if (recv_key == "a.key") {
+      ASSERT_EQ(received.code, 0) << Describe(received);
+      EXPECT_EQ(ParseY4m(P("got.y4m")).frames, 30);
+      EXPECT_NE(received.out.find("sealed: 0 datagrams rejected"), std::string::npos) << received.out;
+      fs::remove(P("got.y4m"));
+    } else {
+      ExpectCleanFailure(received, P("got.y4m"), "the wrong key: nothing shown");
+    }
+  }
+  WriteBytes(P("short.key"), {1, 2, 3});
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:9", "--key", "short.key"}), P("never"),
+                     "a key file of 3 bytes");
+  ExpectCleanFailure(Knotcast({"recv", "--listen", "9", "-o", "x.y4m", "--key", "missing.key"}), P("x.y4m"),
+                     "a missing key file");
 }
 
 TEST_F(CliTest, SendAndRecvRefuseBadArguments) {

@@ -51,13 +51,15 @@ class NetTest : public ::testing::Test {
   // Streams the clip to a receiver on a free port; `during` runs beside
   // them once the receiver listens, with its port.
   Run Stream(const std::string& impair, const std::string& tag, const std::function<void(int)>& during = {},
-             int bundle = 1) {
+             int bundle = 1, const std::vector<uint8_t>& sender_key = {},
+             const std::vector<uint8_t>& receiver_key = {}) {
     Run run;
     demo::EncodeOptions o;
     o.kbps = 16;
     o.face = false;
     net::SenderConfig sc;
     sc.bundle = bundle;
+    sc.key = sender_key;
     if (!impair.empty()) {
       auto imp = net::ParseImpairment(impair);
       EXPECT_TRUE(imp.ok()) << imp.status().message();
@@ -69,6 +71,7 @@ class NetTest : public ::testing::Test {
     net::ReceiverConfig rc;
     rc.idle_timeout_s = 2;
     rc.first_timeout_s = 10;
+    rc.key = receiver_key;
     std::thread receiver([&] {
       received = demo::ReceiveToFile(rc, Path(tag + ".y4m"), false, &port);
       done = true;
@@ -211,6 +214,72 @@ TEST_F(NetTest, GarbageAndARogueSenderAreDroppedNotFatal) {
   EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
   EXPECT_EQ(r.agreement.equal, uint32_t(clip_->frames())) << "the stream is untouched by what others send";
   std::printf("dropped %llu datagrams\n", (unsigned long long)r.received.net.dropped);
+}
+
+std::vector<uint8_t> Key(uint8_t fill) {
+  std::vector<uint8_t> k(32);
+  for (size_t i = 0; i < k.size(); ++i) k[i] = uint8_t(fill + 7 * i);
+  return k;
+}
+
+TEST_F(NetTest, SealedStreamEqualsTheFileDecode) {
+  const Run r = Stream("", "sealed", {}, 1, Key(1), Key(1));
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(r.agreement.equal, size_t(clip_->frames()));
+  EXPECT_EQ(r.received.net.rejected, 0u);
+  EXPECT_EQ(r.sent.net.rejected, 0u) << "the receiver's feedback opens at the sender";
+}
+
+TEST_F(NetTest, TamperedAndReplayedDatagramsAreRejectedAndTheStreamGoesOn) {
+  // 10 % of the sealed datagrams have a byte changed (enough to see some in a
+  // 3 s clip), 20 % go out twice (the second copy is a replay of the same
+  // bytes): every changed one and every replay is refused and counted, the
+  // stream is whole.
+  const Run r = Stream("tamper=0.1,dup=0.2,seed=5", "tampered", {}, 1, Key(2), Key(2));
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_GT(r.sent.net.tampered, 0u);
+  EXPECT_GT(r.received.net.replayed, 0u);
+  // Every tampered datagram was rejected (a tampered replay counts once), and
+  // nothing else was.
+  EXPECT_GE(r.received.net.rejected, r.sent.net.tampered);
+  EXPECT_GE(r.received.net.rejected, r.received.net.replayed);
+  EXPECT_LE(r.received.net.rejected, r.sent.net.tampered + r.received.net.replayed);
+  EXPECT_EQ(r.agreement.equal, size_t(clip_->frames())) << "refused datagrams are resent like lost ones";
+  std::printf("tampered %llu, replayed %llu, rejected %llu of %llu datagrams\n",
+              (unsigned long long)r.sent.net.tampered, (unsigned long long)r.received.net.replayed,
+              (unsigned long long)r.received.net.rejected, (unsigned long long)r.sent.net.datagrams);
+}
+
+TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
+  // A receiver with another key takes nothing of a sealed stream, and a
+  // receiver with a key nothing of a stream in the clear.
+  for (const auto& [sender_key, receiver_key] :
+       {std::make_pair(Key(3), Key(4)), std::make_pair(std::vector<uint8_t>(), Key(4))}) {
+    net::ReceiverConfig rc;
+    rc.key = receiver_key;
+    rc.first_timeout_s = 3;
+    auto receiver = net::Receiver::Create(rc);
+    ASSERT_TRUE(receiver.ok());
+    uint64_t frames = 0;
+    Status st;
+    std::thread t([&] {
+      st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+    });
+    net::SenderConfig sc;
+    sc.port = receiver.value()->port();
+    sc.key = sender_key;
+    demo::EncodeOptions o;
+    o.face = false;
+    auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("wrong.kc"));
+    t.join();
+    ASSERT_TRUE(sent.ok()) << sent.status().message();
+    EXPECT_FALSE(st.ok()) << "no stream arrived";
+    EXPECT_EQ(frames, 0u);
+    EXPECT_EQ(receiver.value()->stats().datagrams, 0u);
+    EXPECT_GE(receiver.value()->stats().rejected, sent->net.datagrams);
+  }
 }
 
 TEST(NetConfigTest, ImpairmentSpecsAreChecked) {

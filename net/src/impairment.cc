@@ -45,8 +45,9 @@ Result<Impairment> ParseImpairment(const std::string& spec) {
     else if (key == "delay") ok = ParseValue(value, "ms", 1, &v), in_range = v >= 0 && v <= 10000, imp.delay_ms = v;
     else if (key == "jitter") ok = ParseValue(value, "ms", 1, &v), in_range = v >= 0 && v <= 10000, imp.jitter_ms = v;
     else if (key == "rate") ok = ParseValue(value, "kbit", 1, &v), in_range = v >= 1 && v <= 1e7, imp.rate_kbps = v;
+    else if (key == "tamper") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1, imp.tamper = v;
     else if (key == "seed") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1e15 && v == std::floor(v), imp.seed = uint64_t(v);
-    else return InvalidArgument("unknown impairment " + key + " (loss, burst, reorder, dup, delay, jitter, rate, seed)");
+    else return InvalidArgument("unknown impairment " + key + " (loss, burst, reorder, dup, delay, jitter, rate, tamper, seed)");
     if (!ok) return InvalidArgument("impairment " + key + ": not a number: " + value);
     if (!in_range) return InvalidArgument("impairment " + key + " out of range: " + value);
   }

@@ -19,6 +19,12 @@ class ImpairedLink {
   // over at `now_us` leave: none when it is lost, two when duplicated.
   std::vector<uint64_t> Schedule(size_t bytes, uint64_t now_us);
   uint64_t lost() const { return lost_; }
+  // Whether to change a byte of the next copy sent, and which (of `bytes`).
+  bool Tamper(size_t bytes, size_t* at) {
+    if (imp_.tamper <= 0 || bytes == 0 || Uniform() >= imp_.tamper) return false;
+    *at = std::uniform_int_distribution<size_t>(0, bytes - 1)(rng_);
+    return true;
+  }
 
  private:
   double Uniform() { return std::uniform_real_distribution<double>(0.0, 1.0)(rng_); }

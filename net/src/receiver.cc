@@ -8,6 +8,7 @@
 #include "knotcast/decoder.h"
 #include "knotcast/net.h"
 #include "datagram_feed.h"
+#include "datagram_seal.h"
 #include "seq_window.h"
 #include "udp_port.h"
 
@@ -24,7 +25,8 @@ double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).coun
 
 class ReceiverImpl final : public Receiver {
  public:
-  ReceiverImpl(const ReceiverConfig& c, std::unique_ptr<UdpPort> port) : config_(c), port_(std::move(port)) {}
+  ReceiverImpl(const ReceiverConfig& c, std::unique_ptr<UdpPort> port, std::optional<DatagramSeal> seal)
+      : config_(c), port_(std::move(port)), seal_(std::move(seal)) {}
   int port() const override { return port_->local_port(); }
   Status Run(const FrameSink& on_frame, const std::atomic<bool>* stop) override;
   const ReceiverStats& stats() const override { return stats_; }
@@ -39,7 +41,8 @@ class ReceiverImpl final : public Receiver {
     uint64_t sent_us = 0;      // of the datagram that last told of this frame
     Clock::time_point first_seen{};
   };
-  void Handle(const UdpPort::Datagram& d);
+  void Handle(const UdpPort::Datagram& d);       // as received: opened first when sealed
+  void HandlePlain(const UdpPort::Datagram& d);  // in the clear
   void Media(const wire::MediaFragment& m);
   Slot& SlotOf(uint32_t frame) { return slots_[frame]; }
   Status Output(const FrameSink& sink, bool flush_all);
@@ -53,6 +56,7 @@ class ReceiverImpl final : public Receiver {
 
   ReceiverConfig config_;
   std::unique_ptr<UdpPort> port_;
+  std::optional<DatagramSeal> seal_;  // with a key: datagrams are opened, feedback sealed
   ReceiverStats stats_;
   // The stream: locked onto the sender of the first keyframe fragment.
   std::optional<asio::ip::udp::endpoint> sender_;
@@ -88,7 +92,15 @@ class ReceiverImpl final : public Receiver {
   uint32_t concealed_run_ = 0;
 };
 
-void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
+void ReceiverImpl::Handle(const UdpPort::Datagram& sealed) {
+  if (!seal_) return HandlePlain(sealed);
+  auto plain = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
+  stats_.rejected = seal_->rejected();
+  stats_.replayed = seal_->replayed();
+  if (plain) HandlePlain(UdpPort::Datagram{std::move(*plain), sealed.from});
+}
+
+void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
   wire::Datagram d;
   if (in.bytes.size() > kMaxDatagram || !d.ParseFromArray(in.bytes.data(), static_cast<int>(in.bytes.size())) ||
       d.net_version() != kNetVersion) {
@@ -109,8 +121,8 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& in) {
           decoder_ = std::move(dec.value());
           std::deque<UdpPort::Datagram> early;
           early.swap(early_);
-          Handle(in);
-          for (const auto& e : early) Handle(e);
+          HandlePlain(in);
+          for (const auto& e : early) HandlePlain(e);
           return;
         }
       }
@@ -236,7 +248,9 @@ void ReceiverImpl::SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t st
   d.set_stream_id(stream_id);
   *d.mutable_feedback() = f;
   const std::string bytes = d.SerializeAsString();
-  (void)port_->SendTo(to, std::vector<uint8_t>(bytes.begin(), bytes.end()));  // feedback may be lost
+  std::vector<uint8_t> out(bytes.begin(), bytes.end());
+  if (seal_) out = seal_->Seal(out);
+  (void)port_->SendTo(to, out);  // feedback may be lost
 }
 
 void ReceiverImpl::SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks) {
@@ -431,9 +445,15 @@ Result<std::unique_ptr<Receiver>> Receiver::Create(const ReceiverConfig& config)
       !(config.idle_timeout_s > 0 && config.idle_timeout_s <= 3600) ||
       !(config.first_timeout_s > 0 && config.first_timeout_s <= 3600))
     return InvalidArgument("receiver timing out of range");
+  std::optional<DatagramSeal> seal;
+  if (!config.key.empty()) {
+    auto s = DatagramSeal::Create(config.key, 1);
+    if (!s.ok()) return s.status();
+    seal = std::move(s).value();
+  }
   auto port = UdpPort::Open(config.port);
   if (!port.ok()) return port.status();
-  return std::unique_ptr<Receiver>(new ReceiverImpl(config, std::move(port.value())));
+  return std::unique_ptr<Receiver>(new ReceiverImpl(config, std::move(port.value()), std::move(seal)));
 }
 
 }  // namespace knotcast::net

@@ -1,9 +1,11 @@
 #include <algorithm>
 #include <deque>
 #include <map>
+#include <optional>
 #include <queue>
 #include <random>
 
+#include "datagram_seal.h"
 #include "impairment.h"
 #include "knotcast.pb.h"
 #include "knotcast/container.h"
@@ -20,8 +22,9 @@ std::vector<uint8_t> Serialize(const wire::Datagram& d) {
 
 class SenderImpl final : public Sender {
  public:
-  SenderImpl(const SenderConfig& c, const StreamInfo& s, std::unique_ptr<UdpPort> port, asio::ip::udp::endpoint peer)
-      : config_(c), stream_(s), port_(std::move(port)), peer_(std::move(peer)), link_(c.impairment) {
+  SenderImpl(const SenderConfig& c, const StreamInfo& s, std::unique_ptr<UdpPort> port, asio::ip::udp::endpoint peer,
+             std::optional<DatagramSeal> seal)
+      : config_(c), stream_(s), port_(std::move(port)), peer_(std::move(peer)), link_(c.impairment), seal_(std::move(seal)) {
     stream_id_ = c.stream_id;
     if (stream_id_ == 0) {
       std::random_device rd;
@@ -74,6 +77,7 @@ class SenderImpl final : public Sender {
   std::unique_ptr<UdpPort> port_;
   asio::ip::udp::endpoint peer_;
   ImpairedLink link_;
+  std::optional<DatagramSeal> seal_;  // with a key: what goes out is sealed, what comes in opened
   uint32_t stream_id_ = 0;
   std::vector<uint8_t> header_;
   uint32_t seq_ = 0;
@@ -117,6 +121,9 @@ void SenderImpl::FlushBundle() {
 }
 
 void SenderImpl::Enqueue(std::vector<uint8_t> bytes, int64_t frame) {
+  // Sealed once: a copy the link duplicates is a replay of the same bytes; a
+  // resend after a NACK is sealed again under a new counter.
+  if (seal_) bytes = seal_->Seal(bytes);
   const uint64_t now = NowMicros();
   const std::vector<uint64_t> times = link_.Schedule(bytes.size(), now);
   if (times.empty()) {
@@ -134,6 +141,8 @@ Status SenderImpl::SendDue() {
   while (!queue_.empty() && queue_.top().at_us <= now) {
     Due d = queue_.top();
     queue_.pop();
+    size_t at = 0;
+    if (link_.Tamper(d.bytes.size(), &at)) d.bytes[at] ^= 0x20, ++stats_.tampered;
     KNOTCAST_RETURN_IF_ERROR(port_->SendTo(peer_, d.bytes));
     ++stats_.datagrams;
     stats_.wire_bytes += d.bytes.size() + kUdpIpOverhead;
@@ -223,7 +232,16 @@ Status SenderImpl::Send(const std::vector<OutgoingRecord>& records) {
   return SendDue();
 }
 
-void SenderImpl::HandleFeedback(const UdpPort::Datagram& in) {
+void SenderImpl::HandleFeedback(const UdpPort::Datagram& sealed) {
+  UdpPort::Datagram in;
+  if (seal_) {
+    auto plain = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
+    stats_.rejected = seal_->rejected();
+    if (!plain) return;
+    in = UdpPort::Datagram{std::move(*plain), sealed.from};
+  } else {
+    in = sealed;
+  }
   wire::Datagram d;
   if (in.from != peer_ || !d.ParseFromArray(in.bytes.data(), static_cast<int>(in.bytes.size())) ||
       d.net_version() != kNetVersion || d.stream_id() != stream_id_ || !d.has_feedback()) {
@@ -293,9 +311,16 @@ Result<std::unique_ptr<Sender>> Sender::Create(const SenderConfig& config, const
   if (!peer.ok()) return peer.status();
   if (!(config.retransmit_s >= 0 && config.retransmit_s <= 60)) return InvalidArgument("retransmit_s must be 0..60");
   if (config.bundle < 1 || config.bundle > 16) return InvalidArgument("bundle must be 1..16");
+  if (!(config.impairment.tamper >= 0 && config.impairment.tamper <= 1)) return InvalidArgument("tamper must be 0..1");
+  std::optional<DatagramSeal> seal;
+  if (!config.key.empty()) {
+    auto s = DatagramSeal::Create(config.key, 0);
+    if (!s.ok()) return s.status();
+    seal = std::move(s).value();
+  }
   auto port = UdpPort::Open(0, &peer.value());
   if (!port.ok()) return port.status();
-  return std::unique_ptr<Sender>(new SenderImpl(config, stream, std::move(port.value()), peer.value()));
+  return std::unique_ptr<Sender>(new SenderImpl(config, stream, std::move(port.value()), peer.value(), std::move(seal)));
 }
 
 }  // namespace knotcast::net

@@ -35,13 +35,21 @@ struct Impairment {
   double delay_ms = 0;     // added one-way delay
   double jitter_ms = 0;    // uniform extra delay 0..jitter
   double rate_kbps = 0;    // bottleneck rate, UDP/IP headers included; 0: none
+  double tamper = 0;       // fraction of datagrams with one byte changed on the way (after sealing)
   uint64_t seed = 1;
   bool none() const {
-    return loss == 0 && reorder == 0 && duplicate == 0 && delay_ms == 0 && jitter_ms == 0 && rate_kbps == 0;
+    return loss == 0 && reorder == 0 && duplicate == 0 && delay_ms == 0 && jitter_ms == 0 && rate_kbps == 0 &&
+           tamper == 0;
   }
 };
-// "loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,seed=7"; every key optional.
+// "loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,tamper=0.01,seed=7"; every key optional.
 Result<Impairment> ParseImpairment(const std::string& spec);
+
+// A key file for SenderConfig::key / ReceiverConfig::key: exactly 32 bytes.
+Result<std::vector<uint8_t>> ReadSealKey(const std::string& path);
+// Writes a new random key (libsodium's randombytes) to `path` with file
+// mode 0600; an existing file is never overwritten.
+Status WriteNewSealKey(const std::string& path);
 
 // What the receiver asked for since the last Sender::TakeRequest().
 enum class Request { kNone = 0, kKnotRefresh = 1, kKeyframe = 2 };
@@ -59,6 +67,10 @@ struct SenderConfig {
   Impairment impairment;
   uint32_t stream_id = 0;           // 0: random
   double retransmit_s = 2.0;        // datagrams are kept this long for NACKs
+  // A pre-shared key of 32 bytes: every datagram both ways is sealed with
+  // ChaCha20-Poly1305 (35 bytes more each); empty: in the clear. The
+  // receiver must have the same key.
+  std::vector<uint8_t> key;
   int bundle = 1;                   // knot packets of up to this many records share a datagram, 1..16: fewer
                                     // headers (28 bytes of UDP/IP and about 20 of ours each) for up to
                                     // bundle - 1 packet intervals more latency
@@ -71,6 +83,8 @@ struct SenderStats {
   uint64_t retransmitted = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
   uint64_t dropped = 0;             // datagrams received that were not the receiver's feedback
+  uint64_t rejected = 0;            // with a key: received datagrams that did not open (wrong key, changed, replayed)
+  uint64_t tampered = 0;            // datagrams the impairment changed
   std::vector<uint32_t> lost_frames;  // per media datagram the impairment lost, the newest frame handed over then
 };
 
@@ -102,6 +116,7 @@ struct ReceiverConfig {
   double report_interval_s = 0.5;   // the views held are reported this often, and whenever they change
   double idle_timeout_s = 3.0;      // the stream is over after this long without a datagram
   double first_timeout_s = 10.0;    // ... or without the first one
+  std::vector<uint8_t> key;         // 32 bytes: only sealed datagrams under this key are taken (see SenderConfig)
 };
 
 struct ReceivedFrame {
@@ -115,6 +130,8 @@ struct ReceivedFrame {
 struct ReceiverStats {
   uint64_t datagrams = 0, bytes = 0;  // accepted, payload
   uint64_t dropped = 0;               // did not parse, another stream or sender, duplicates, too old
+  uint64_t rejected = 0;              // with a key: did not open (wrong key, changed or cut, another session,
+  uint64_t replayed = 0;              //   or replayed: authentic but seen before, counted in both)
   uint64_t duplicates = 0;
   uint64_t frames = 0, concealed = 0, decode_errors = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
