@@ -327,7 +327,7 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
       .Add("decode_errors", double(r.decode_errors)).Add("keyframe_requests", double(r.keyframe_requests))
       .Add("refresh_requests", double(r.refresh_requests)).Add("nacks", double(r.nacks))
       .Add("latency_p50_ms", 1000 * Percentile(r.latencies_s, 0.5)).Add("latency_p99_ms", 1000 * Percentile(r.latencies_s, 0.99))
-      .Add("longest_freeze_s", r.longest_freeze_s);
+      .Add("longest_freeze_s", r.longest_freeze_s).Add("rejected", double(r.rejected)).Add("replayed", double(r.replayed));
   return j;
 }
 
@@ -361,12 +361,17 @@ int Send(int argc, char** argv) {
               r->encode.frames, r->encode.kbps(), r->wire_kbps, (unsigned long long)r->net.datagrams,
               (unsigned long long)r->net.impaired_lost, (unsigned long long)r->net.retransmitted,
               (unsigned long long)r->net.keyframe_requests, (unsigned long long)r->net.refresh_requests);
+  if (sc.impairment.tamper > 0 || !sc.key.empty())
+    std::printf("sealed: %s; %llu datagrams changed on the way, %llu feedback datagrams rejected\n",
+                sc.key.empty() ? "no (in the clear)" : "yes", (unsigned long long)r->net.tampered,
+                (unsigned long long)r->net.rejected);
   if (a.options.count("--json")) {
     kd::JsonObject j;
     j.Add("frames", double(r->encode.frames)).Add("kbps", r->encode.kbps()).Add("wire_kbps", r->wire_kbps)
         .Add("datagrams", double(r->net.datagrams)).Add("impaired_lost", double(r->net.impaired_lost))
         .Add("retransmitted", double(r->net.retransmitted)).Add("keyframe_requests", double(r->net.keyframe_requests))
-        .Add("refresh_requests", double(r->net.refresh_requests));
+        .Add("refresh_requests", double(r->net.refresh_requests)).Add("tampered", double(r->net.tampered))
+        .Add("rejected", double(r->net.rejected));
     auto s = kd::WriteTextFile(a.options["--json"], j.str());
     if (!s.ok()) return Fail(s);
   }
