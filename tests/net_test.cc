@@ -282,6 +282,39 @@ TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
   }
 }
 
+TEST(NetRegressionTest, ASilentSenderPromisingMillionsOfFramesIsNotConcealedForever) {
+  // Found by reading the receiver after fuzzing: a stream header may claim
+  // up to 10^8 frames; when its sender went silent after a few, the receiver
+  // concealed every promised frame (hours of output). Now at most 10 s of
+  // the promised tail is concealed.
+  net::ReceiverConfig rc;
+  rc.idle_timeout_s = 1;
+  auto receiver = net::Receiver::Create(rc);
+  ASSERT_TRUE(receiver.ok());
+  uint64_t frames = 0;
+  Status st;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::thread t([&] {
+    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+  });
+  StreamInfo s;
+  s.width = 64, s.height = 48, s.fps_num = 30, s.fps_den = 1;
+  s.frame_count = 10000000;
+  net::SenderConfig sc;
+  sc.port = receiver.value()->port();
+  auto sender = net::Sender::Create(sc, s);
+  ASSERT_TRUE(sender.ok());
+  std::vector<uint8_t> record(100, 0x5a);
+  for (uint32_t f = 0; f < 5; ++f) {
+    ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &record, f == 0}}).ok());
+    ASSERT_TRUE(sender.value()->Service(0.02).ok());
+  }
+  t.join();  // no Finish(): the sender just stops
+  EXPECT_TRUE(st.ok()) << st.message();
+  EXPECT_LE(frames, 5u + 300u) << "at most 10 s at 30 fps of the promised tail";
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
+}
+
 TEST(NetConfigTest, ImpairmentSpecsAreChecked) {
   auto good = net::ParseImpairment("loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,seed=7");
   ASSERT_TRUE(good.ok()) << good.status().message();

@@ -20,6 +20,9 @@ namespace {
 constexpr uint32_t kMaxFramesAhead = 3000;
 constexpr size_t kMaxBufferedBytes = size_t(64) << 20;
 constexpr double kFragmentPatience_s = 0.02;
+// At the end of a stream whose sender went silent, at most this much of the
+// frames it still promised is concealed; the rest is cut.
+constexpr double kMaxConcealedTail_s = 10.0;
 
 double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).count(); }
 
@@ -400,8 +403,14 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
     if (!heard && idle > config_.first_timeout_s) return IoError("no stream arrived");
     if (heard && idle > config_.idle_timeout_s) {
       // The sender is gone: what is known goes out, the rest of a stream of
-      // known length is concealed.
-      if (end_frame() != UINT32_MAX) KNOTCAST_RETURN_IF_ERROR(Output(sink, true));
+      // known length is concealed, up to kMaxConcealedTail_s of it: a header
+      // may claim up to kMaxFrameCount frames that will never come.
+      if (end_frame() != UINT32_MAX) {
+        const double fps = stream_ ? double(stream_->fps_num) / std::max<uint32_t>(1, stream_->fps_den) : 30.0;
+        const uint32_t tail = uint32_t(std::clamp(fps * kMaxConcealedTail_s, 1.0, 1e6));
+        if (end_frame() > max_known_ && end_frame() - max_known_ > tail) end_frames_ = std::max(max_known_, next_out_);
+        KNOTCAST_RETURN_IF_ERROR(Output(sink, true));
+      }
       return Status::Ok();
     }
     KNOTCAST_RETURN_IF_ERROR(Output(sink, false));
