@@ -45,14 +45,17 @@ case $mode in
     export PKG_CONFIG_PATH=$work/pc:$libdir
     # 2. The ordinary use links: g++ main.cc $(pkg-config --cflags --libs knotcast).
     flags="$(pkg-config --cflags knotcast) $(pkg-config --libs knotcast)"
-    if g++ -std=c++17 "$consumer/main.cc" -o "$work/consumer_pc" $flags > "$work/link.log" 2>&1; then
+    # CXXFLAGS / LDFLAGS as the build had them (a sanitizer build needs its runtime here too).
+    # shellcheck disable=SC2086
+    if g++ -std=c++17 ${CXXFLAGS:-} "$consumer/main.cc" -o "$work/consumer_pc" $flags ${LDFLAGS:-} > "$work/link.log" 2>&1; then
       "$work/consumer_pc" || problems+=("the consumer linked with pkg-config --libs does not run")
     else
       problems+=("g++ main.cc \$(pkg-config --cflags --libs knotcast) does not link ($(grep -c 'undefined reference' "$work/link.log") undefined references, e.g. $(grep -m1 -o "undefined reference to \`[^']*'" "$work/link.log")): the libraries are static, but their dependencies are only in Requires.private")
     fi
     # 3. Static linking with --static.
     flags="$(pkg-config --cflags knotcast) $(pkg-config --static --libs knotcast)"
-    if g++ -std=c++17 "$consumer/main.cc" -o "$work/consumer_static" $flags > "$work/link_static.log" 2>&1; then
+    # shellcheck disable=SC2086
+    if g++ -std=c++17 ${CXXFLAGS:-} "$consumer/main.cc" -o "$work/consumer_static" $flags ${LDFLAGS:-} > "$work/link_static.log" 2>&1; then
       "$work/consumer_static" || problems+=("the consumer linked with pkg-config --static --libs does not run")
     else
       problems+=("even g++ main.cc \$(pkg-config --cflags --static --libs knotcast) does not link ($(grep -c 'undefined reference' "$work/link_static.log") undefined references, e.g. $(grep -m1 -o "undefined reference to \`[^']*'" "$work/link_static.log"))")
