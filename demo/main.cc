@@ -114,7 +114,7 @@ const char* kBenchHelp =
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker finds)\n"
     "  --frames N        only the first N frames of each input\n"
     "  --max-points N    classical points per codec and clip, 2..30 (default 10)\n"
-    "  --keep            keep DIR/work (the streams, the decoded videos and ffmpeg's log)\n"
+    "  --keep            keep DIR/scratch (the streams, the decoded videos and ffmpeg's log)\n"
     "  --knots N, ... as for encode\n"
     "Scaling: INPUT (default Megamind.avi) scaled and centre-cropped to each size (default 320x180,\n"
     "640x360, 1280x720, 1920x1080), knotcast at --kbps (default 8) and the rate x264 veryslow needs for\n"

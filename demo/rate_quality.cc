@@ -397,7 +397,7 @@ Result<std::vector<ClipResult>> RunRateQuality(const RateQualityConfig& config) 
   std::error_code ec;
   std::filesystem::create_directories(config.out_dir, ec);
   if (ec) return IoError("cannot create " + config.out_dir);
-  const std::string work = config.out_dir + "/work";
+  const std::string work = config.out_dir + "/scratch";
   std::filesystem::create_directories(work, ec);
   if (ec) return IoError("cannot create " + work);
   const std::string log = work + "/ffmpeg.log";
@@ -592,11 +592,11 @@ Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
   if (config.sizes.empty()) return InvalidArgument("bench: no sizes");
   if (!(config.kbps > 0 && config.kbps <= 10000)) return InvalidArgument("bench: the rate must be in (0, 10000] kbit/s");
   std::error_code ec;
-  std::filesystem::create_directories(config.out_dir + "/work", ec);
+  std::filesystem::create_directories(config.out_dir + "/scratch", ec);
   if (ec) return IoError("cannot create " + config.out_dir);
-  const std::string log = config.out_dir + "/work/ffmpeg.log";
+  const std::string log = config.out_dir + "/scratch/ffmpeg.log";
   // The clip once, as knotcast reads it.
-  const std::string src = config.out_dir + "/work/clip.y4m";
+  const std::string src = config.out_dir + "/scratch/clip.y4m";
   {
     auto info = CopyToY4m(config.input, src, config.max_frames, false);
     if (!info.ok()) return info.status();
@@ -617,7 +617,7 @@ Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
   for (const auto& [w, h] : config.sizes) {
     if (w < 64 || h < 64 || w > 4096 || h > 4096) return InvalidArgument("bench: sizes must be 64..4096 on a side");
     const std::string name = std::to_string(w) + "x" + std::to_string(h);
-    const std::string scaled = config.out_dir + "/work/" + name + ".y4m";
+    const std::string scaled = config.out_dir + "/scratch/" + name + ".y4m";
     if (config.progress) config.progress("scaling to " + name);
     KNOTCAST_RETURN_IF_ERROR(RunLogged("ffmpeg -nostdin -hide_banner -v error -y -i " + ShellQuote(src) + " -vf " +
                                            ShellQuote("scale=" + std::to_string(w) + ":" + std::to_string(h) +
@@ -667,7 +667,7 @@ Result<std::vector<ScalingRow>> RunScaling(const ScalingConfig& config) {
   KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/scaling.json", json));
   KNOTCAST_RETURN_IF_ERROR(WriteTextFile(config.out_dir + "/scaling.md", md));
   KNOTCAST_RETURN_IF_ERROR(WritePlot(config.out_dir + "/scaling.png", {panel}, 1));
-  std::filesystem::remove_all(config.out_dir + "/work", ec);
+  std::filesystem::remove_all(config.out_dir + "/scratch", ec);
   return rows;
 }
 

@@ -30,7 +30,7 @@ inline constexpr const char* kSyntheticInput = "synthetic";
 
 struct RateQualityConfig {
   std::vector<std::string> inputs;
-  std::string out_dir;  // report.json, report.md, rd.png; work/ inside for the streams
+  std::string out_dir;  // report.json, report.md, rd.png; scratch/ inside for the streams
   std::vector<ClassicalCodec> codecs = {ClassicalCodec::kX264, ClassicalCodec::kX264Rt, ClassicalCodec::kVp9,
                                         ClassicalCodec::kAv1};
   std::vector<double> kbps = {4, 6, 8, 12, 16};  // knotcast's ladder, kbit/s
@@ -38,7 +38,7 @@ struct RateQualityConfig {
   EncodeOptions knotcast;    // knotcast's other options (kbps is set per point)
   int max_codec_points = 10; // per codec and clip: the ladder stops here
   size_t max_frames = 0;     // the first this many frames of each input; 0: all
-  bool keep_streams = false; // keep work/ (the streams and decoded videos)
+  bool keep_streams = false; // keep scratch/ (the streams and decoded videos)
   std::function<void(const std::string&)> progress;  // one line at a time, no newline
 };
 

@@ -386,7 +386,7 @@ TEST_F(CliTest, BenchRateQualityReportsAgreeWithPlainFfmpeg) {
   ASSERT_NE(at, std::string::npos) << json.substr(0, 400);
   const std::string point = json.substr(at, 300);
   const fs::path stream = P("mine.264");
-  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i '" + P("rq/work/source0.y4m").string() +
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i '" + P("rq/scratch/source0.y4m").string() +
                          "' -c:v libx264 -preset veryslow -tune ssim -crf 51 -g 100000 -keyint_min 100000 "
                          "-sc_threshold 0 -threads 1 -f h264 '" + stream.string() + "'")
                             .c_str()),
@@ -426,7 +426,7 @@ TEST_F(CliTest, BenchScalingAndSpeedSuitesReport) {
   EXPECT_NE(json.find("\"width\": 256"), std::string::npos) << json;
   EXPECT_GT(JsonNumber(json, "knotcast_kbps"), 0);
   EXPECT_FALSE(cv::imread(P("sc/scaling.png").string()).empty());
-  EXPECT_FALSE(fs::exists(P("sc/work"))) << "the scaled clips are removed";
+  EXPECT_FALSE(fs::exists(P("sc/scratch"))) << "the scaled clips are removed";
 
   const RunResult sp = Knotcast({"bench", "--suite", "speed", "clip.y4m", "--repeats", "1", "--json"}, 300);
   ASSERT_EQ(sp.code, 0) << Describe(sp);
