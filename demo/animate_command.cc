@@ -112,7 +112,6 @@ json KnotsTo(const std::vector<Knot>& knots) {
   return a;
 }
 
-cv::Mat AsMat(const Image& im) { return cv::Mat(im.height, im.width, CV_8UC3, const_cast<uint8_t*>(im.pixels.data())); }
 
 std::string Relative(const std::string& base_file, const std::string& path) {
   if (path.empty() || path[0] == '/') return path;

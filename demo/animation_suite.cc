@@ -39,14 +39,6 @@ const char* KernelName(RbfKernel k) {
   return "?";
 }
 
-cv::Mat AsMat(const Image& im) { return cv::Mat(im.height, im.width, CV_8UC3, const_cast<uint8_t*>(im.pixels.data())); }
-
-Image FromMat(const cv::Mat& bgr) {
-  Image im(bgr.cols, bgr.rows);
-  cv::Mat dst(bgr.rows, bgr.cols, CV_8UC3, im.pixels.data());
-  bgr.copyTo(dst);
-  return im;
-}
 
 // Mean SSIM of two grey pictures (Wang et al. 2004: 11x11 Gaussian window, sigma 1.5).
 double Ssim(const cv::Mat& a8, const cv::Mat& b8) {

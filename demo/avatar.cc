@@ -5,6 +5,7 @@
 #include <opencv2/imgcodecs.hpp>
 
 #include "knotcast/face_match.h"
+#include "video_io.h"
 
 namespace knotcast::demo {
 
@@ -15,9 +16,7 @@ Result<Image> LoadPicture(const std::string& path) {
   if (m.empty()) return InvalidArgument(path + " is not an image OpenCV reads");
   if (m.cols < 16 || m.rows < 16 || m.cols > 8192 || m.rows > 8192)
     return InvalidArgument(path + ": image size out of range (16..8192)");
-  Image im(m.cols, m.rows);
-  m.copyTo(cv::Mat(m.rows, m.cols, CV_8UC3, im.pixels.data()));
-  return im;
+  return FromMat(m);
 }
 
 Result<AvatarDriver> AvatarDriver::Create(const Image& avatar, DeformationMode mode, double smoothing) {

@@ -12,6 +12,7 @@
 #include <opencv2/core.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "knotcast/image.h"
 #include "knotcast/status.h"
 
 namespace knotcast::demo {
@@ -63,6 +64,15 @@ void RationalFps(double fps, uint32_t* num, uint32_t* den);
 std::string PartialPath(const std::string& path);
 // Renames the finished `partial` to `path`; on failure removes it.
 Status MoveIntoPlace(const std::string& partial, const std::string& path);
+
+// The picture as an OpenCV matrix over the same bytes (no copy), and an
+// 8-bit BGR matrix copied into a picture.
+inline cv::Mat AsMat(const Image& im) { return cv::Mat(im.height, im.width, CV_8UC3, const_cast<uint8_t*>(im.pixels.data())); }
+inline Image FromMat(const cv::Mat& bgr) {
+  Image im(bgr.cols, bgr.rows);
+  bgr.copyTo(AsMat(im));
+  return im;
+}
 
 // Writes a picture (PNG, JPEG, ... by the extension) through PartialPath,
 // so that a failure leaves nothing behind.
