@@ -327,7 +327,8 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
       .Add("decode_errors", double(r.decode_errors)).Add("keyframe_requests", double(r.keyframe_requests))
       .Add("refresh_requests", double(r.refresh_requests)).Add("nacks", double(r.nacks))
       .Add("latency_p50_ms", 1000 * Percentile(r.latencies_s, 0.5)).Add("latency_p99_ms", 1000 * Percentile(r.latencies_s, 0.99))
-      .Add("longest_freeze_s", r.longest_freeze_s).Add("rejected", double(r.rejected)).Add("replayed", double(r.replayed));
+      .Add("longest_freeze_s", r.longest_freeze_s).Add("rejected", double(r.rejected)).Add("replayed", double(r.replayed))
+      .Add("unbound", double(r.unbound));
   return j;
 }
 
@@ -456,8 +457,9 @@ int Recv(int argc, char** argv) {
               (unsigned long long)s.dropped, 1000 * Percentile(s.latencies_s, 0.5), 1000 * Percentile(s.latencies_s, 0.99),
               s.longest_freeze_s);
   if (!rc.key.empty())
-    std::printf("sealed: %llu datagrams rejected (%llu of them replays)\n", (unsigned long long)s.rejected,
-                (unsigned long long)s.replayed);
+    std::printf("sealed: %llu datagrams rejected (%llu of them replays); %llu authentic but not for this session "
+                "(not taken)\n",
+                (unsigned long long)s.rejected, (unsigned long long)s.replayed, (unsigned long long)s.unbound);
   avatar_note();
   if (a.options.count("--json")) {
     auto w = kd::WriteTextFile(a.options["--json"], NetJson(s).str());

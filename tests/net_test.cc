@@ -8,6 +8,7 @@
 #include <arpa/inet.h>
 #include <gtest/gtest.h>
 #include <netinet/in.h>
+#include <poll.h>
 #include <sys/socket.h>
 #include <unistd.h>
 
@@ -282,6 +283,135 @@ TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
     EXPECT_EQ(receiver.value()->stats().datagrams, 0u);
     EXPECT_GE(receiver.value()->stats().rejected, sent->net.datagrams);
   }
+}
+
+// A man in the middle on 127.0.0.1: forwards both ways between a sender and
+// the receiver at `receiver_port`, keeps a copy of everything the sender
+// sent, and after every `replay_every`-th of them (0: never) sends the whole
+// capture so far to the receiver again.
+class Relay {
+ public:
+  Relay(int receiver_port, int replay_every) : replay_every_(replay_every) {
+    fd_ = socket(AF_INET, SOCK_DGRAM, 0);
+    sockaddr_in a{};
+    a.sin_family = AF_INET;
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    bind(fd_, reinterpret_cast<const sockaddr*>(&a), sizeof a);
+    socklen_t n = sizeof a;
+    getsockname(fd_, reinterpret_cast<sockaddr*>(&a), &n);
+    port_ = ntohs(a.sin_port);
+    receiver_ = a;
+    receiver_.sin_port = htons(uint16_t(receiver_port));
+    thread_ = std::thread([this] { Run(); });
+  }
+  ~Relay() {
+    stop_ = true;
+    thread_.join();
+    close(fd_);
+  }
+  int port() const { return port_; }
+  size_t replays() const { return replays_; }
+  const std::vector<std::vector<uint8_t>>& capture() const { return capture_; }  // after the stream
+
+ private:
+  void Run() {
+    std::vector<uint8_t> buf(65536);
+    sockaddr_in sender{};
+    bool have_sender = false;
+    while (!stop_) {
+      pollfd p{fd_, POLLIN, 0};
+      if (poll(&p, 1, 20) <= 0) continue;
+      sockaddr_in from{};
+      socklen_t n = sizeof from;
+      const ssize_t got = recvfrom(fd_, buf.data(), buf.size(), 0, reinterpret_cast<sockaddr*>(&from), &n);
+      if (got < 0) continue;
+      if (from.sin_port == receiver_.sin_port) {  // feedback
+        if (have_sender) sendto(fd_, buf.data(), size_t(got), 0, reinterpret_cast<const sockaddr*>(&sender), sizeof sender);
+        continue;
+      }
+      sender = from, have_sender = true;
+      capture_.emplace_back(buf.begin(), buf.begin() + got);
+      sendto(fd_, buf.data(), size_t(got), 0, reinterpret_cast<const sockaddr*>(&receiver_), sizeof receiver_);
+      if (replay_every_ > 0 && capture_.size() % size_t(replay_every_) == 0)
+        for (const auto& c : capture_) {
+          sendto(fd_, c.data(), c.size(), 0, reinterpret_cast<const sockaddr*>(&receiver_), sizeof receiver_);
+          ++replays_;
+        }
+    }
+  }
+  int fd_ = -1, port_ = 0, replay_every_ = 0;
+  sockaddr_in receiver_{};
+  std::thread thread_;
+  std::atomic<bool> stop_{false};
+  std::vector<std::vector<uint8_t>> capture_;
+  size_t replays_ = 0;
+};
+
+TEST_F(NetTest, AReplayedCaptureIsRejectedLiveAndShowsNothingToAFreshReceiver) {
+  // A sealed stream through a relay that replays its whole capture so far
+  // after every 8th datagram: the stream is whole, every replay refused.
+  net::ReceiverConfig rc;
+  rc.key = Key(5);
+  auto receiver = net::Receiver::Create(rc);
+  ASSERT_TRUE(receiver.ok());
+  uint64_t frames = 0;
+  Status st;
+  std::thread t([&] {
+    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+  });
+  std::vector<std::vector<uint8_t>> capture;
+  size_t replays = 0;
+  {
+    Relay relay(receiver.value()->port(), 8);
+    net::SenderConfig sc;
+    sc.port = relay.port();
+    sc.key = Key(5);
+    demo::EncodeOptions o;
+    o.face = false;
+    auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("relayed.kc"));
+    t.join();
+    ASSERT_TRUE(sent.ok()) << sent.status().message();
+    ASSERT_TRUE(st.ok()) << st.message();
+    capture = relay.capture();
+    replays = relay.replays();
+  }
+  const net::ReceiverStats& live = receiver.value()->stats();
+  EXPECT_EQ(frames, uint64_t(clip_->frames()));
+  EXPECT_GE(replays, 40u);
+  // Each replayed datagram was refused as seen before, or (sent before the
+  // sender heard from the receiver) not taken as not echoing its session.
+  EXPECT_GE(live.replayed + live.unbound, replays);
+  EXPECT_LE(live.datagrams, capture.size());
+  std::printf("live: %zu replayed datagrams; %llu refused as replays, %llu unbound, %llu taken of %zu sent\n", replays,
+              (unsigned long long)live.replayed, (unsigned long long)live.unbound,
+              (unsigned long long)live.datagrams, capture.size());
+
+  // The whole capture, to a receiver started afterwards with the same key:
+  // every datagram is authentic, none echoes its session, nothing is shown.
+  net::ReceiverConfig fresh_config;
+  fresh_config.key = Key(5);
+  fresh_config.first_timeout_s = 2;
+  auto fresh = net::Receiver::Create(fresh_config);
+  ASSERT_TRUE(fresh.ok());
+  uint64_t fresh_frames = 0;
+  std::thread ft([&] {
+    st = fresh.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++fresh_frames, Status::Ok(); });
+  });
+  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+  sockaddr_in to{};
+  to.sin_family = AF_INET;
+  to.sin_port = htons(uint16_t(fresh.value()->port()));
+  to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  for (const auto& c : capture) {
+    sendto(fd, c.data(), c.size(), 0, reinterpret_cast<const sockaddr*>(&to), sizeof to);
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));
+  }
+  ft.join();
+  close(fd);
+  EXPECT_FALSE(st.ok()) << "no stream arrived";
+  EXPECT_EQ(fresh_frames, 0u);
+  EXPECT_EQ(fresh.value()->stats().datagrams, 0u);
+  EXPECT_EQ(fresh.value()->stats().unbound, capture.size()) << "each authentic, none for this session";
 }
 
 TEST(NetRegressionTest, ASilentSenderPromisingMillionsOfFramesIsNotConcealedForever) {

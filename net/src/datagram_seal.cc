@@ -17,7 +17,8 @@ namespace knotcast::net {
 namespace {
 
 constexpr uint8_t kMagic = 'K';
-constexpr uint8_t kSealVersion = 1;
+constexpr uint8_t kSealVersion = 2;
+constexpr size_t kCounterAt = 3 + 2 * kSealSaltBytes;
 
 bool SodiumReady() {
   static const bool ready = sodium_init() >= 0;
@@ -51,17 +52,28 @@ Result<DatagramSeal> DatagramSeal::Create(const std::vector<uint8_t>& key, uint8
   DatagramSeal s;
   std::memcpy(s.key_.data(), key.data(), kSealKeyBytes);
   s.send_direction_ = send_direction;
-  randombytes_buf(s.salt_.data(), s.salt_.size());
+  // A zero salt would read as "no echo yet".
+  do randombytes_buf(s.salt_.data(), s.salt_.size());
+  while (s.salt_ == SealSalt{});
   s.send_key_ = SessionKey(s.key_, s.salt_.data(), send_direction);
   return s;
 }
 
 std::vector<uint8_t> DatagramSeal::Seal(const std::vector<uint8_t>& plain) {
+  return SealEchoing(plain, locked_ ? peer_salt_ : SealSalt{});
+}
+
+std::vector<uint8_t> DatagramSeal::SealReply(const std::vector<uint8_t>& plain, const SealSalt& peer_salt) {
+  return SealEchoing(plain, peer_salt);
+}
+
+std::vector<uint8_t> DatagramSeal::SealEchoing(const std::vector<uint8_t>& plain, const SealSalt& echo) {
   const uint64_t counter = counter_++;
   std::vector<uint8_t> out(kSealHeaderBytes + plain.size() + kSealTagBytes);
   out[0] = kMagic, out[1] = kSealVersion, out[2] = send_direction_;
-  std::memcpy(&out[3], salt_.data(), 8);
-  for (int i = 0; i < 8; ++i) out[11 + i] = uint8_t(counter >> (8 * i));
+  std::memcpy(&out[3], salt_.data(), kSealSaltBytes);
+  std::memcpy(&out[3 + kSealSaltBytes], echo.data(), kSealSaltBytes);
+  for (int i = 0; i < 8; ++i) out[kCounterAt + i] = uint8_t(counter >> (8 * i));
   uint8_t nonce[crypto_aead_chacha20poly1305_IETF_NPUBBYTES];
   Nonce(counter, nonce);
   unsigned long long clen = 0;
@@ -71,37 +83,46 @@ std::vector<uint8_t> DatagramSeal::Seal(const std::vector<uint8_t>& plain) {
   return out;
 }
 
-std::optional<std::vector<uint8_t>> DatagramSeal::Reject() {
+DatagramSeal::Opened DatagramSeal::Reject() {
   ++rejected_;
-  return std::nullopt;
+  return Opened{};
 }
 
-std::optional<std::vector<uint8_t>> DatagramSeal::Open(const uint8_t* data, size_t size) {
+DatagramSeal::Opened DatagramSeal::Open(const uint8_t* data, size_t size) {
   if (size < kSealOverhead || size > 65536) return Reject();
   if (data[0] != kMagic || data[1] != kSealVersion || data[2] != (send_direction_ ^ 1)) return Reject();
   const uint8_t* salt = data + 3;
-  if (locked_ && std::memcmp(salt, peer_salt_.data(), 8) != 0) return Reject();
+  if (locked_ && std::memcmp(salt, peer_salt_.data(), kSealSaltBytes) != 0) return Reject();
+  const bool bound = std::memcmp(data + 3 + kSealSaltBytes, salt_.data(), kSealSaltBytes) == 0;
   uint64_t counter = 0;
-  for (int i = 0; i < 8; ++i) counter |= uint64_t(data[11 + i]) << (8 * i);
+  for (int i = 0; i < 8; ++i) counter |= uint64_t(data[kCounterAt + i]) << (8 * i);
   // Too old for the window, or seen: refused before any decryption work.
-  const bool too_old = locked_ && counter + kReplayWindow <= highest_;
+  const bool too_old = locked_ && highest_ >= kReplayWindow && counter <= highest_ - kReplayWindow;
   auto seen = [&] { return (window_[(counter % kReplayWindow) / 64] >> (counter % 64)) & 1; };
-  if (locked_ && (too_old || (counter <= highest_ && seen()))) {
+  if (bound && locked_ && (too_old || (counter <= highest_ && seen()))) {
     ++replayed_;
     return Reject();
   }
   const std::array<uint8_t, 32> key = locked_ ? peer_key_ : SessionKey(key_, salt, data[2]);
   uint8_t nonce[crypto_aead_chacha20poly1305_IETF_NPUBBYTES];
   Nonce(counter, nonce);
-  std::vector<uint8_t> plain(size - kSealOverhead);
+  Opened out;
+  out.plain.resize(size - kSealOverhead);
   unsigned long long plen = 0;
-  if (crypto_aead_chacha20poly1305_ietf_decrypt(plain.data(), &plen, nullptr, data + kSealHeaderBytes,
+  if (crypto_aead_chacha20poly1305_ietf_decrypt(out.plain.data(), &plen, nullptr, data + kSealHeaderBytes,
                                                 size - kSealHeaderBytes, data, kSealHeaderBytes, nonce,
                                                 key.data()) != 0)
     return Reject();
+  out.plain.resize(size_t(plen));
+  if (!bound) {
+    ++unbound_;
+    out.kind = Opened::kUnbound;
+    std::memcpy(out.peer_salt.data(), salt, kSealSaltBytes);
+    return out;
+  }
   if (!locked_) {
     locked_ = true;
-    std::memcpy(peer_salt_.data(), salt, 8);
+    std::memcpy(peer_salt_.data(), salt, kSealSaltBytes);
     peer_key_ = key;
     highest_ = counter;
   }
@@ -112,8 +133,8 @@ std::optional<std::vector<uint8_t>> DatagramSeal::Open(const uint8_t* data, size
     highest_ = counter;
   }
   window_[(counter % kReplayWindow) / 64] |= uint64_t(1) << (counter % 64);
-  plain.resize(size_t(plen));
-  return plain;
+  out.kind = Opened::kBound;
+  return out;
 }
 
 Result<std::vector<uint8_t>> ReadSealKey(const std::string& path) {

@@ -51,7 +51,9 @@ class ReceiverImpl final : public Receiver {
   Status Output(const FrameSink& sink, bool flush_all);
   Status Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost, uint64_t sent_us);
   void SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks);  // to the stream's sender
-  void SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f);
+  // `reply_to`: sealed to echo that sender session instead of the locked one.
+  void SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f,
+                      const SealSalt* reply_to = nullptr);
   uint32_t end_frame() const {  // frames in the stream, when known
     if (end_frames_) return *end_frames_;
     return stream_ && stream_->frame_count > 0 ? stream_->frame_count : UINT32_MAX;
@@ -60,6 +62,7 @@ class ReceiverImpl final : public Receiver {
   ReceiverConfig config_;
   std::unique_ptr<UdpPort> port_;
   std::optional<DatagramSeal> seal_;  // with a key: datagrams are opened, feedback sealed
+  std::vector<std::pair<SealSalt, Clock::time_point>> hellos_;  // unbound sender sessions answered, and when
   ReceiverStats stats_;
   // The stream: locked onto the sender of the first keyframe fragment.
   std::optional<asio::ip::udp::endpoint> sender_;
@@ -97,10 +100,31 @@ class ReceiverImpl final : public Receiver {
 
 void ReceiverImpl::Handle(const UdpPort::Datagram& sealed) {
   if (!seal_) return HandlePlain(sealed);
-  auto plain = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
+  auto opened = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
   stats_.rejected = seal_->rejected();
   stats_.replayed = seal_->replayed();
-  if (plain) HandlePlain(UdpPort::Datagram{std::move(*plain), sealed.from});
+  stats_.unbound = seal_->unbound();
+  if (opened.kind == DatagramSeal::Opened::kBound)
+    return HandlePlain(UdpPort::Datagram{std::move(opened.plain), sealed.from});
+  if (opened.kind != DatagramSeal::Opened::kUnbound) return;
+  // Authentic but sealed before its sender heard from this receiver: the
+  // stream's first round trip, or another session's capture replayed. Only
+  // an answer echoing this receiver's session is taken, so it gets one: a
+  // keyframe request, at most once per request interval for each sender
+  // session (a few remembered).
+  wire::Datagram d;
+  if (!d.ParseFromArray(opened.plain.data(), static_cast<int>(opened.plain.size())) || !d.has_media()) return;
+  const auto now = Clock::now();
+  auto it = std::find_if(hellos_.begin(), hellos_.end(), [&](const auto& h) { return h.first == opened.peer_salt; });
+  if (it != hellos_.end() && Seconds(now - it->second) < config_.request_interval_s) return;
+  if (it == hellos_.end()) {
+    if (hellos_.size() >= 8) hellos_.erase(hellos_.begin());
+    it = hellos_.insert(hellos_.end(), {opened.peer_salt, now});
+  }
+  it->second = now;
+  wire::Feedback f;
+  f.set_request(2);
+  SendFeedbackTo(sealed.from, d.stream_id(), f, &opened.peer_salt);
 }
 
 void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
@@ -245,14 +269,15 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   s.sent_us = std::max(s.sent_us, m.sent_us());
 }
 
-void ReceiverImpl::SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f) {
+void ReceiverImpl::SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f,
+                                  const SealSalt* reply_to) {
   wire::Datagram d;
   d.set_net_version(kNetVersion);
   d.set_stream_id(stream_id);
   *d.mutable_feedback() = f;
   const std::string bytes = d.SerializeAsString();
   std::vector<uint8_t> out(bytes.begin(), bytes.end());
-  if (seal_) out = seal_->Seal(out);
+  if (seal_) out = reply_to ? seal_->SealReply(out, *reply_to) : seal_->Seal(out);
   (void)port_->SendTo(to, out);  // feedback may be lost
 }
 

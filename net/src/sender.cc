@@ -235,10 +235,22 @@ Status SenderImpl::Send(const std::vector<OutgoingRecord>& records) {
 void SenderImpl::HandleFeedback(const UdpPort::Datagram& sealed) {
   UdpPort::Datagram in;
   if (seal_) {
-    auto plain = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
-    stats_.rejected = seal_->rejected();
-    if (!plain) return;
-    in = UdpPort::Datagram{std::move(*plain), sealed.from};
+    const bool was_locked = seal_->locked();
+    auto opened = seal_->Open(sealed.bytes.data(), sealed.bytes.size());
+    // Feedback that does not echo this session (a replay of another) is refused.
+    stats_.rejected = seal_->rejected() + seal_->unbound();
+    if (opened.kind != DatagramSeal::Opened::kBound) return;
+    if (!was_locked && sealed.from == peer_) {
+      // The receiver's first word: until now it has taken nothing (what went
+      // out did not echo its session), so everything kept goes again, sealed
+      // for it.
+      for (auto& [seq, kept] : kept_) {
+        kept.resent_us = NowMicros();
+        ++stats_.retransmitted;
+        Enqueue(kept.bytes, kept.frame);
+      }
+    }
+    in = UdpPort::Datagram{std::move(opened.plain), sealed.from};
   } else {
     in = sealed;
   }

@@ -68,8 +68,12 @@ struct SenderConfig {
   uint32_t stream_id = 0;           // 0: random
   double retransmit_s = 2.0;        // datagrams are kept this long for NACKs
   // A pre-shared key of 32 bytes: every datagram both ways is sealed with
-  // ChaCha20-Poly1305 (35 bytes more each); empty: in the clear. The
-  // receiver must have the same key.
+  // ChaCha20-Poly1305 (43 bytes more each); empty: in the clear. The
+  // receiver must have the same key. A datagram is taken only when it echoes
+  // the session of the side that takes it, so the receiver shows nothing
+  // before the sender has heard from it (one round trip: the receiver asks,
+  // the sender sends again what it kept) and a capture of another session
+  // replayed to it shows nothing at all.
   std::vector<uint8_t> key;
   int bundle = 1;                   // knot packets of up to this many records share a datagram, 1..16: fewer
                                     // headers (28 bytes of UDP/IP and about 20 of ours each) for up to
@@ -83,7 +87,8 @@ struct SenderStats {
   uint64_t retransmitted = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
   uint64_t dropped = 0;             // datagrams received that were not the receiver's feedback
-  uint64_t rejected = 0;            // with a key: received datagrams that did not open (wrong key, changed, replayed)
+  uint64_t rejected = 0;            // with a key: received datagrams that did not open (wrong key, changed, replayed,
+                                    // or not echoing this session)
   uint64_t tampered = 0;            // datagrams the impairment changed
   std::vector<uint32_t> lost_frames;  // per media datagram the impairment lost, the newest frame handed over then
 };
@@ -132,6 +137,9 @@ struct ReceiverStats {
   uint64_t dropped = 0;               // did not parse, another stream or sender, duplicates, too old
   uint64_t rejected = 0;              // with a key: did not open (wrong key, changed or cut, another session,
   uint64_t replayed = 0;              //   or replayed: authentic but seen before, counted in both)
+  uint64_t unbound = 0;               // with a key: authentic but not echoing this receiver's session (the
+                                      //   sender's first round trip, or another session replayed): not taken,
+                                      //   answered with a keyframe request; not in rejected
   uint64_t duplicates = 0;
   uint64_t frames = 0, concealed = 0, decode_errors = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
