@@ -376,6 +376,45 @@ TEST(DecoderTest, ViewMemoryRefusesWhatItDoesNotHold) {
   EXPECT_TRUE(Decoder::Create(big).ok());
 }
 
+TEST(DecoderTest, LimitsAreConfigurableWithinTheHardOnes) {
+  auto refused = [](auto change) {
+    DecoderConfig c;
+    change(c);
+    return Decoder::Create(Stream(), c).status().code() == StatusCode::kInvalidArgument;
+  };
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_width = 15; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_height = kMaxDimension + 1; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_knots = 2; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_knots = kMaxKnots + 1; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_views = 0; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_views = kMaxViews + 1; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_packet_bytes = 1023; }));
+  EXPECT_TRUE(refused([](DecoderConfig& c) { c.max_packet_bytes = kMaxPacketBytes + 1; }));
+  // A stream larger than the config takes is refused; a packet larger than
+  // its packet cap is refused as corrupt and nothing changes.
+  DecoderConfig narrow;
+  narrow.max_width = 200;
+  EXPECT_EQ(Decoder::Create(Stream(), narrow).status().code(), StatusCode::kInvalidArgument);
+  const auto packet = Keyframe(GoodSpec());
+  ASSERT_GT(packet.size(), 1024u);
+  DecoderConfig small_packets;
+  small_packets.max_packet_bytes = uint32_t(packet.size() - 1);
+  auto capped = Decoder::Create(Stream(), small_packets);
+  ASSERT_TRUE(capped.ok());
+  EXPECT_EQ(capped.value()->Decode(packet.data(), packet.size()).code(), StatusCode::kCorrupt);
+  EXPECT_FALSE(capped.value()->has_view());
+  small_packets.max_packet_bytes = uint32_t(packet.size());
+  auto enough = Decoder::Create(Stream(), small_packets);
+  ASSERT_TRUE(enough.ok());
+  EXPECT_TRUE(enough.value()->Decode(packet.data(), packet.size()).ok());
+  // The knot cap: a keyframe with more knots than max_knots is corrupt.
+  DecoderConfig few_knots;
+  few_knots.max_knots = 10;
+  auto few = Decoder::Create(Stream(), few_knots);
+  ASSERT_TRUE(few.ok());
+  EXPECT_EQ(few.value()->Decode(packet.data(), packet.size()).code(), StatusCode::kCorrupt);
+}
+
 TEST(DecoderTest, MutatedViewUpdatesNeverCrash) {
   auto dec = NewDecoder();
   ASSERT_TRUE(dec);

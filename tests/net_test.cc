@@ -489,6 +489,48 @@ TEST(NetConfigTest, BadSettingsAreRefused) {
   net::ReceiverConfig rc;
   rc.reorder_wait_s = -1;
   EXPECT_FALSE(net::Receiver::Create(rc).ok());
+  // Caps: configurable within their hard limits only.
+  for (size_t bytes : {size_t(1000), size_t(2) << 30}) {
+    net::ReceiverConfig c;
+    c.max_buffered_bytes = bytes;
+    EXPECT_FALSE(net::Receiver::Create(c).ok()) << bytes;
+  }
+  for (uint32_t ahead : {0u, 29u, 100001u}) {
+    net::ReceiverConfig c;
+    c.max_frames_ahead = ahead;
+    EXPECT_FALSE(net::Receiver::Create(c).ok()) << ahead;
+  }
+  net::ReceiverConfig bad_decoder;
+  bad_decoder.decoder.max_knots = kMaxKnots + 1;
+  EXPECT_FALSE(net::Receiver::Create(bad_decoder).ok());
+  net::ReceiverConfig small;
+  small.max_buffered_bytes = size_t(1) << 20, small.max_frames_ahead = 30, small.decoder.max_width = 320;
+  EXPECT_TRUE(net::Receiver::Create(small).ok());
+}
+
+TEST_F(NetTest, AReceiverRefusesAStreamLargerThanItsDecoderTakes) {
+  // The clip is 64 x 48 (or so); a receiver whose decoder takes at most
+  // 32 px wide never locks onto it and shows nothing.
+  net::ReceiverConfig rc;
+  rc.decoder.max_width = 32;
+  rc.first_timeout_s = 2;
+  auto receiver = net::Receiver::Create(rc);
+  ASSERT_TRUE(receiver.ok());
+  uint64_t frames = 0;
+  Status st;
+  std::thread t([&] {
+    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+  });
+  net::SenderConfig sc;
+  sc.port = receiver.value()->port();
+  demo::EncodeOptions o;
+  o.face = false;
+  auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("large.kc"));
+  t.join();
+  ASSERT_TRUE(sent.ok()) << sent.status().message();
+  EXPECT_FALSE(st.ok());
+  EXPECT_EQ(frames, 0u);
+  EXPECT_EQ(receiver.value()->stats().datagrams, 0u);
 }
 
 }  // namespace

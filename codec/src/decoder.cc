@@ -1,5 +1,7 @@
 #include "knotcast/decoder.h"
 
+#include <string>
+
 #include <algorithm>
 
 #include "knotcast/container.h"
@@ -44,11 +46,24 @@ class DecoderImpl final : public Decoder {
 
 }  // namespace
 
+Status ValidateDecoderConfig(const DecoderConfig& c) {
+  if (c.max_width < 16 || c.max_width > kMaxDimension || c.max_height < 16 || c.max_height > kMaxDimension)
+    return InvalidArgument("DecoderConfig: max_width and max_height must be 16.." + std::to_string(kMaxDimension));
+  if (c.max_knots < 3 || c.max_knots > kMaxKnots)
+    return InvalidArgument("DecoderConfig: max_knots must be 3.." + std::to_string(kMaxKnots));
+  if (c.max_views < 1 || c.max_views > kMaxViews)
+    return InvalidArgument("DecoderConfig: max_views must be 1.." + std::to_string(kMaxViews));
+  if (c.max_packet_bytes < 1024 || c.max_packet_bytes > kMaxPacketBytes)
+    return InvalidArgument("DecoderConfig: max_packet_bytes must be 1024.." + std::to_string(kMaxPacketBytes));
+  return Status::Ok();
+}
+
 Result<std::unique_ptr<Decoder>> Decoder::Create(const StreamInfo& stream, const DecoderConfig& config) {
+  KNOTCAST_RETURN_IF_ERROR(ValidateDecoderConfig(config));
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(stream));
   if (stream.width > config.max_width || stream.height > config.max_height)
     return InvalidArgument("stream is larger than this decoder accepts");
-  if (stream.view_memory > uint32_t(std::max(config.max_views, 1)))
+  if (stream.view_memory > uint32_t(config.max_views))
     return InvalidArgument("stream keeps more views than this decoder accepts");
   return std::unique_ptr<Decoder>(new DecoderImpl(stream, config));
 }

@@ -143,7 +143,7 @@ Status ReceiverState::Apply(const uint8_t* data, size_t size) {
     ++frame_number_;
     return Status::Ok();
   }
-  if (size > kMaxPacketBytes) return Corrupt("packet larger than the limit");
+  if (size > std::min(limits_.max_packet_bytes, kMaxPacketBytes)) return Corrupt("packet larger than the limit");
   wire::Packet packet;
   if (!packet.ParseFromArray(data, static_cast<int>(size))) return Corrupt("packet does not parse");
   Status st;

@@ -15,10 +15,11 @@
 namespace knotcast::net {
 namespace {
 
-// Frames ahead of the next one out that the receiver keeps track of; a
-// datagram beyond is refused (it would make it hold unbounded state).
-constexpr uint32_t kMaxFramesAhead = 3000;
-constexpr size_t kMaxBufferedBytes = size_t(64) << 20;
+// Hard limits of ReceiverConfig's caps. Frames ahead of the next one out are
+// tracked up to max_frames_ahead; a datagram beyond is refused (it would make
+// the receiver hold unbounded state).
+constexpr uint32_t kMinFramesAhead = 30, kMaxFramesAhead = 100000;
+constexpr size_t kMinBufferedBytes = size_t(1) << 20, kMaxBufferedBytes = size_t(1) << 30;
 constexpr double kFragmentPatience_s = 0.02;
 // At the end of a stream whose sender went silent, at most this much of the
 // frames it still promised is concealed; the rest is cut.
@@ -140,7 +141,7 @@ void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
       const std::string& h = d.media().stream_header();
       auto info = DecodeStreamHeader(reinterpret_cast<const uint8_t*>(h.data()), h.size());
       if (info.ok()) {
-        auto dec = Decoder::Create(info.value());
+        auto dec = Decoder::Create(info.value(), config_.decoder);
         if (dec.ok()) {
           sender_ = in.from;
           stream_id_ = d.stream_id();
@@ -213,12 +214,12 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   if (!any_seq_ || m.seq() > highest_seq_) highest_seq_ = m.seq(), any_seq_ = true;
   // Everything is checked before it is used.
   if (m.fragments() > kMaxFragments || (m.fragments() > 0 && m.fragment() >= m.fragments()) ||
-      m.data().size() > kMaxDatagram || m.empty_before() > kMaxFramesAhead || m.empty_after() > kMaxFramesAhead ||
+      m.data().size() > kMaxDatagram || m.empty_before() > config_.max_frames_ahead || m.empty_after() > config_.max_frames_ahead ||
       m.seq() < m.fragment()) {
     ++stats_.dropped;
     return;
   }
-  if (frame < next_out_ || frame - next_out_ > kMaxFramesAhead || frame >= end_frame()) {
+  if (frame < next_out_ || frame - next_out_ > config_.max_frames_ahead || frame >= end_frame()) {
     ++stats_.dropped;  // too late, or too far ahead
     return;
   }
@@ -238,7 +239,7 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   }
   if (s.kind == Slot::kEmpty) s = Slot();  // told of as empty by a datagram that came first: a record wins
   if (s.kind == Slot::kUnknown) {
-    if (buffered_ + size_t(m.fragments()) * 64 > kMaxBufferedBytes) {
+    if (buffered_ + size_t(m.fragments()) * 64 > config_.max_buffered_bytes) {
       ++stats_.dropped;
       return;
     }
@@ -258,7 +259,7 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
     ++stats_.dropped;  // the same fragment under another sequence number
     return;
   }
-  if (buffered_ + m.data().size() > kMaxBufferedBytes) {
+  if (buffered_ + m.data().size() > config_.max_buffered_bytes) {
     ++stats_.dropped;
     return;
   }
@@ -479,6 +480,11 @@ Result<std::unique_ptr<Receiver>> Receiver::Create(const ReceiverConfig& config)
       !(config.idle_timeout_s > 0 && config.idle_timeout_s <= 3600) ||
       !(config.first_timeout_s > 0 && config.first_timeout_s <= 3600))
     return InvalidArgument("receiver timing out of range");
+  if (config.max_buffered_bytes < kMinBufferedBytes || config.max_buffered_bytes > kMaxBufferedBytes)
+    return InvalidArgument("max_buffered_bytes must be 1 MB..1 GB");
+  if (config.max_frames_ahead < kMinFramesAhead || config.max_frames_ahead > kMaxFramesAhead)
+    return InvalidArgument("max_frames_ahead must be 30..100000");
+  KNOTCAST_RETURN_IF_ERROR(ValidateDecoderConfig(config.decoder));
   std::optional<DatagramSeal> seal;
   if (!config.key.empty()) {
     auto s = DatagramSeal::Create(config.key, 1);

@@ -13,12 +13,19 @@
 
 namespace knotcast {
 
+// What a decoder accepts of a stream: each within its hard limit (stream.h),
+// lower for a small device or a stranger's stream. Decoder::Create refuses a
+// config outside the ranges given.
 struct DecoderConfig {
   int max_width = kMaxDimension;   // larger streams are refused, 16..kMaxDimension
   int max_height = kMaxDimension;
-  int max_knots = kMaxKnots;       // larger views are refused as corrupt
+  int max_knots = kMaxKnots;       // larger views are refused as corrupt, 3..kMaxKnots
   int max_views = kMaxViews;       // streams whose view memory holds more are refused, 1..kMaxViews
+  uint32_t max_packet_bytes = kMaxPacketBytes;  // a larger record is refused as corrupt, 1024..kMaxPacketBytes
 };
+
+// The config's own range check (Decoder::Create applies it).
+Status ValidateDecoderConfig(const DecoderConfig& config);
 
 // The tracked knots a decoder holds (the fixed border knots left out), in
 // pixels: what an application needs to drive something else with the

@@ -122,6 +122,11 @@ struct ReceiverConfig {
   double idle_timeout_s = 3.0;      // the stream is over after this long without a datagram
   double first_timeout_s = 10.0;    // ... or without the first one
   std::vector<uint8_t> key;         // 32 bytes: only sealed datagrams under this key are taken (see SenderConfig)
+  // Caps on what a stream can make the receiver hold; Receiver::Create
+  // refuses values outside the ranges given.
+  size_t max_buffered_bytes = size_t(64) << 20;  // of records being reassembled, 1 MB..1 GB
+  uint32_t max_frames_ahead = 3000;              // of the next frame out, tracked at most, 30..100000
+  DecoderConfig decoder;                         // the stream's decoder: picture size, knots, views, packets
 };
 
 struct ReceivedFrame {
