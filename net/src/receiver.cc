@@ -110,9 +110,9 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& sealed) {
   if (opened.kind != DatagramSeal::Opened::kUnbound) return;
   // Authentic but sealed before its sender heard from this receiver: the
   // stream's first round trip, or another session's capture replayed. Only
-  // an answer echoing this receiver's session is taken, so it gets one: a
-  // keyframe request, at most once per request interval for each sender
-  // session (a few remembered).
+  // an answer echoing this receiver's session is taken, so it gets one: an
+  // empty feedback (the sender then sends again what it kept), at most once
+  // per request interval for each sender session (a few remembered).
   wire::Datagram d;
   if (!d.ParseFromArray(opened.plain.data(), static_cast<int>(opened.plain.size())) || !d.has_media()) return;
   const auto now = Clock::now();
@@ -123,9 +123,7 @@ void ReceiverImpl::Handle(const UdpPort::Datagram& sealed) {
     it = hellos_.insert(hellos_.end(), {opened.peer_salt, now});
   }
   it->second = now;
-  wire::Feedback f;
-  f.set_request(2);
-  SendFeedbackTo(sealed.from, d.stream_id(), f, &opened.peer_salt);
+  SendFeedbackTo(sealed.from, d.stream_id(), wire::Feedback(), &opened.peer_salt);
 }
 
 void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {

@@ -144,7 +144,7 @@ struct ReceiverStats {
   uint64_t replayed = 0;              //   or replayed: authentic but seen before, counted in both)
   uint64_t unbound = 0;               // with a key: authentic but not echoing this receiver's session (the
                                       //   sender's first round trip, or another session replayed): not taken,
-                                      //   answered with a keyframe request; not in rejected
+                                      //   answered with an empty feedback; not in rejected
   uint64_t duplicates = 0;
   uint64_t frames = 0, concealed = 0, decode_errors = 0;
   uint64_t keyframe_requests = 0, refresh_requests = 0, nacks = 0;
