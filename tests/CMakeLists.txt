@@ -28,7 +28,7 @@ knotcast_add_test(decoder_test decoder_test.cc INTERNAL LIBS knotcast_demo_suppo
 knotcast_add_test(still_image_test still_image_test.cc INTERNAL LIBS PkgConfig::AOM knotcast_demo_support)
 knotcast_add_test(tracker_test tracker_test.cc LIBS knotcast_tracker knotcast_demo_support)
 knotcast_add_test(roundtrip_test roundtrip_test.cc INTERNAL LIBS knotcast_tracker knotcast_demo_support)
-knotcast_add_test(net_test net_test.cc LIBS knotcast_net knotcast_demo_support)
+knotcast_add_test(net_test net_test.cc INTERNAL LIBS knotcast_net knotcast_demo_support)
 knotcast_add_test(seq_window_test seq_window_test.cc)
 knotcast_add_test(animation_test animation_test.cc LIBS knotcast_tracker knotcast_demo_support)
 if(TARGET knotcast_demo_support)

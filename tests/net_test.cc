@@ -19,6 +19,7 @@
 #include <random>
 #include <thread>
 
+#include "knotcast.pb.h"
 #include "streaming.h"
 #include "synthetic_clip.h"
 #include "video_io.h"
@@ -412,6 +413,50 @@ TEST_F(NetTest, AReplayedCaptureIsRejectedLiveAndShowsNothingToAFreshReceiver) {
   EXPECT_EQ(fresh_frames, 0u);
   EXPECT_EQ(fresh.value()->stats().datagrams, 0u);
   EXPECT_EQ(fresh.value()->stats().unbound, capture.size()) << "each authentic, none for this session";
+}
+
+TEST(NetRegressionTest, ASenderBehindItsFrameRateStillAnswersTheReceiver) {
+  // Found when the suite ran under AddressSanitizer on a busy machine: a
+  // live sender behind its frame rate calls Service(0) after each frame, and
+  // Service returned before reading its socket, so NACKs and requests were
+  // read only at the end of the stream: one loss, and the receiver was never
+  // put right again (5 of 90 frames equal). Now every Service reads what has
+  // arrived first.
+  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+  sockaddr_in me{};
+  me.sin_family = AF_INET;
+  me.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+  ASSERT_EQ(bind(fd, reinterpret_cast<const sockaddr*>(&me), sizeof me), 0);
+  socklen_t n = sizeof me;
+  getsockname(fd, reinterpret_cast<sockaddr*>(&me), &n);
+  StreamInfo s;
+  s.width = 64, s.height = 48;
+  net::SenderConfig sc;
+  sc.port = ntohs(me.sin_port);
+  sc.stream_id = 77;
+  auto sender = net::Sender::Create(sc, s);
+  ASSERT_TRUE(sender.ok());
+  std::vector<uint8_t> record(100, 1);
+  ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{0, &record, true}}).ok());
+  // The datagram tells where the sender is; a keyframe request goes back.
+  std::vector<uint8_t> buf(2048);
+  sockaddr_in from{};
+  socklen_t fn = sizeof from;
+  pollfd p{fd, POLLIN, 0};
+  ASSERT_EQ(poll(&p, 1, 2000), 1);
+  ASSERT_GT(recvfrom(fd, buf.data(), buf.size(), 0, reinterpret_cast<sockaddr*>(&from), &fn), 0);
+  wire::Datagram d;
+  d.set_net_version(net::kNetVersion);
+  d.set_stream_id(77);
+  d.mutable_feedback()->set_request(2);
+  const std::string bytes = d.SerializeAsString();
+  ASSERT_EQ(sendto(fd, bytes.data(), bytes.size(), 0, reinterpret_cast<const sockaddr*>(&from), fn),
+            ssize_t(bytes.size()));
+  std::this_thread::sleep_for(std::chrono::milliseconds(50));  // it has arrived
+  ASSERT_TRUE(sender.value()->Service(0).ok());
+  EXPECT_EQ(sender.value()->TakeRequest(), net::Request::kKeyframe) << "read with no time to wait";
+  EXPECT_EQ(sender.value()->stats().keyframe_requests, 1u);
+  close(fd);
 }
 
 TEST(NetRegressionTest, ASilentSenderPromisingMillionsOfFramesIsNotConcealedForever) {

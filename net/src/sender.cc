@@ -286,6 +286,15 @@ void SenderImpl::HandleFeedback(const UdpPort::Datagram& sealed) {
 Status SenderImpl::Service(double seconds) {
   const auto end = Clock::now() + std::chrono::microseconds(int64_t(std::max(0.0, seconds) * 1e6));
   for (;;) {
+    // What the receiver said is read first, even with no time to wait: a
+    // sender behind its frame rate (a slow machine, a busy core) still
+    // answers NACKs and requests. A few hundred at most per call, so that a
+    // flood of datagrams cannot hold it.
+    for (int n = 0; n < 256; ++n) {
+      auto d = port_->TryReceive();
+      if (!d) break;
+      HandleFeedback(*d);
+    }
     KNOTCAST_RETURN_IF_ERROR(SendDue());
     const auto now = Clock::now();
     if (now >= end) return Status::Ok();

@@ -49,4 +49,16 @@ std::optional<UdpPort::Datagram> UdpPort::Receive(Clock::duration timeout) {
   return out;
 }
 
+std::optional<UdpPort::Datagram> UdpPort::TryReceive() {
+  asio::error_code ec;
+  socket_.non_blocking(true, ec);
+  if (ec) return std::nullopt;
+  asio::ip::udp::endpoint from;
+  const size_t n = socket_.receive_from(asio::buffer(buffer_), from, 0, ec);
+  asio::error_code ignored;
+  socket_.non_blocking(false, ignored);
+  if (ec) return std::nullopt;  // would block: nothing there (or an error, as good as nothing)
+  return Datagram{std::vector<uint8_t>(buffer_.begin(), buffer_.begin() + long(n)), from};
+}
+
 }  // namespace knotcast::net

@@ -35,6 +35,8 @@ class UdpPort {
   };
   // The next datagram, or nothing after `timeout`.
   std::optional<Datagram> Receive(Clock::duration timeout);
+  // A datagram that has already arrived, or nothing at once.
+  std::optional<Datagram> TryReceive();
 
  private:
   UdpPort() : socket_(io_) {}
