@@ -16,6 +16,8 @@
 #include <chrono>
 #include <cstdlib>
 #include <filesystem>
+#include <functional>
+#include <optional>
 #include <random>
 #include <thread>
 
@@ -96,6 +98,35 @@ class NetTest : public ::testing::Test {
     EXPECT_TRUE(g.ok());
     if (g.ok()) run.agreement = g.value();
     return run;
+  }
+  // A receiver made with `rc` runs, counting the frames it shows, while
+  // `feed` sends to its port; both have ended when this returns.
+  struct Listened {
+    std::unique_ptr<net::Receiver> receiver;
+    Status status;
+    uint64_t frames = 0;
+  };
+  Listened Listen(const net::ReceiverConfig& rc, const std::function<void(int)>& feed) {
+    Listened l;
+    auto receiver = net::Receiver::Create(rc);
+    EXPECT_TRUE(receiver.ok()) << receiver.status().message();
+    if (!receiver.ok()) return l;
+    l.receiver = std::move(receiver).value();
+    std::thread t([&] {
+      l.status = l.receiver->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++l.frames, Status::Ok(); });
+    });
+    feed(l.receiver->port());
+    t.join();
+    return l;
+  }
+  // The clip sent live to `port` (sealed under `key` unless empty), kept as `kc`.
+  Result<demo::SendResult> SendClip(int port, const std::vector<uint8_t>& key, const std::string& kc) {
+    net::SenderConfig sc;
+    sc.port = port;
+    sc.key = key;
+    demo::EncodeOptions o;
+    o.face = false;
+    return demo::SendFile(Path("clip.y4m"), sc, o, Path(kc));
   }
   // Mean SSIM of a received video against the clip.
   double Ssim(const std::string& tag) const {
@@ -264,25 +295,14 @@ TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
     net::ReceiverConfig rc;
     rc.key = receiver_key;
     rc.first_timeout_s = 3;
-    auto receiver = net::Receiver::Create(rc);
-    ASSERT_TRUE(receiver.ok());
-    uint64_t frames = 0;
-    Status st;
-    std::thread t([&] {
-      st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
-    });
-    net::SenderConfig sc;
-    sc.port = receiver.value()->port();
-    sc.key = sender_key;
-    demo::EncodeOptions o;
-    o.face = false;
-    auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("wrong.kc"));
-    t.join();
+    Result<demo::SendResult> sent = IoError("not sent");
+    const Listened l = Listen(rc, [&](int port) { sent = SendClip(port, sender_key, "wrong.kc"); });
+    ASSERT_TRUE(l.receiver);
     ASSERT_TRUE(sent.ok()) << sent.status().message();
-    EXPECT_FALSE(st.ok()) << "no stream arrived";
-    EXPECT_EQ(frames, 0u);
-    EXPECT_EQ(receiver.value()->stats().datagrams, 0u);
-    EXPECT_GE(receiver.value()->stats().rejected, sent->net.datagrams);
+    EXPECT_FALSE(l.status.ok()) << "no stream arrived";
+    EXPECT_EQ(l.frames, 0u);
+    EXPECT_EQ(l.receiver->stats().datagrams, 0u);
+    EXPECT_GE(l.receiver->stats().rejected, sent->net.datagrams);
   }
 }
 
@@ -353,31 +373,20 @@ TEST_F(NetTest, AReplayedCaptureIsRejectedLiveAndShowsNothingToAFreshReceiver) {
   // after every 8th datagram: the stream is whole, every replay refused.
   net::ReceiverConfig rc;
   rc.key = Key(5);
-  auto receiver = net::Receiver::Create(rc);
-  ASSERT_TRUE(receiver.ok());
-  uint64_t frames = 0;
-  Status st;
-  std::thread t([&] {
-    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+  std::optional<Relay> relay;  // lives until the receiver has ended
+  Result<demo::SendResult> sent = IoError("not sent");
+  const Listened l = Listen(rc, [&](int port) {
+    relay.emplace(port, 8);
+    sent = SendClip(relay->port(), Key(5), "relayed.kc");
   });
-  std::vector<std::vector<uint8_t>> capture;
-  size_t replays = 0;
-  {
-    Relay relay(receiver.value()->port(), 8);
-    net::SenderConfig sc;
-    sc.port = relay.port();
-    sc.key = Key(5);
-    demo::EncodeOptions o;
-    o.face = false;
-    auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("relayed.kc"));
-    t.join();
-    ASSERT_TRUE(sent.ok()) << sent.status().message();
-    ASSERT_TRUE(st.ok()) << st.message();
-    capture = relay.capture();
-    replays = relay.replays();
-  }
-  const net::ReceiverStats& live = receiver.value()->stats();
-  EXPECT_EQ(frames, uint64_t(clip_->frames()));
+  ASSERT_TRUE(l.receiver);
+  ASSERT_TRUE(sent.ok()) << sent.status().message();
+  ASSERT_TRUE(l.status.ok()) << l.status.message();
+  const size_t replays = relay->replays();
+  const std::vector<std::vector<uint8_t>> capture = relay->capture();
+  relay.reset();
+  const net::ReceiverStats& live = l.receiver->stats();
+  EXPECT_EQ(l.frames, uint64_t(clip_->frames()));
   EXPECT_GE(replays, 40u);
   // Each replayed datagram was refused as seen before, or (sent before the
   // sender heard from the receiver) not taken as not echoing its session.
@@ -392,27 +401,23 @@ TEST_F(NetTest, AReplayedCaptureIsRejectedLiveAndShowsNothingToAFreshReceiver) {
   net::ReceiverConfig fresh_config;
   fresh_config.key = Key(5);
   fresh_config.first_timeout_s = 2;
-  auto fresh = net::Receiver::Create(fresh_config);
-  ASSERT_TRUE(fresh.ok());
-  uint64_t fresh_frames = 0;
-  std::thread ft([&] {
-    st = fresh.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++fresh_frames, Status::Ok(); });
+  const Listened fresh = Listen(fresh_config, [&](int port) {
+    const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+    sockaddr_in to{};
+    to.sin_family = AF_INET;
+    to.sin_port = htons(uint16_t(port));
+    to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    for (const auto& c : capture) {
+      sendto(fd, c.data(), c.size(), 0, reinterpret_cast<const sockaddr*>(&to), sizeof to);
+      std::this_thread::sleep_for(std::chrono::milliseconds(2));
+    }
+    close(fd);
   });
-  const int fd = socket(AF_INET, SOCK_DGRAM, 0);
-  sockaddr_in to{};
-  to.sin_family = AF_INET;
-  to.sin_port = htons(uint16_t(fresh.value()->port()));
-  to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-  for (const auto& c : capture) {
-    sendto(fd, c.data(), c.size(), 0, reinterpret_cast<const sockaddr*>(&to), sizeof to);
-    std::this_thread::sleep_for(std::chrono::milliseconds(2));
-  }
-  ft.join();
-  close(fd);
-  EXPECT_FALSE(st.ok()) << "no stream arrived";
-  EXPECT_EQ(fresh_frames, 0u);
-  EXPECT_EQ(fresh.value()->stats().datagrams, 0u);
-  EXPECT_EQ(fresh.value()->stats().unbound, capture.size()) << "each authentic, none for this session";
+  ASSERT_TRUE(fresh.receiver);
+  EXPECT_FALSE(fresh.status.ok()) << "no stream arrived";
+  EXPECT_EQ(fresh.frames, 0u);
+  EXPECT_EQ(fresh.receiver->stats().datagrams, 0u);
+  EXPECT_EQ(fresh.receiver->stats().unbound, capture.size()) << "each authentic, none for this session";
 }
 
 TEST(NetRegressionTest, ASenderBehindItsFrameRateStillAnswersTheReceiver) {
@@ -554,28 +559,18 @@ TEST(NetConfigTest, BadSettingsAreRefused) {
 }
 
 TEST_F(NetTest, AReceiverRefusesAStreamLargerThanItsDecoderTakes) {
-  // The clip is 64 x 48 (or so); a receiver whose decoder takes at most
-  // 32 px wide never locks onto it and shows nothing.
+  // The clip is 240 px wide; a receiver whose decoder takes at most 32 px
+  // never locks onto it and shows nothing.
   net::ReceiverConfig rc;
   rc.decoder.max_width = 32;
   rc.first_timeout_s = 2;
-  auto receiver = net::Receiver::Create(rc);
-  ASSERT_TRUE(receiver.ok());
-  uint64_t frames = 0;
-  Status st;
-  std::thread t([&] {
-    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
-  });
-  net::SenderConfig sc;
-  sc.port = receiver.value()->port();
-  demo::EncodeOptions o;
-  o.face = false;
-  auto sent = demo::SendFile(Path("clip.y4m"), sc, o, Path("large.kc"));
-  t.join();
+  Result<demo::SendResult> sent = IoError("not sent");
+  const Listened l = Listen(rc, [&](int port) { sent = SendClip(port, {}, "large.kc"); });
+  ASSERT_TRUE(l.receiver);
   ASSERT_TRUE(sent.ok()) << sent.status().message();
-  EXPECT_FALSE(st.ok());
-  EXPECT_EQ(frames, 0u);
-  EXPECT_EQ(receiver.value()->stats().datagrams, 0u);
+  EXPECT_FALSE(l.status.ok());
+  EXPECT_EQ(l.frames, 0u);
+  EXPECT_EQ(l.receiver->stats().datagrams, 0u);
 }
 
 }  // namespace
