@@ -1,8 +1,7 @@
 #include "knotcast/decoder.h"
 
-#include <string>
-
 #include <algorithm>
+#include <string>
 
 #include "knotcast/container.h"
 #include "receiver_state.h"

@@ -430,7 +430,7 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
       // known length is concealed, up to kMaxConcealedTail_s of it: a header
       // may claim up to kMaxFrameCount frames that will never come.
       if (end_frame() != UINT32_MAX) {
-        const double fps = stream_ ? double(stream_->fps_num) / std::max<uint32_t>(1, stream_->fps_den) : 30.0;
+        const double fps = stream_ ? stream_->fps() : 30.0;
         const uint32_t tail = uint32_t(std::clamp(fps * kMaxConcealedTail_s, 1.0, 1e6));
         if (end_frame() > max_known_ && end_frame() - max_known_ > tail) end_frames_ = std::max(max_known_, next_out_);
         KNOTCAST_RETURN_IF_ERROR(Output(sink, true));
