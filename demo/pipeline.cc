@@ -122,6 +122,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   if (opt.packet_rate > 0)
     ec.packet_interval = std::clamp(static_cast<int>(std::lround(info.fps() / opt.packet_rate)), 1, 16);
   info.inbetween = opt.inbetween_given ? opt.inbetween : DefaultInbetween(PacketInterval(ec));
+  info.packet_interval = static_cast<uint32_t>(PacketInterval(ec));
   ec.stream = info;
   auto encoder = Encoder::Create(ec, tracker->get());
   if (!encoder.ok()) return encoder.status();
@@ -140,7 +141,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.fps_num = info.fps_num;
   st.fps_den = info.fps_den;
   st.warning = tracker.value()->warning();
-  RecordFraming framing(info.version);
+  RecordFraming framing(info);
   std::set<uint32_t> reused_slot;  // slots whose present view was shown again
   auto store = [&](const std::vector<EncodedFrame>& records) -> Status {
     for (const EncodedFrame& e : records) {

@@ -22,6 +22,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "knot_coding.h"
 #include "knotcast.pb.h"
 #include "knotcast/container.h"
 #include "knotcast/stream.h"
@@ -572,8 +573,9 @@ TEST_F(CliTest, DirectoryAsInput) {
   ExpectCleanFailure(Knotcast({"decode", "dir.kc", "-o", "out.y4m"}), P("out.y4m"), "decode directory");
 }
 
-// Offsets of each record's payload in a (version 3) .kc file: [begin, end);
-// an empty record of a run is an empty span where the run's record ends.
+// Offsets of each record's payload in a (version 3 on) .kc file: [begin,
+// end); an empty record of a run, or from version 6 one a knot record stands
+// for, is an empty span where that record ends.
 std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d, size_t* header_end) {
   auto varint = [&](size_t* pos) {
     uint64_t v = 0;
@@ -585,7 +587,10 @@ std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d
     return v;
   };
   size_t pos = 4;
-  pos += varint(&pos);
+  const size_t header_len = varint(&pos);
+  auto info = DecodeStreamHeader(d.data() + pos, header_len);
+  EXPECT_TRUE(info.ok());
+  pos += header_len;
   *header_end = pos;
   std::vector<std::pair<size_t, size_t>> spans;
   while (pos < d.size()) {
@@ -596,6 +601,11 @@ std::vector<std::pair<size_t, size_t>> PacketSpans(const std::vector<uint8_t>& d
     }
     spans.push_back({pos, pos + len});
     pos += len;
+    if ((kind == 1 || kind == 2) && info.ok() && info->version >= 6) {
+      auto span = PeekMotionSpan(d.data() + pos - len, len, info->version, info->packet_interval);
+      EXPECT_TRUE(span.ok());
+      if (span.ok()) spans.insert(spans.end(), span.value() - 1, {pos, pos});
+    }
   }
   return spans;
 }

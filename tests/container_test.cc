@@ -11,6 +11,7 @@
 #include <fstream>
 #include <random>
 
+#include "knot_coding.h"
 #include "knotcast.pb.h"
 
 namespace knotcast {
@@ -184,7 +185,92 @@ TEST_P(ContainerVersionTest, RoundTrip) {
   EXPECT_FALSE(end.value());
 }
 
-INSTANTIATE_TEST_SUITE_P(Versions, ContainerVersionTest, ::testing::Values(2u, 3u));
+// Version 6 reads the span of what looks like a knot packet: random payloads
+// say random spans, whose empty records follow or not.
+INSTANTIATE_TEST_SUITE_P(Versions, ContainerVersionTest, ::testing::Values(2u, 3u, 6u));
+
+// A knot packet of `span` frames as the encoder wraps it (Packet{params}).
+std::vector<uint8_t> KnotRecord(uint32_t span, uint32_t nominal, uint8_t tag = 0x12) {
+  Motion m;
+  m.span = span;
+  m.steps.assign(40, IntPoint{});
+  m.steps[3] = IntPoint{1, -2};
+  m.steps[17] = IntPoint{0, 3};
+  const std::vector<uint8_t> payload = EncodeMotion(m, 6, 0, nominal);
+  std::vector<uint8_t> p = {tag, static_cast<uint8_t>(payload.size())};
+  p.insert(p.end(), payload.begin(), payload.end());
+  return p;
+}
+
+TEST_F(ContainerTest, VersionSixKnotRecordsStandForTheirSpan) {
+  // Knot packets of span 4 each followed by their three in-between frames
+  // cost no run record; one cut short by a keyframe, one of another span
+  // and one left open at the end come back the same.
+  const std::vector<uint8_t> key = {0x0A, 0x01, 0x08};
+  const std::vector<uint8_t> p4 = KnotRecord(4, 4), p1 = KnotRecord(1, 4), r4 = KnotRecord(4, 4, 0x1A);
+  ASSERT_LT(p4.size(), 60u);
+  std::vector<std::vector<uint8_t>> packets = {key};
+  for (int i = 0; i < 5; ++i) packets.insert(packets.end(), {p4, {}, {}, {}});
+  packets.insert(packets.end(), {p4, {}, key});  // cut short
+  packets.insert(packets.end(), {p1, r4, {}, {}, {}, p4, {}});  // the last one left open
+  auto write = [&](uint32_t version) {
+    StreamInfo info = Info();
+    info.version = version;
+    info.packet_interval = version >= 6 ? 4 : 0;
+    const std::string path = Path("v" + std::to_string(version) + ".kc");
+    auto w = ContainerWriter::Create(path, info);
+    EXPECT_TRUE(w.ok());
+    RecordFraming framing(info);
+    uint64_t body = 0;
+    for (const auto& p : packets) {
+      EXPECT_TRUE(w.value()->Append(p).ok());
+      body += framing.Add(p);
+    }
+    EXPECT_TRUE(w.value()->Finish().ok());
+    info.frame_count = static_cast<uint32_t>(packets.size());
+    // RecordFraming counts what the writer writes, but for a span the file
+    // ends inside: its packet goes whole (2 bytes more) with a run (1 byte).
+    EXPECT_EQ(fs::file_size(path), 4 + FramedPacketSize(EncodeStreamHeader(info).size()) + body + (version >= 6 ? 3 : 0))
+        << "version " << version;
+    std::vector<std::vector<uint8_t>> back;
+    EXPECT_TRUE(ReadAllPackets(path, &back).ok());
+    EXPECT_EQ(back, packets) << "version " << version;
+    return fs::file_size(path);
+  };
+  const uint64_t v5 = write(5), v6 = write(6);
+  // Six run records saved (five whole spans and the refresh's); the span cut
+  // short and the open one are written whole (2 bytes more each), and the
+  // header holds the interval (2 bytes).
+  EXPECT_EQ(v5 - v6, 6u - 2 * 2 - 2) << v5 << " against " << v6;
+
+  // A knot record standing for more frames than the header has is refused.
+  wire::StreamHeader h = GoodHeader();
+  h.set_version(6);
+  h.set_view_memory(16);
+  h.set_packet_interval(4);
+  h.set_frame_count(3);
+  std::vector<uint8_t> file = FileWithHeader(h);
+  PutVarint(&file, uint64_t(p4.size() - 2) << 2 | 1);
+  file.insert(file.end(), p4.begin() + 2, p4.end());
+  WriteAll(Path("bad.kc"), file);
+  std::vector<std::vector<uint8_t>> back;
+  const Status more = ReadAllPackets(Path("bad.kc"), &back);
+  EXPECT_EQ(more.code(), StatusCode::kCorrupt);
+  EXPECT_NE(more.message().find("more packets"), std::string::npos) << more.message();
+  h.set_frame_count(4);
+  file = FileWithHeader(h);
+  PutVarint(&file, uint64_t(p4.size() - 2) << 2 | 1);
+  file.insert(file.end(), p4.begin() + 2, p4.end());
+  WriteAll(Path("good.kc"), file);
+  back.clear();
+  const Status good = ReadAllPackets(Path("good.kc"), &back);
+  ASSERT_TRUE(good.ok()) << good.message();
+  EXPECT_EQ(back.size(), 4u);
+  // A packet interval beyond the longest span is refused in the header.
+  h.set_packet_interval(kMaxSpan + 1);
+  WriteAll(Path("bad.kc"), FileWithHeader(h));
+  EXPECT_EQ(ContainerReader::Open(Path("bad.kc")).status().code(), StatusCode::kCorrupt);
+}
 
 TEST_F(ContainerTest, VersionThreeRecordsAreChecked) {
   // Hand-built version 3 records: a run of 0 or more than 31 empty records,

@@ -212,6 +212,41 @@ TEST(KnotCodingTest, VersionThreePacketsHaveNoTone) {
   }
 }
 
+TEST(KnotCodingTest, VersionSixTellsTheSpanAgainstThePacketInterval) {
+  // Every span round-trips against every packet interval (0: none), with
+  // and without a view switch; the span is read the same from the first
+  // bits alone; the packet interval's span costs a fraction of a bit.
+  std::mt19937 rng(9);
+  for (uint32_t nominal = 0; nominal <= kMaxSpan; ++nominal)
+    for (uint32_t span = 1; span <= kMaxSpan; ++span) {
+      Motion m = RandomMotion(rng, 1 + rng() % 80, span % 4);
+      m.span = span;
+      const uint32_t shown = rng() % 3;
+      m.view_id = rng() % 4;
+      const auto data = EncodeMotion(m, 6, shown, nominal);
+      auto back = DecodeMotion(data.data(), data.size(), m.steps.size(), 6, shown, false, nominal);
+      ASSERT_TRUE(back.ok()) << back.status().message() << " span " << span << " interval " << nominal;
+      ExpectSameMotion(m, back.value());
+      auto peeked = PeekMotionSpan(data.data(), data.size(), 6, nominal);
+      ASSERT_TRUE(peeked.ok());
+      EXPECT_EQ(peeked.value(), span);
+      if (HasFailure()) return;
+    }
+  // A talking head's packet: nothing switched, the usual span, history used.
+  // Version 5 paid 4.3 bits for not switching and 5 for a span of 4.
+  Motion m = RandomMotion(rng, 64, 2);
+  m.span = 4;
+  m.view_id = 0;
+  m.velocity = 2, m.subspace = {5, -3};
+  const size_t v5 = EncodeMotion(m, 5, 0).size(), v6 = EncodeMotion(m, 6, 0, 4).size();
+  EXPECT_LE(v6 + 1, v5) << "version 6 saves at least a byte: " << v6 << " against " << v5;
+  // Read against another interval, a packet says another span or is refused.
+  const auto data = EncodeMotion(m, 6, 0, 4);
+  auto other = DecodeMotion(data.data(), data.size(), 64, 6, 0, false, 3);
+  EXPECT_TRUE(!other.ok() || other->span != 4);
+  EXPECT_FALSE(DecodeMotion(data.data(), data.size(), 64, 6, 0, false, kMaxSpan + 1).ok());
+}
+
 TEST(KnotCodingTest, SpanOutOfRangeIsClampedOnWrite) {
   // The encoder clamps a span beyond the limit; nothing out of range is written.
   Motion m;

@@ -865,7 +865,7 @@ TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
   auto& enc = pair.enc;
   auto& dec = pair.dec;
   std::string kinds;
-  int lost_at = -1, resynced_at = -1;
+  int lost_at = -1, resynced_at = -1, refused = 0;
   double worst_while_off = 0;
   for (int t = 0; t < kFrames; ++t) {
     const EncodedFrame e = Single(enc->Encode(ViewOf(Frames()[t])));
@@ -876,7 +876,13 @@ TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
       dec->DecodeLost();
       EXPECT_FALSE(dec->knots_in_sync());
     } else {
-      ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+      const Status st = dec->Decode(e.packet.data(), e.packet.size());
+      // Until the refresh, a packet that predicts from the history the loss
+      // took may be refused; the decoder then holds what it shows.
+      const bool may_refuse = lost_at >= 0 && resynced_at < 0 && kinds.back() == 'p';
+      if (!st.ok()) ++refused;
+      ASSERT_TRUE(st.ok() || (may_refuse && st.message().find("history") != std::string::npos))
+          << "frame " << t << ": " << st.message();
     }
     const bool same = dec->picture().pixels == enc->reconstruction().pixels;
     if (lost_at >= 0 && resynced_at < 0) {
@@ -893,8 +899,9 @@ TEST(RoundTripTest, KnotRefreshPutsTheDecoderRightAfterLoss) {
       EXPECT_TRUE(dec->knots_in_sync()) << "frame " << t;
     }
   }
-  std::printf("records: %s\nlost at frame %d, exact again at frame %d (up to %.2f grey levels off before)\n",
-              kinds.c_str(), lost_at, resynced_at, worst_while_off);
+  std::printf("records: %s\nlost at frame %d, exact again at frame %d (up to %.2f grey levels off before, %d packets "
+              "refused)\n",
+              kinds.c_str(), lost_at, resynced_at, worst_while_off, refused);
   ASSERT_GE(lost_at, 0);
   ASSERT_GE(resynced_at, 0) << "no refresh after the loss";
   EXPECT_LE(resynced_at - lost_at, 31) << "refreshes at least once a second (30 fps)";

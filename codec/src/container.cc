@@ -4,6 +4,7 @@
 #include <fstream>
 #include <iterator>
 
+#include "knot_coding.h"
 #include "knotcast.pb.h"
 
 namespace knotcast {
@@ -61,21 +62,53 @@ RecordKind BareKind(const std::vector<uint8_t>& packet, size_t* payload) {
   return packet[0] == kParamsTag ? kBareParams : kBareRefresh;
 }
 
+// Version 3 on: a record of kind 0 holding `size` bytes.
+size_t WholeRecordSize(size_t size) { return VarintSize(uint64_t(size) << 2) + size; }
+
+// Version 6: the frames a bare knot packet spans, from its payload; 0 when
+// it does not parse (such a packet is written whole).
+uint32_t SpanOf(const std::vector<uint8_t>& packet, size_t payload, const StreamInfo& s) {
+  auto span = PeekMotionSpan(packet.data() + payload, packet.size() - payload, s.version, s.packet_interval);
+  return span.ok() ? span.value() : 0;
+}
+
 }  // namespace
 
 size_t FramedPacketSize(size_t size) { return VarintSize(size) + size; }
 
 size_t RecordFraming::Add(const std::vector<uint8_t>& packet) {
   if (version_ < 3) return FramedPacketSize(packet.size());
+  size_t extra = 0;
+  if (implied_left_ > 0) {
+    if (packet.empty()) {
+      --implied_left_, ++implied_seen_;
+      return 0;
+    }
+    // The span was cut short: its packet goes whole, its empty records as a run.
+    extra = unbundled_extra_ + (implied_seen_ > 0 ? 1 : 0);
+    implied_left_ = 0;
+  }
   if (packet.empty()) {
     if (run_ == kMaxEmptyRun) run_ = 0;
     return ++run_ == 1 ? 1 : 0;
   }
   run_ = 0;
   size_t payload = 0;
-  const RecordKind kind = BareKind(packet, &payload);
+  RecordKind kind = BareKind(packet, &payload);
+  if (kind != kWholePacket && version_ >= 6) {
+    StreamInfo s;
+    s.version = version_, s.packet_interval = packet_interval_;
+    const uint32_t span = SpanOf(packet, payload, s);
+    if (span == 0) {
+      kind = kWholePacket, payload = 0;
+    } else if (span > 1) {
+      implied_left_ = span - 1, implied_seen_ = 0;
+      unbundled_extra_ = WholeRecordSize(packet.size()) - (VarintSize(uint64_t(packet.size() - payload) << 2) +
+                                                           packet.size() - payload);
+    }
+  }
   const size_t len = packet.size() - payload;
-  return VarintSize(uint64_t(len) << 2 | kind) + len;
+  return extra + VarintSize(uint64_t(len) << 2 | kind) + len;
 }
 
 Status ValidateStreamInfo(const StreamInfo& s) {
@@ -90,6 +123,8 @@ Status ValidateStreamInfo(const StreamInfo& s) {
   if (s.version < 1 || s.version > kBitstreamVersion) return Unsupported("unknown bitstream version");
   if (s.view_memory < 1 || s.view_memory > uint32_t(kMaxViews))
     return Corrupt("view memory of " + std::to_string(s.view_memory) + " views is out of range");
+  if (s.packet_interval > kMaxSpan || (s.version < 6 && s.packet_interval != 0))
+    return Corrupt("packet interval of " + std::to_string(s.packet_interval) + " frames is out of range");
   return Status::Ok();
 }
 
@@ -104,6 +139,7 @@ std::vector<uint8_t> EncodeStreamHeader(const StreamInfo& s) {
   h.set_warp(static_cast<uint32_t>(s.warp));
   h.set_inbetween(static_cast<uint32_t>(s.inbetween));
   if (s.version >= 5) h.set_view_memory(s.view_memory);
+  if (s.version >= 6) h.set_packet_interval(s.packet_interval);
   std::string bytes = h.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -127,6 +163,7 @@ Result<StreamInfo> DecodeStreamHeader(const uint8_t* data, size_t size) {
   s.inbetween = static_cast<InbetweenKind>(h.inbetween());
   s.version = h.version();
   s.view_memory = s.version >= 5 ? h.view_memory() : 1;
+  s.packet_interval = s.version >= 6 ? h.packet_interval() : 0;
   KNOTCAST_RETURN_IF_ERROR(ValidateStreamInfo(s));
   return s;
 }
@@ -150,6 +187,13 @@ Status ContainerWriter::Append(const std::vector<uint8_t>& packet) {
     body_.insert(body_.end(), packet.begin(), packet.end());
     return Status::Ok();
   }
+  if (!held_.empty()) {
+    if (packet.empty()) {
+      if (++held_empties_ == held_span_ - 1) FlushHeld(true);
+      return Status::Ok();
+    }
+    FlushHeld(false);
+  }
   if (packet.empty()) {
     if (run_ == kMaxEmptyRun) FlushRun();
     ++run_;
@@ -157,10 +201,36 @@ Status ContainerWriter::Append(const std::vector<uint8_t>& packet) {
   }
   FlushRun();
   size_t payload = 0;
-  const RecordKind kind = BareKind(packet, &payload);
-  PutVarint(&body_, uint64_t(packet.size() - payload) << 2 | kind);
-  body_.insert(body_.end(), packet.begin() + static_cast<std::ptrdiff_t>(payload), packet.end());
+  RecordKind kind = BareKind(packet, &payload);
+  if (kind != kWholePacket && stream_.version >= 6) {
+    const uint32_t span = SpanOf(packet, payload, stream_);
+    if (span == 0) {
+      kind = kWholePacket, payload = 0;
+    } else if (span > 1) {
+      held_ = packet, held_span_ = span, held_empties_ = 0;
+      return Status::Ok();
+    }
+  }
+  WriteRecord(kind, packet.data() + payload, packet.size() - payload);
   return Status::Ok();
+}
+
+void ContainerWriter::WriteRecord(uint32_t kind, const uint8_t* data, size_t size) {
+  PutVarint(&body_, uint64_t(size) << 2 | kind);
+  body_.insert(body_.end(), data, data + size);
+}
+
+void ContainerWriter::FlushHeld(bool whole) {
+  if (whole) {
+    size_t payload = 0;
+    const RecordKind kind = BareKind(held_, &payload);
+    WriteRecord(kind, held_.data() + payload, held_.size() - payload);
+  } else {
+    WriteRecord(kWholePacket, held_.data(), held_.size());
+    run_ = held_empties_;  // at most kMaxSpan - 2: one run record
+  }
+  held_.clear();
+  held_span_ = held_empties_ = 0;
 }
 
 void ContainerWriter::FlushRun() {
@@ -171,11 +241,14 @@ void ContainerWriter::FlushRun() {
 uint64_t ContainerWriter::bytes() const {
   StreamInfo s = stream_;
   s.frame_count = packets_;
-  return sizeof(kMagic) + FramedPacketSize(EncodeStreamHeader(s).size()) + body_.size() +
-         (run_ > 0 ? VarintSize(uint64_t(run_) << 2 | kEmptyRun) : 0);
+  uint64_t pending = run_ > 0 ? VarintSize(uint64_t(run_) << 2 | kEmptyRun) : 0;
+  if (!held_.empty())  // as Finish would write it now: whole, then the empty records seen
+    pending = WholeRecordSize(held_.size()) + (held_empties_ > 0 ? 1 : 0);
+  return sizeof(kMagic) + FramedPacketSize(EncodeStreamHeader(s).size()) + body_.size() + pending;
 }
 
 Status ContainerWriter::Finish() {
+  if (!held_.empty()) FlushHeld(false);
   FlushRun();
   StreamInfo s = stream_;
   s.frame_count = packets_;
@@ -264,7 +337,16 @@ Result<bool> ContainerReader::Next(std::vector<uint8_t>* packet) {
   if (len > kMaxPacketBytes) return Corrupt("packet length " + std::to_string(len) + " exceeds the limit");
   if (len > data_.size() - pos_) return Corrupt("file is truncated inside a packet");
   packet->clear();
+  uint32_t implied = 0;
   if (kind == kBareParams || kind == kBareRefresh) {  // put the protobuf wrapper back
+    if (stream_.version >= 6) {
+      auto span = PeekMotionSpan(data_.data() + pos_, len, stream_.version, stream_.packet_interval);
+      if (!span.ok()) return Corrupt("knot record whose span does not parse");
+      implied = span.value() - 1;
+      if (implied >= kMaxFrameCount - packets_read_ ||
+          (stream_.frame_count != 0 && implied >= stream_.frame_count - packets_read_))
+        return Corrupt("file holds more packets than its header says");
+    }
     packet->push_back(kind == kBareParams ? kParamsTag : kRefreshTag);
     PutVarint(packet, len);
   } else if (len == 0 && stream_.version >= 3) {
@@ -273,6 +355,7 @@ Result<bool> ContainerReader::Next(std::vector<uint8_t>* packet) {
   packet->insert(packet->end(), data_.begin() + pos_, data_.begin() + pos_ + len);
   pos_ += len;
   ++packets_read_;
+  run_left_ = implied;
   return true;
 }
 

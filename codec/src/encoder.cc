@@ -167,7 +167,8 @@ int AutoPacketInterval(const EncoderConfig& c) {
 
 class EncoderImpl final : public Encoder {
  public:
-  EncoderImpl(const EncoderConfig& c, KnotSource* s) : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}) {
+  EncoderImpl(const EncoderConfig& c, KnotSource* s)
+      : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}), framing_(c.stream) {
     const StreamInfo& st = c.stream;
     fps_ = st.fps();
     // 1/320 of the picture's larger side (3/4 pixel at 240x176): finer costs
@@ -223,7 +224,7 @@ class EncoderImpl final : public Encoder {
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
   // A refresh names its view outright: a receiver that lost a switch is put right by it.
   std::vector<uint8_t> CodeMotion(const Motion& m, bool refresh = false) const {
-    return EncodeMotion(m, kBitstreamVersion, refresh ? uint32_t(kMaxViews) : shown_view_);
+    return EncodeMotion(m, kBitstreamVersion, refresh ? uint32_t(kMaxViews) : shown_view_, config_.stream.packet_interval);
   }
   // The slot a new view goes in (view memory): an empty one, else the one
   // shown least recently, views of other knots first; with `new_knots` (a

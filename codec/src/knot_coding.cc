@@ -21,8 +21,12 @@ int BitsFor(int32_t limit) {
 // (so a lost packet never desynchronises the next one).
 struct MotionModels {
   BitModel span[kGolombModels];
+  BitModel span_other{0.9};  // version 6: the span is not the stream's packet interval (seldom)
   BitModel view[kGolombModels];
-  BitModel view_switch{0.05};  // version 5: the packet shows another stored view (seldom)
+  // Version 5: the packet shows another stored view (seldom). Version 5
+  // started it at the wrong end, at 95 % likely, so that each packet paid
+  // 4.3 bits for not switching; version 6 starts at 5 %.
+  BitModel view_switch{0.05};
   BitModel any_motion{0.5};
   BitModel global{0.6};
   BitModel global_zero{0.5};
@@ -66,6 +70,18 @@ struct MotionModels {
     for (auto& m : subspace_count) m = BitModel(0.5);
     for (auto& m : subspace_magnitude) m = BitModel(0.85);  // coefficients are tens of steps
     for (auto& m : tone_magnitude) m = BitModel(0.7);
+  }
+  // Version 6: the flags start from how often they were set in the knot
+  // packets of the development clips at 24 and 30 fps (776 packets at 8
+  // kbit/s): a packet always moves something, predicts from the history in
+  // 78 %, shares a step in 22 %, an affine motion in 2 %, switches views in 4 %.
+  explicit MotionModels(uint32_t version) : MotionModels() {
+    if (version < 6) return;
+    view_switch = BitModel(0.95);
+    any_motion = BitModel(0.05);
+    history = BitModel(0.2);
+    global = BitModel(0.78);
+    affine = BitModel(0.97);
   }
 };
 
@@ -188,11 +204,14 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
   return knots;
 }
 
-std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version, uint32_t shown_view) {
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version, uint32_t shown_view, uint32_t nominal_span) {
   RangeEncoder rc;
-  MotionModels m;
+  MotionModels m(version);
   rc.EncodeRaw(motion.sequence & ((1u << kSequenceBits) - 1), kSequenceBits);
-  rc.EncodeGolomb(m.span, std::clamp<uint32_t>(motion.span, 1, kMaxSpan) - 1);
+  const uint32_t span = std::clamp<uint32_t>(motion.span, 1, kMaxSpan);
+  const bool nominal = version >= 6 && nominal_span != 0;
+  if (nominal) rc.EncodeBit(m.span_other, span != nominal_span);
+  if (!nominal || span != nominal_span) rc.EncodeGolomb(m.span, span - 1);
   const uint32_t view = std::min<uint32_t>(motion.view_id, kMaxViews - 1);
   if (version >= 5) {
     rc.EncodeBit(m.view_switch, view != shown_view);
@@ -249,21 +268,33 @@ std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version, uint32
   return rc.Finish();
 }
 
-Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view) {
-  auto m = DecodeMotion(data, size, 0, version, shown_view, /*header_only=*/true);
+Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view,
+                                uint32_t nominal_span) {
+  auto m = DecodeMotion(data, size, 0, version, shown_view, /*header_only=*/true, nominal_span);
   if (!m.ok()) return m.status();
   return m->view_id;
 }
 
+Result<uint32_t> PeekMotionSpan(const uint8_t* data, size_t size, uint32_t version, uint32_t nominal_span) {
+  auto m = DecodeMotion(data, size, 0, version, 0, /*header_only=*/true, nominal_span);
+  if (!m.ok()) return m.status();
+  return m->span;
+}
+
 Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version, uint32_t shown_view,
-                            bool header_only) {
+                            bool header_only, uint32_t nominal_span) {
   RangeDecoder rc(data, size);
-  MotionModels m;
+  MotionModels m(version);
   Motion motion;
   motion.sequence = rc.DecodeRaw(kSequenceBits);
-  uint32_t span;
-  if (!rc.DecodeGolomb(m.span, &span) || span >= kMaxSpan) return Corrupt("motion packet: span out of range");
-  motion.span = span + 1;
+  if (version >= 6 && nominal_span > kMaxSpan) return Corrupt("motion packet: nominal span out of range");
+  if (version >= 6 && nominal_span != 0 && !rc.DecodeBit(m.span_other)) {
+    motion.span = nominal_span;
+  } else {
+    uint32_t span;
+    if (!rc.DecodeGolomb(m.span, &span) || span >= kMaxSpan) return Corrupt("motion packet: span out of range");
+    motion.span = span + 1;
+  }
   if (version >= 5 && !rc.DecodeBit(m.view_switch)) {
     motion.view_id = shown_view;
   } else if (!rc.DecodeGolomb(m.view, &motion.view_id) || motion.view_id >= uint32_t(kMaxViews)) {

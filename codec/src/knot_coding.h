@@ -24,7 +24,7 @@ Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, 
                                               int32_t limit_y);
 
 constexpr int kAffineBits = 12;
-constexpr uint32_t kMaxSpan = 16;  // affine coefficients are in 1/4096
+constexpr uint32_t kMaxSpan = 16;  // frames a knot packet may span; affine coefficients are in 1/2^kAffineBits
 
 // Motion of every knot: a predicted displacement plus steps[i] quantiser
 // steps. The prediction is `global` steps shared by all knots (a pan) and,
@@ -88,11 +88,20 @@ bool CheckReference(const Motion& m, const MotionReference& ref, size_t count);
 // velocity or subspace fields, before 4 no tone.
 // From version 5 the view is coded as whether it differs from `shown_view`,
 // the view the receiver shows before the packet (and which one when it does).
-std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion, uint32_t shown_view = 0);
+// From version 6 the span is coded as whether it is `nominal_span`, the
+// stream's packet interval (StreamInfo::packet_interval; 0: none), and the
+// flags start from how often they are set.
+std::vector<uint8_t> EncodeMotion(const Motion& motion, uint32_t version = kBitstreamVersion, uint32_t shown_view = 0,
+                                  uint32_t nominal_span = 0);
 Result<Motion> DecodeMotion(const uint8_t* data, size_t size, size_t count, uint32_t version = kBitstreamVersion,
-                            uint32_t shown_view = 0, bool header_only = false);  // header_only: up to the view
+                            uint32_t shown_view = 0, bool header_only = false,  // header_only: up to the view
+                            uint32_t nominal_span = 0);
 // The view a motion packet names, read before its knots (whose count depends on the view).
-Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view);
+Result<uint32_t> PeekMotionView(const uint8_t* data, size_t size, uint32_t version, uint32_t shown_view,
+                                uint32_t nominal_span = 0);
+// The frames a motion packet spans, read from its first bits (a .kc file's
+// reader: from version 6 a knot record implies the empty records after it).
+Result<uint32_t> PeekMotionSpan(const uint8_t* data, size_t size, uint32_t version, uint32_t nominal_span);
 
 }  // namespace knotcast
 

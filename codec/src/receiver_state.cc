@@ -266,7 +266,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
   // scene seen before); it is shown from its own knots, on a copy until the
   // packet is known to be good.
   if (refresh && stream_.version >= 5) {
-    auto named = PeekMotionView(data, size, stream_.version, view_id_);
+    auto named = PeekMotionView(data, size, stream_.version, view_id_, stream_.packet_interval);
     if (!named.ok()) return named.status();
     if (*named != view_id_ && stored_view(*named) && !CanSwitchTo(*named)) {
       ReceiverState next = *this;
@@ -277,7 +277,7 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
     }
   }
   const size_t tracked = current_.size() - border_count_;
-  auto motion = DecodeMotion(data, size, tracked, stream_.version, view_id_);
+  auto motion = DecodeMotion(data, size, tracked, stream_.version, view_id_, false, stream_.packet_interval);
   if (!motion.ok()) return motion.status();
   // Version 5: a packet may show another stored view of the same knots.
   const bool switching = motion->view_id != view_id_;

@@ -10,8 +10,11 @@ namespace knotcast {
 // Version 2 added knot refresh packets; version 3 motion predicted from the
 // decoded history (the previous motion and the motion subspace), version 4
 // view updates (an AV1 inter frame predicted from the picture shown),
-// version 5 a memory of several views that knot packets switch between.
-constexpr uint32_t kBitstreamVersion = 5;
+// version 5 a memory of several views that knot packets switch between,
+// version 6 a knot packet's span told against the stream's packet interval,
+// the frames it spans implied in a .kc file, and its flags' initial
+// probabilities set to how often they are used.
+constexpr uint32_t kBitstreamVersion = 6;
 
 // Hard limits: anything beyond them in a file or packet is corrupt.
 constexpr int kMaxDimension = 8192;        // width and height, pixels
@@ -43,6 +46,8 @@ struct StreamInfo {
   uint32_t version = kBitstreamVersion;  // of the bitstream; an encoder writes only the current one
   uint32_t view_memory = 16;  // views the receiver keeps, 1..kMaxViews (read as 1 before version 5): a view
                               // seen before (a blink, a smile, a pose) is shown again without its pixels
+  uint32_t packet_interval = 0;  // version 6 on: the frames most knot packets span, 1..16, which then cost
+                                 // a fraction of a bit; 0: none (read as 0 before version 6)
 
   double fps() const { return fps_den ? double(fps_num) / fps_den : 0.0; }
 };
