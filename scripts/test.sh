@@ -56,13 +56,14 @@ fi
 "$root/scripts/setup.sh"
 cd "$root"
 build_dir="${KNOTCAST_BUILD_DIR:-build}"
-echo "test.sh: running ctest in $root/$build_dir"
+echo "test.sh: set-up and build took ${SECONDS} s; running ctest in $root/$build_dir"
 if ((fuzz_seconds == 0)); then
   exec ctest --test-dir "$build_dir" --output-on-failure -j"$(nproc)" "${ctest_filter[@]}"
 fi
 ctest_status=0
 ctest --test-dir "$build_dir" --output-on-failure -j"$(nproc)" "${ctest_filter[@]}" || ctest_status=$?
+echo "test.sh: ctest done after ${SECONDS} s"
 fuzz_status=0
 (unset CFLAGS CXXFLAGS LDFLAGS KNOTCAST_BUILD_DIR KNOTCAST_CMAKE_ARGS; "$root/scripts/fuzz.sh" "$fuzz_seconds") || fuzz_status=$?
-echo "test.sh: ctest exit $ctest_status, fuzz.sh exit $fuzz_status"
+echo "test.sh: ctest exit $ctest_status, fuzz.sh exit $fuzz_status, ${SECONDS} s in all"
 ((ctest_status == 0 && fuzz_status == 0))
