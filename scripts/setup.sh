@@ -85,7 +85,7 @@ _setup_build() {
   if [[ -n "${KNOTCAST_CMAKE_ARGS:-}" ]]; then extra=(${KNOTCAST_CMAKE_ARGS}); fi
 
   cd "$root"
-  echo "setup.sh: configuring $root/$build_dir (Release)"
+  echo "setup.sh: configuring $root/$build_dir"
   cmake -S . -B "$build_dir" -DCMAKE_BUILD_TYPE=Release "${extra[@]}" ||
     _setup_die "cmake configure failed (see the messages above)"
   echo "setup.sh: building with $jobs jobs"

@@ -47,9 +47,12 @@ done
 
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 if ((sanitize)); then
-  flags="-fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer -g"
+  # -O1 and line tables only (-g1), as AddressSanitizer advises: it builds
+  # faster than Release's -O3 with full debug information; NDEBUG as in Release.
+  flags="-O1 -g1 -DNDEBUG -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer"
   export CFLAGS="$flags" CXXFLAGS="$flags" LDFLAGS="-fsanitize=address,undefined"
-  export KNOTCAST_BUILD_DIR=build-sanitize KNOTCAST_CMAKE_ARGS="-DKNOTCAST_BUILD_BENCH=OFF ${KNOTCAST_CMAKE_ARGS:-}"
+  export KNOTCAST_BUILD_DIR=build-sanitize
+  export KNOTCAST_CMAKE_ARGS="-DCMAKE_BUILD_TYPE=Sanitize -DKNOTCAST_BUILD_BENCH=OFF ${KNOTCAST_CMAKE_ARGS:-}"
   export ASAN_OPTIONS="detect_leaks=1:abort_on_error=1:strict_string_checks=1${ASAN_OPTIONS:+:$ASAN_OPTIONS}"
   export UBSAN_OPTIONS="print_stacktrace=1:halt_on_error=1${UBSAN_OPTIONS:+:$UBSAN_OPTIONS}"
 fi

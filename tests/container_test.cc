@@ -197,8 +197,9 @@ std::vector<uint8_t> KnotRecord(uint32_t span, uint32_t nominal, uint8_t tag = 0
   m.steps[3] = IntPoint{1, -2};
   m.steps[17] = IntPoint{0, 3};
   const std::vector<uint8_t> payload = EncodeMotion(m, 6, 0, nominal);
-  std::vector<uint8_t> p = {tag, static_cast<uint8_t>(payload.size())};
-  p.insert(p.end(), payload.begin(), payload.end());
+  std::vector<uint8_t> p(2 + payload.size());
+  p[0] = tag, p[1] = static_cast<uint8_t>(payload.size());
+  std::copy(payload.begin(), payload.end(), p.begin() + 2);
   return p;
 }
 
