@@ -305,10 +305,11 @@ TEST_F(CliTest, EncodeDecodeKeepsFrameCountSizeAndRate) {
   EXPECT_EQ(bytes, double(fs::file_size(P("a.kc")))) << "bytes is the .kc file's size";
   EXPECT_NEAR(JsonNumber(s, "kbps"), bytes * 8 / JsonNumber(s, "duration_s") / 1000, 0.01);
   EXPECT_GE(JsonNumber(s, "keyframes"), 1);
-  const double framing = bytes - JsonNumber(s, "keyframe_bytes") - JsonNumber(s, "param_bytes");
-  EXPECT_GT(framing, 4) << "the file is its header plus keyframe and parameter packets";
+  const double framing =
+      bytes - JsonNumber(s, "keyframe_bytes") - JsonNumber(s, "update_bytes") - JsonNumber(s, "param_bytes");
+  EXPECT_GT(framing, 4) << "the file is its header plus keyframe, view update and parameter packets";
   EXPECT_LT(framing, 64);
-  const double param_frames = 60 - JsonNumber(s, "keyframes");
+  const double param_frames = 60 - JsonNumber(s, "keyframes") - JsonNumber(s, "updates");
   EXPECT_NEAR(JsonNumber(s, "param_bits_per_frame"), JsonNumber(s, "param_bytes") * 8 / param_frames, 0.01);
   EXPECT_GT(JsonNumber(s, "knots"), 4);
   EXPECT_GT(JsonNumber(s, "fps"), 0);

@@ -401,7 +401,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   kf->set_view_id(NewSlot(true));
   kf->set_border_per_edge(static_cast<uint32_t>(config_.border_per_edge));
   kf->set_knot_count(static_cast<uint32_t>(sorted.size()));
-  const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly, kBitstreamVersion);
+  const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly);
   kf->set_knots(knot_bytes.data(), knot_bytes.size());
   AdaptStep();
   kf->set_quant_step(static_cast<uint32_t>(quant_step_));
@@ -1054,7 +1054,12 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
                                        : Budget(now + 0.5) - bits_spent_;
     // A smaller picture than the last is worth it at the end (else the bits go unspent).
     const double affordable = (last_interval ? 0.35 : 0.7) * picture_bits;
-    const double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
+    double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
+    // A stream that has spent well under its budget so far refreshes at a
+    // smaller growth still (nothing else would spend the bits): none at
+    // 15 % unspent.
+    const double unspent = config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
+    wanted *= std::clamp(1.0 - 10.0 * (unspent - 0.05), 0.0, 1.0);
     if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
                                  : avail >= affordable && last_error_ - keyframe_error_ > wanted)
       reason = KeyframeReason::kRefresh;
