@@ -60,6 +60,7 @@ struct KeyframeSpec {
   int32_t knot_limit_y = -1;  // limit the knots are coded with; -1: the stream's
   uint32_t view_id = 0, border = 4, quant_step = 3, codec = 0, scale = 0;
   int64_t knot_count = -1;    // -1: knots.size()
+  uint32_t version = kBitstreamVersion;  // of the stream: how the knots are coded
   std::vector<uint8_t> image;
 };
 
@@ -75,7 +76,7 @@ std::vector<uint8_t> Keyframe(const KeyframeSpec& k) {
   kf->set_view_id(k.view_id);
   kf->set_border_per_edge(k.border);
   kf->set_knot_count(static_cast<uint32_t>(k.knot_count >= 0 ? k.knot_count : int64_t(k.knots.size())));
-  const auto knots = EncodeViewKnots(k.knots, lx, k.knot_limit_y >= 0 ? k.knot_limit_y : ly);
+  const auto knots = EncodeViewKnots(k.knots, lx, k.knot_limit_y >= 0 ? k.knot_limit_y : ly, k.version);
   kf->set_knots(knots.data(), knots.size());
   kf->set_quant_step(k.quant_step);
   kf->set_image_codec(k.codec);
@@ -233,7 +234,9 @@ TEST(DecoderTest, ViewUpdateInAnOlderStreamIsRefused) {
   v3.version = 3;
   auto dec = NewDecoder(v3);
   ASSERT_TRUE(dec);
-  const auto key = Keyframe(GoodSpec());
+  KeyframeSpec spec = GoodSpec();
+  spec.version = 3;
+  const auto key = Keyframe(spec);
   ASSERT_TRUE(dec->Decode(key.data(), key.size()).ok());
   const Image shown = dec->picture();
   const auto u = ViewUpdatePacket(shown, Picture(240, 176, 4), true);
@@ -351,10 +354,13 @@ TEST(DecoderTest, ViewMemoryRefusesWhatItDoesNotHold) {
   v4.version = 4;
   auto old = NewDecoder(v4);
   ASSERT_TRUE(old);
-  ASSERT_TRUE(old->Decode(key.data(), key.size()).ok());
+  KeyframeSpec k4 = k;
+  k4.version = 4;
+  const auto key4 = Keyframe(k4);
+  ASSERT_TRUE(old->Decode(key4.data(), key4.size()).ok());
   const auto named = SwitchPacket(1, 0, 1, k.knots.size(), 4);
   EXPECT_EQ(old->Decode(named.data(), named.size()).code(), StatusCode::kCorrupt);
-  KeyframeSpec second_slot = k;
+  KeyframeSpec second_slot = k4;
   second_slot.view_id = 1;
   const auto key3 = Keyframe(second_slot);
   EXPECT_EQ(old->Decode(key3.data(), key3.size()).code(), StatusCode::kCorrupt) << "a version 4 memory holds one view";
@@ -750,7 +756,6 @@ TEST(DecoderTest, FoldedMeshIsDrawnBackToFront) {
   spec.knots.clear();
   for (int y = 1; y <= 3; ++y)
     for (int x = 1; x <= 3; ++x) spec.knots.push_back(IntPoint{x * 60 * kSubpixel, y * 44 * kSubpixel});
-  const auto key = Keyframe(spec);
   Motion m;
   m.sequence = 1;
   m.steps.assign(spec.knots.size(), IntPoint{});
@@ -760,6 +765,8 @@ TEST(DecoderTest, FoldedMeshIsDrawnBackToFront) {
     StreamInfo s = Stream();
     s.version = version;
     ReceiverState rs(s, DecoderConfig{});
+    spec.version = version;
+    const auto key = Keyframe(spec);
     ASSERT_TRUE(rs.Apply(key.data(), key.size()).ok());
     const auto bytes = EncodeMotion(m, version);
     p.set_params(bytes.data(), bytes.size());

@@ -64,6 +64,38 @@ TEST(KnotCodingTest, ViewKnotsCompact) {
   EXPECT_LE(EncodeViewKnots(knots, 239 * 8, 175 * 8).size(), 48u * 3);
 }
 
+TEST(KnotCodingTest, ViewKnotsOnAGridCostLessFromVersionSix) {
+  // Seeded knots sit on whole pixels (240x176) or on every other pixel's
+  // centre (a picture seeded at half size); tracked ones anywhere. Each
+  // comes back the same in versions 5 and 6, and version 6 drops the
+  // eighths a grid makes certain.
+  std::mt19937 rng(5);
+  const int32_t lx = 239 * 8, ly = 175 * 8;
+  for (const auto& [step, offset] : std::vector<std::pair<int32_t, int32_t>>{{1, 0}, {8, 0}, {16, 4}, {2, 1}}) {
+    std::vector<IntPoint> knots = SortedKnots(rng, 64, lx, ly);
+    for (IntPoint& k : knots) {
+      k.x = std::min((k.x / step) * step + offset, lx - (lx - offset) % step);
+      k.y = std::min((k.y / step) * step + offset, ly - (ly - offset) % step);
+    }
+    std::sort(knots.begin(), knots.end(), [](IntPoint a, IntPoint b) { return a.y != b.y ? a.y < b.y : a.x < b.x; });
+    size_t size[7] = {};
+    for (uint32_t version : {5u, 6u}) {
+      const auto data = EncodeViewKnots(knots, lx, ly, version);
+      size[version] = data.size();
+      auto back = DecodeViewKnots(data, knots.size(), lx, ly, version);
+      ASSERT_TRUE(back.ok()) << back.status().message();
+      ExpectSame(knots, back.value());
+    }
+    if (step == 1) {
+      EXPECT_LE(size[6], size[5] + 1) << "off the grid: one byte more at most";
+    } else if (step == 8) {
+      EXPECT_LE(size[6] + 40, size[5]) << "whole pixels: 6 bits a knot fewer";
+    } else if (step == 16) {
+      EXPECT_LE(size[6] + 40, size[5]) << "every other pixel: more than 6 bits fewer";
+    }
+  }
+}
+
 TEST(KnotCodingTest, ViewKnotsGarbageStaysInRange) {
   std::mt19937 rng(3);
   int errors = 0, decoded = 0;

@@ -401,7 +401,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   kf->set_view_id(NewSlot(true));
   kf->set_border_per_edge(static_cast<uint32_t>(config_.border_per_edge));
   kf->set_knot_count(static_cast<uint32_t>(sorted.size()));
-  const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly);
+  const std::vector<uint8_t> knot_bytes = EncodeViewKnots(sorted, lx, ly, kBitstreamVersion);
   kf->set_knots(knot_bytes.data(), knot_bytes.size());
   AdaptStep();
   kf->set_quant_step(static_cast<uint32_t>(quant_step_));

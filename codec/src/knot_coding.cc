@@ -169,15 +169,55 @@ IntPoint PredictDisplacement(const Motion& m, const MotionReference& ref, size_t
                   static_cast<int32_t>(std::clamp<int64_t>(dy, -(1 << 24), 1 << 24))};
 }
 
-std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y) {
+namespace {
+
+// The coarsest grid, 2^bits eighths apart from `offset`, that every value lies on.
+struct KnotGrid {
+  int bits = 0;
+  int32_t offset = 0;
+};
+
+KnotGrid GridOf(const std::vector<int32_t>& values) {
+  for (int bits = kMaxKnotGridBits; bits > 0; --bits) {
+    const int32_t mask = (1 << bits) - 1;
+    if (values.empty()) break;
+    const int32_t offset = values[0] & mask;
+    if (std::all_of(values.begin(), values.end(), [&](int32_t v) { return (v & mask) == offset; })) return {bits, offset};
+  }
+  return {};
+}
+
+void EncodeGrid(RangeEncoder& rc, const KnotGrid& g) {
+  rc.EncodeRaw(static_cast<uint32_t>(g.bits), 3);
+  if (g.bits > 0) rc.EncodeRaw(static_cast<uint32_t>(g.offset), g.bits);
+}
+
+bool DecodeGrid(RangeDecoder& rc, int32_t limit, KnotGrid* g) {
+  g->bits = static_cast<int>(rc.DecodeRaw(3));
+  if (g->bits > kMaxKnotGridBits) return false;
+  g->offset = g->bits > 0 ? static_cast<int32_t>(rc.DecodeRaw(g->bits)) : 0;
+  return g->offset <= limit;
+}
+
+}  // namespace
+
+std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y,
+                                     uint32_t version) {
   RangeEncoder rc;
   BitModel dy[kGolombModels];
   for (auto& m : dy) m = BitModel(0.5);
-  const int xbits = BitsFor(limit_x);
-  int32_t prev_y = 0;
+  KnotGrid gx, gy;
+  if (version >= 6) {
+    std::vector<int32_t> xs, ys;
+    for (const IntPoint& k : knots) xs.push_back(k.x), ys.push_back(k.y);
+    gx = GridOf(xs), gy = GridOf(ys);
+    EncodeGrid(rc, gx), EncodeGrid(rc, gy);
+  }
+  const int xbits = BitsFor((limit_x - gx.offset) >> gx.bits);
+  int32_t prev_y = gy.offset;
   for (const IntPoint& k : knots) {
-    rc.EncodeGolomb(dy, static_cast<uint32_t>(k.y - prev_y));
-    rc.EncodeRaw(static_cast<uint32_t>(k.x), xbits);
+    rc.EncodeGolomb(dy, static_cast<uint32_t>((k.y - prev_y) >> gy.bits));
+    rc.EncodeRaw(static_cast<uint32_t>((k.x - gx.offset) >> gx.bits), xbits);
     prev_y = k.y;
   }
   (void)limit_y;
@@ -185,20 +225,23 @@ std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t
 }
 
 Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
-                                              int32_t limit_y) {
+                                              int32_t limit_y, uint32_t version) {
   RangeDecoder rc(data.data(), data.size());
   BitModel dy[kGolombModels];
   for (auto& m : dy) m = BitModel(0.5);
-  const int xbits = BitsFor(limit_x);
+  KnotGrid gx, gy;
+  if (version >= 6 && (!DecodeGrid(rc, limit_x, &gx) || !DecodeGrid(rc, limit_y, &gy)))
+    return Corrupt("view knots: bad grid");
+  const int xbits = BitsFor((limit_x - gx.offset) >> gx.bits);
   std::vector<IntPoint> knots;
   knots.reserve(count);
-  int64_t y = 0;
+  int64_t y = gy.offset;
   for (size_t i = 0; i < count; ++i) {
     uint32_t d;
     if (!rc.DecodeGolomb(dy, &d)) return Corrupt("view knots: bad code");
-    y += d;
-    const uint32_t x = rc.DecodeRaw(xbits);
-    if (y > limit_y || int64_t(x) > limit_x) return Corrupt("view knots: knot outside the picture");
+    y += int64_t(d) << gy.bits;
+    const int64_t x = (int64_t(rc.DecodeRaw(xbits)) << gx.bits) + gx.offset;
+    if (y > limit_y || x > limit_x) return Corrupt("view knots: knot outside the picture");
     knots.push_back(IntPoint{int32_t(x), int32_t(y)});
   }
   return knots;

@@ -19,9 +19,14 @@ constexpr int kSequenceBits = 4;       // frame counter carried by motion packet
 constexpr int32_t kMaxMotionSteps = 1 << 16;
 
 // Knots sorted by (y, x); each coordinate in [0, limit_x] x [0, limit_y].
-std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y);
+// From version 6 each axis first says the grid its coordinates lie on
+// (steps of 1, 2, 4, 8 or 16 and an offset): a freshly seeded view's knots
+// sit on whole pixels, and their eighths cost nothing.
+std::vector<uint8_t> EncodeViewKnots(const std::vector<IntPoint>& knots, int32_t limit_x, int32_t limit_y,
+                                     uint32_t version = kBitstreamVersion);
 Result<std::vector<IntPoint>> DecodeViewKnots(const std::vector<uint8_t>& data, size_t count, int32_t limit_x,
-                                              int32_t limit_y);
+                                              int32_t limit_y, uint32_t version = kBitstreamVersion);
+constexpr int kMaxKnotGridBits = 4;  // a grid step of at most 16 eighths: two pixels
 
 constexpr int kAffineBits = 12;
 constexpr uint32_t kMaxSpan = 16;  // frames a knot packet may span; affine coefficients are in 1/2^kAffineBits

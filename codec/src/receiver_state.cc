@@ -232,7 +232,8 @@ Status ReceiverState::ApplyKeyframe(const void* keyframe_ptr) {
     return Corrupt("keyframe has more knots than the limit");
   if (kf.quant_step() < 1 || kf.quant_step() > kMaxQuantStep) return Corrupt("keyframe quantiser step out of range");
   const int32_t lx = (stream_.width - 1) * kSubpixel, ly = (stream_.height - 1) * kSubpixel;
-  auto tracked = DecodeViewKnots(std::vector<uint8_t>(kf.knots().begin(), kf.knots().end()), kf.knot_count(), lx, ly);
+  auto tracked =
+      DecodeViewKnots(std::vector<uint8_t>(kf.knots().begin(), kf.knots().end()), kf.knot_count(), lx, ly, stream_.version);
   if (!tracked.ok()) return tracked.status();
   if (kf.image_scale() > uint32_t(kMaxImageScale)) return Corrupt("keyframe picture scale out of range");
   auto image = DecodePicture(std::vector<uint8_t>(kf.image().begin(), kf.image().end()), kf.image_codec(),
