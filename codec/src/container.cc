@@ -65,11 +65,23 @@ RecordKind BareKind(const std::vector<uint8_t>& packet, size_t* payload) {
 // Version 3 on: a record of kind 0 holding `size` bytes.
 size_t WholeRecordSize(size_t size) { return VarintSize(uint64_t(size) << 2) + size; }
 
-// Version 6: the frames a bare knot packet spans, from its payload; 0 when
-// it does not parse (such a packet is written whole).
-uint32_t SpanOf(const std::vector<uint8_t>& packet, size_t payload, const StreamInfo& s) {
-  auto span = PeekMotionSpan(packet.data() + payload, packet.size() - payload, s.version, s.packet_interval);
-  return span.ok() ? span.value() : 0;
+// How a non-empty packet is stored: its record kind, where the stored bytes
+// start, and the frames the record stands for (version 6: a bare knot packet
+// stands for its span; one whose span does not parse is stored whole).
+struct RecordPlan {
+  RecordKind kind = kWholePacket;
+  size_t payload = 0;
+  uint32_t span = 1;
+};
+
+RecordPlan PlanRecord(const std::vector<uint8_t>& packet, uint32_t version, uint32_t packet_interval) {
+  RecordPlan plan;
+  plan.kind = BareKind(packet, &plan.payload);
+  if (plan.kind == kWholePacket || version < 6) return plan;
+  auto span = PeekMotionSpan(packet.data() + plan.payload, packet.size() - plan.payload, version, packet_interval);
+  if (!span.ok()) return RecordPlan{};
+  plan.span = span.value();
+  return plan;
 }
 
 }  // namespace
@@ -93,22 +105,14 @@ size_t RecordFraming::Add(const std::vector<uint8_t>& packet) {
     return ++run_ == 1 ? 1 : 0;
   }
   run_ = 0;
-  size_t payload = 0;
-  RecordKind kind = BareKind(packet, &payload);
-  if (kind != kWholePacket && version_ >= 6) {
-    StreamInfo s;
-    s.version = version_, s.packet_interval = packet_interval_;
-    const uint32_t span = SpanOf(packet, payload, s);
-    if (span == 0) {
-      kind = kWholePacket, payload = 0;
-    } else if (span > 1) {
-      implied_left_ = span - 1, implied_seen_ = 0;
-      unbundled_extra_ = WholeRecordSize(packet.size()) - (VarintSize(uint64_t(packet.size() - payload) << 2) +
-                                                           packet.size() - payload);
-    }
+  const RecordPlan plan = PlanRecord(packet, version_, packet_interval_);
+  const size_t len = packet.size() - plan.payload;
+  const size_t cost = VarintSize(uint64_t(len) << 2 | plan.kind) + len;
+  if (plan.span > 1) {
+    implied_left_ = plan.span - 1, implied_seen_ = 0;
+    unbundled_extra_ = WholeRecordSize(packet.size()) - cost;
   }
-  const size_t len = packet.size() - payload;
-  return extra + VarintSize(uint64_t(len) << 2 | kind) + len;
+  return extra + cost;
 }
 
 Status ValidateStreamInfo(const StreamInfo& s) {
@@ -200,18 +204,12 @@ Status ContainerWriter::Append(const std::vector<uint8_t>& packet) {
     return Status::Ok();
   }
   FlushRun();
-  size_t payload = 0;
-  RecordKind kind = BareKind(packet, &payload);
-  if (kind != kWholePacket && stream_.version >= 6) {
-    const uint32_t span = SpanOf(packet, payload, stream_);
-    if (span == 0) {
-      kind = kWholePacket, payload = 0;
-    } else if (span > 1) {
-      held_ = packet, held_span_ = span, held_empties_ = 0;
-      return Status::Ok();
-    }
+  const RecordPlan plan = PlanRecord(packet, stream_.version, stream_.packet_interval);
+  if (plan.span > 1) {
+    held_ = packet, held_kind_ = plan.kind, held_payload_ = plan.payload, held_span_ = plan.span, held_empties_ = 0;
+    return Status::Ok();
   }
-  WriteRecord(kind, packet.data() + payload, packet.size() - payload);
+  WriteRecord(plan.kind, packet.data() + plan.payload, packet.size() - plan.payload);
   return Status::Ok();
 }
 
@@ -222,9 +220,7 @@ void ContainerWriter::WriteRecord(uint32_t kind, const uint8_t* data, size_t siz
 
 void ContainerWriter::FlushHeld(bool whole) {
   if (whole) {
-    size_t payload = 0;
-    const RecordKind kind = BareKind(held_, &payload);
-    WriteRecord(kind, held_.data() + payload, held_.size() - payload);
+    WriteRecord(held_kind_, held_.data() + held_payload_, held_.size() - held_payload_);
   } else {
     WriteRecord(kWholePacket, held_.data(), held_.size());
     run_ = held_empties_;  // at most kMaxSpan - 2: one run record

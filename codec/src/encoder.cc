@@ -251,6 +251,10 @@ class EncoderImpl final : public Encoder {
     KnotSet knots;
   };
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+  // The share of the budget up to `now` (seconds) not spent yet; 0 without a target rate.
+  double Unspent(double now) const {
+    return config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
+  }
   // Whether refreshes within a shot are view updates: not with periodic knot
   // refreshes, which could not repair a receiver that lost one.
   bool UpdatesOn() const { return config_.view_updates && config_.knot_refresh_s <= 0; }
@@ -484,8 +488,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // Above it as far as the stream is under its budget (a still scene at a
   // generous rate), or the bits would go unspent: 15 steps of quality per
   // 10 % unspent beyond the first 5 %.
-  const double now = (frame_index_ + 1) / fps_;
-  const double unspent = config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
+  const double unspent = Unspent((frame_index_ + 1) / fps_);
   const int above = static_cast<int>(std::lround(150.0 * std::max(0.0, unspent - 0.05)));
   int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
   int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
@@ -1058,8 +1061,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // A stream that has spent well under its budget so far refreshes at a
     // smaller growth still (nothing else would spend the bits): none at
     // 15 % unspent.
-    const double unspent = config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
-    wanted *= std::clamp(1.0 - 10.0 * (unspent - 0.05), 0.0, 1.0);
+    wanted *= std::clamp(1.0 - 10.0 * (Unspent(now) - 0.05), 0.0, 1.0);
     if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
                                  : avail >= affordable && last_error_ - keyframe_error_ > wanted)
       reason = KeyframeReason::kRefresh;

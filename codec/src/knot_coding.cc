@@ -178,9 +178,9 @@ struct KnotGrid {
 };
 
 KnotGrid GridOf(const std::vector<int32_t>& values) {
+  if (values.empty()) return {};
   for (int bits = kMaxKnotGridBits; bits > 0; --bits) {
     const int32_t mask = (1 << bits) - 1;
-    if (values.empty()) break;
     const int32_t offset = values[0] & mask;
     if (std::all_of(values.begin(), values.end(), [&](int32_t v) { return (v & mask) == offset; })) return {bits, offset};
   }

@@ -73,8 +73,11 @@ class ContainerWriter {
   std::vector<uint8_t> body_;
   uint32_t packets_ = 0;
   uint32_t run_ = 0;  // version 3: empty records not yet written
-  // Version 6: a knot packet waiting for the empty records of its span.
+  // Version 6: a knot packet waiting for the empty records of its span, its
+  // record kind and where its stored bytes start.
   std::vector<uint8_t> held_;
+  uint32_t held_kind_ = 0;
+  size_t held_payload_ = 0;
   uint32_t held_span_ = 0;
   uint32_t held_empties_ = 0;
 };
