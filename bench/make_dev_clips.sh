@@ -14,7 +14,7 @@
 #                     for the knot bits a frame at 30 fps
 #
 # Face regions used with them (x,y,w,h): megamind240 60,40,80,80;
-# megacrop240 40,20,120,120; womanpp240 62,14,60,72; manpp240 70,10,120,110.
+# megacrop240 40,20,120,120; womanpp240 62,40,60,72; manpp240 70,10,120,110.
 set -euo pipefail
 out=${1:?usage: make_dev_clips.sh DIR}
 data=/usr/share/doc/opencv-doc/examples/data

@@ -343,24 +343,25 @@ cv::Mat SmallGrey(const FrameView& f) {
   constexpr int kBlock = 8;
   const int w = std::max(1, f.width / kBlock), h = std::max(1, f.height / kBlock);
   const int bw = std::min(kBlock, f.width), bh = std::min(kBlock, f.height);
+  const size_t row_bytes = size_t(w) * bw * 3;
   cv::Mat grey(h, w, CV_8U);
-  std::vector<uint32_t> sum(size_t(w) * 3);
+  // The block's rows are summed byte by byte first (a loop the compiler
+  // vectorises), then each block's columns: the same sums as pixel by pixel.
+  std::vector<uint16_t> column(row_bytes);
   for (int y = 0; y < h; ++y) {
-    std::fill(sum.begin(), sum.end(), 0u);
+    std::fill(column.begin(), column.end(), uint16_t{0});
     for (int r = 0; r < bh; ++r) {
       const uint8_t* row = f.data + size_t(y * bh + r) * f.stride;
-      for (int x = 0; x < w; ++x) {
-        const uint8_t* p = row + size_t(x) * bw * 3;
-        uint32_t b = 0, g = 0, red = 0;
-        for (int k = 0; k < bw; ++k) b += p[3 * k], g += p[3 * k + 1], red += p[3 * k + 2];
-        sum[3 * x] += b, sum[3 * x + 1] += g, sum[3 * x + 2] += red;
-      }
+      for (size_t i = 0; i < row_bytes; ++i) column[i] = uint16_t(column[i] + row[i]);
     }
     uint8_t* out = grey.ptr<uint8_t>(y);
     const uint32_t area = uint32_t(bw * bh);
     for (int x = 0; x < w; ++x) {
+      const uint16_t* p = column.data() + size_t(x) * bw * 3;
+      uint32_t b = 0, g = 0, red = 0;
+      for (int k = 0; k < bw; ++k) b += p[3 * k], g += p[3 * k + 1], red += p[3 * k + 2];
       // 0.114 B + 0.587 G + 0.299 R in 1/256ths, over the block's area.
-      const uint64_t v = 29ull * sum[3 * x] + 150ull * sum[3 * x + 1] + 77ull * sum[3 * x + 2];
+      const uint64_t v = 29ull * b + 150ull * g + 77ull * red;
       out[x] = static_cast<uint8_t>(std::min<uint64_t>(255, (v + 128ull * area) / (256ull * area)));
     }
   }
