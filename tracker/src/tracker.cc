@@ -282,7 +282,10 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
 std::vector<uint8_t> TrackerImpl::FollowBothWays(const std::vector<cv::Mat>& a, const std::vector<cv::Mat>& b,
                                                  const std::vector<cv::Point2f>& from, cv::Size picture,
                                                  std::vector<cv::Point2f>* next) const {
-  const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 30, 0.01);
+  // A few hundredths of a tracking pixel is far below the knot step (3/4
+  // pixel at 240 wide, 2 1/4 at 720), and the anchoring refines good knots
+  // again: 20 iterations to 0.03 cost less than 30 to 0.01 and track as well.
+  const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.03);
   std::vector<uint8_t> ok_fwd, ok_back;
   std::vector<float> err;
   cv::calcOpticalFlowPyrLK(a, b, from, *next, ok_fwd, err, Window(), Levels(), crit);
