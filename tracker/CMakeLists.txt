@@ -1,4 +1,4 @@
-add_library(knotcast_tracker src/face_match.cc src/tracker.cc)
+add_library(knotcast_tracker src/face_detect.cc src/face_match.cc src/tracker.cc)
 add_library(knotcast::tracker ALIAS knotcast_tracker)
 target_include_directories(knotcast_tracker
   PUBLIC $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>)

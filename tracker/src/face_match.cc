@@ -9,6 +9,8 @@
 #include <opencv2/objdetect.hpp>
 #include <opencv2/video/tracking.hpp>
 
+#include "face_detect.h"
+
 namespace knotcast {
 namespace {
 
@@ -17,20 +19,6 @@ cv::Mat Grey(const FrameView& f) {
   cv::Mat g;
   cv::cvtColor(bgr, g, cv::COLOR_BGR2GRAY);
   return g;
-}
-
-std::optional<cv::Rect> LargestFace(cv::CascadeClassifier& cascade, const cv::Mat& grey) {
-  const double scale = std::min(1.0, 360.0 / grey.cols);
-  cv::Mat small;
-  cv::resize(grey, small, cv::Size(), scale, scale, cv::INTER_AREA);
-  cv::equalizeHist(small, small);
-  std::vector<cv::Rect> faces;
-  const int min_side = std::max(24, small.cols / 10);
-  cascade.detectMultiScale(small, faces, 1.1, 4, 0, cv::Size(min_side, min_side));
-  if (faces.empty()) return std::nullopt;
-  const cv::Rect f =
-      *std::max_element(faces.begin(), faces.end(), [](const cv::Rect& a, const cv::Rect& b) { return a.area() < b.area(); });
-  return cv::Rect(int(f.x / scale), int(f.y / scale), int(f.width / scale), int(f.height / scale));
 }
 
 // The centres of the largest eye found in each half of the face's upper part.
@@ -76,9 +64,9 @@ Result<FaceMatch> MatchFaceKnots(const FrameView& prototype, const std::vector<K
   const bool have_eyes = std::ifstream(eye_path).good() && eye_cascade.load(eye_path);
 
   const cv::Mat pg = Grey(prototype), tg = Grey(target);
-  const auto pf = LargestFace(face_cascade, pg);
+  const auto pf = LargestFace(face_cascade, pg, FaceSearch{});
   if (!pf) return InvalidArgument("face match: no face found in the prototype");
-  const auto tf = LargestFace(face_cascade, tg);
+  const auto tf = LargestFace(face_cascade, tg, FaceSearch{});
   if (!tf) return InvalidArgument("face match: no face found in the target");
 
   FaceMatch m;

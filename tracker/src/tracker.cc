@@ -6,6 +6,7 @@
 #include <vector>
 
 #include "knotcast/rbf.h"
+#include "face_detect.h"
 #include <opencv2/imgproc.hpp>
 #include <opencv2/objdetect.hpp>
 #include <opencv2/video/tracking.hpp>
@@ -128,20 +129,10 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   const int w = grey.cols, h = grey.rows;
   face_ = FaceBox{};
   if (!cascade_.empty()) {
-    // Detect on a picture about 240 pixels wide: faces in calls are large.
-    const double scale = std::min(1.0, 240.0 / w);
-    cv::Mat small;
-    cv::resize(grey, small, cv::Size(), scale, scale, cv::INTER_AREA);
-    cv::equalizeHist(small, small);
-    std::vector<cv::Rect> faces;
-    // A face in a call fills a good part of the frame: no need to look for small ones.
-    const int min_side = std::max(24, small.cols / 7);
-    cascade_.detectMultiScale(small, faces, 1.15, 4, 0, cv::Size(min_side, min_side));
-    if (!faces.empty()) {
-      const cv::Rect f = *std::max_element(faces.begin(), faces.end(),
-                                           [](const cv::Rect& a, const cv::Rect& b) { return a.area() < b.area(); });
-      face_ = FaceBox{int(f.x / scale), int(f.y / scale), int(f.width / scale), int(f.height / scale)};
-    }
+    // Detect on a picture about 240 pixels wide, for faces that fill a good
+    // part of it: faces in calls are large.
+    if (const auto f = LargestFace(cascade_, grey, FaceSearch{240, 1.15, 7}))
+      face_ = FaceBox{f->x, f->y, f->width, f->height};
   }
   const FaceBox face = face_;  // in the tracking picture
   face_ = FaceBox{face.x * scale_, face.y * scale_, face.width * scale_, face.height * scale_};
