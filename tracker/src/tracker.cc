@@ -127,14 +127,12 @@ KnotSet TrackerImpl::Report() const {
 
 void TrackerImpl::Seed(const cv::Mat& grey) {
   const int w = grey.cols, h = grey.rows;
-  face_ = FaceBox{};
+  FaceBox face;  // in the tracking picture
   if (!cascade_.empty()) {
     // Detect on a picture about 240 pixels wide, for faces that fill a good
     // part of it: faces in calls are large.
-    if (const auto f = LargestFace(cascade_, grey, FaceSearch{240, 1.15, 7}))
-      face_ = FaceBox{f->x, f->y, f->width, f->height};
+    if (const auto f = LargestFace(cascade_, grey, FaceSearch{240, 1.15, 7})) face = FaceBox{f->x, f->y, f->width, f->height};
   }
-  const FaceBox face = face_;  // in the tracking picture
   face_ = FaceBox{face.x * scale_, face.y * scale_, face.width * scale_, face.height * scale_};
   // Corners are looked for on a picture at most ~360 pixels wide: seeding is
   // then cheap at any size, and a seed's exact position does not matter (the
