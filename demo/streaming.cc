@@ -1,7 +1,11 @@
 #include "streaming.h"
 
+#include <algorithm>
 #include <chrono>
+#include <condition_variable>
 #include <cstdlib>
+#include <deque>
+#include <mutex>
 #include <optional>
 #include <thread>
 
@@ -12,51 +16,122 @@
 
 namespace knotcast::demo {
 
+// Two threads, as a calling app would have them: the encoder reads each
+// frame at its time on a worker thread, and this thread serves the socket all
+// the while. A refresh or a keyframe can take the encoder 100 ms and more (a
+// few AV1 encodes); on one thread the datagrams due meanwhile (retransmissions
+// after NACKs, or the impaired link's held-back ones) waited for it, and a
+// receiver on a short round trip had given them up by then.
 Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& config, const EncodeOptions& options,
                             const std::string& kc) {
-  std::unique_ptr<net::Sender> sender;
-  SendResult out;
-  uint32_t frame = 0;
   using Clock = std::chrono::steady_clock;
-  Clock::time_point start;
-  double fps = 30;
-  auto live = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records) -> Status {
-    if (!sender) {
-      auto s = net::Sender::Create(config, info);
-      if (!s.ok()) return s.status();
-      sender = std::move(s.value());
-      start = Clock::now();
-      fps = info.fps();
+  struct Batch {  // one frame's records, owned: the encoder's are gone once it goes on
+    StreamInfo info;
+    std::vector<std::vector<uint8_t>> packets;
+    std::vector<bool> keyframe;
+  };
+  // Shared by the two threads, under `mu`.
+  std::mutex mu;
+  std::condition_variable ready;
+  std::deque<Batch> batches;
+  bool encoder_done = false;
+  bool network_failed = false;
+  Result<EncodeStats> encoded = IoError("nothing was encoded");
+  std::optional<std::vector<uint32_t>> views;  // the receiver's last report, for the encoder
+  net::Request request = net::Request::kNone;
+
+  std::thread encoder_thread([&] {
+    Clock::time_point start;
+    double fps = 30;
+    uint32_t read = 0;
+    // Pacing: each frame is read at its time, as from a camera.
+    auto paced = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
+      if (read == 0) start = Clock::now(), fps = info.fps();
+      Batch b;
+      b.info = info;
+      for (const EncodedFrame& e : records) {
+        b.packets.push_back(e.packet);
+        b.keyframe.push_back(e.keyframe != KeyframeReason::kNone);
+      }
+      net::Request asked = net::Request::kNone;
+      std::optional<std::vector<uint32_t>> held;
+      {
+        std::lock_guard<std::mutex> lock(mu);
+        if (network_failed) return IoError("the sender stopped");
+        batches.push_back(std::move(b));
+        asked = request, request = net::Request::kNone;
+        held.swap(views);
+      }
+      ready.notify_one();
+      // What the receiver said applies to the next frame.
+      if (held) encoder->AcknowledgeViews(*held);
+      switch (asked) {
+        case net::Request::kKeyframe: encoder->RequestKeyframe(); break;
+        case net::Request::kKnotRefresh: encoder->RequestKnotRefresh(); break;
+        case net::Request::kNone: break;
+      }
+      ++read;
+      std::this_thread::sleep_until(start + std::chrono::microseconds(int64_t(read * 1e6 / fps)));
+      return Status::Ok();
+    };
+    Result<EncodeStats> es = EncodeFile(input, kc, options, paced);
+    {
+      std::lock_guard<std::mutex> lock(mu);
+      encoded = std::move(es);
+      encoder_done = true;
     }
-    std::vector<net::OutgoingRecord> batch;
-    for (const EncodedFrame& e : records)
-      batch.push_back(net::OutgoingRecord{frame++, &e.packet, e.keyframe != KeyframeReason::kNone});
-    return sender->Send(batch);
-  };
-  // What the receiver said applies to the next frame.
-  auto listen = [&](Encoder* encoder) {
-    std::vector<uint32_t> views;
-    if (sender->TakeViews(&views)) encoder->AcknowledgeViews(views);
-    switch (sender->TakeRequest()) {
-      case net::Request::kKeyframe: encoder->RequestKeyframe(); break;
-      case net::Request::kKnotRefresh: encoder->RequestKnotRefresh(); break;
-      case net::Request::kNone: break;
+    ready.notify_one();
+  });
+
+  std::unique_ptr<net::Sender> sender;
+  uint32_t frame = 0;
+  Status failed;
+  for (;;) {
+    std::deque<Batch> todo;
+    bool done = false;
+    {
+      std::unique_lock<std::mutex> lock(mu);
+      // Without a sender there is no socket to serve: wait for the first frame.
+      if (!sender) ready.wait(lock, [&] { return !batches.empty() || encoder_done; });
+      todo.swap(batches);
+      done = encoder_done;
     }
-  };
-  // Pacing: each frame is read at its time; meanwhile the sender serves its socket.
-  uint32_t read = 0;
-  auto paced = [&](const StreamInfo& info, const std::vector<EncodedFrame>& records, Encoder* encoder) -> Status {
-    KNOTCAST_RETURN_IF_ERROR(live(info, records));
-    ++read;
-    const auto due = start + std::chrono::microseconds(int64_t(read * 1e6 / fps));
-    const double wait = std::chrono::duration<double>(due - Clock::now()).count();
-    KNOTCAST_RETURN_IF_ERROR(sender->Service(std::max(0.0, wait)));
-    listen(encoder);
-    return Status::Ok();
-  };
-  auto es = EncodeFile(input, kc, options, paced);
-  if (!es.ok()) return es.status();
-  out.encode = es.value();
+    for (Batch& b : todo) {
+      if (!sender) {
+        auto s = net::Sender::Create(config, b.info);
+        if (!s.ok()) {
+          failed = s.status();
+          break;
+        }
+        sender = std::move(s.value());
+      }
+      std::vector<net::OutgoingRecord> records;
+      for (size_t i = 0; i < b.packets.size(); ++i)
+        records.push_back(net::OutgoingRecord{frame++, &b.packets[i], b.keyframe[i]});
+      failed = sender->Send(records);
+      if (!failed.ok()) break;
+    }
+    if (!failed.ok() || (done && todo.empty())) break;
+    if (!sender) continue;
+    // Serve the socket for a few milliseconds, then look for new records.
+    failed = sender->Service(0.002);
+    if (!failed.ok()) break;
+    std::vector<uint32_t> held;
+    const bool reported = sender->TakeViews(&held);
+    const net::Request asked = sender->TakeRequest();
+    std::lock_guard<std::mutex> lock(mu);
+    if (reported) views = std::move(held);
+    if (asked != net::Request::kNone) request = std::max(request, asked);  // a keyframe covers a refresh
+  }
+  {
+    std::lock_guard<std::mutex> lock(mu);
+    network_failed = !failed.ok();
+  }
+  encoder_thread.join();
+  if (!failed.ok()) return failed;
+  if (!encoded.ok()) return encoded.status();
+  SendResult out;
+  out.encode = encoded.value();
   if (!sender) return IoError("nothing was sent");
   KNOTCAST_RETURN_IF_ERROR(sender->Finish(frame));
   out.net = sender->stats();

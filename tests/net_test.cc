@@ -165,10 +165,12 @@ TEST_F(NetTest, BundlingSharesDatagramsAndChangesNothing) {
   ASSERT_FALSE(HasFailure());
   EXPECT_EQ(bundled.received.net.frames, uint32_t(clip_->frames()));
   EXPECT_EQ(bundled.agreement.equal, size_t(clip_->frames())) << "lost bundles are resent whole";
-  std::printf("datagrams %llu alone, %llu bundled by 3; %.2f against %.2f kbit/s on the wire\n",
-              (unsigned long long)single.sent.net.datagrams, (unsigned long long)bundled.sent.net.datagrams,
-              single.sent.wire_kbps, bundled.sent.wire_kbps);
-  EXPECT_LT(bundled.sent.net.datagrams, single.sent.net.datagrams * 2 / 3);
+  // The bundled run's losses are resent: those datagrams are the loss's, not the bundling's.
+  const uint64_t bundled_first = bundled.sent.net.datagrams - bundled.sent.net.retransmitted;
+  std::printf("datagrams %llu alone, %llu bundled by 3 (and %llu resent); %.2f against %.2f kbit/s on the wire\n",
+              (unsigned long long)single.sent.net.datagrams, (unsigned long long)bundled_first,
+              (unsigned long long)bundled.sent.net.retransmitted, single.sent.wire_kbps, bundled.sent.wire_kbps);
+  EXPECT_LT(bundled_first, single.sent.net.datagrams * 2 / 3);
 }
 
 TEST_F(NetTest, RandomLossIsConcealedAndEveryFrameComesOut) {

@@ -435,10 +435,13 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   const double now = (frame_index_ + 1) / fps_;
   const double left = SecondsLeft(now);
   // A view that is likely the last (less left than one and a half times
-  // the views' spacing so far, or two intervals) may take all that is left.
+  // the views' spacing so far, or two intervals) may take half of what is
+  // left beyond its interval: the other half stays for a refresh, where
+  // taking it all left strong motion at the end of a clip unrefreshed
+  // (megacrop240: 15-17 grey levels of error over its last second).
   const double spacing = views_ > 0 ? now / views_ : 0.0;
   const bool last_view = left < std::max(2 * config_.min_keyframe_interval_s, 1.5 * spacing);
-  const double ahead = last_view ? left : std::min(interval, left);
+  const double ahead = std::min(interval, left) + (last_view ? 0.5 * std::max(0.0, left - interval) : 0.0);
   const double motion_reserve = motion_share_ * Budget(ahead);
   const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * other_bytes;
   // However overspent the stream is, a new view gets at least a fair share

@@ -2,7 +2,10 @@
 // here): a Sender packetises the encoder's records into datagrams of at
 // most 1200 bytes, a Receiver puts them back in order, conceals what is lost
 // and asks the sender for what it needs (a keyframe, a knot refresh, missing
-// fragments). Both run on the caller's thread.
+// fragments). Both run on the caller's thread, one thread each. The sender
+// sends what is due only while the caller is in Send or Service: an app
+// whose encoder can take longer than a frame (a refresh: 100-150 ms of AV1
+// encodes) encodes on another thread, as knotcast send does.
 #ifndef KNOTCAST_NET_H_
 #define KNOTCAST_NET_H_
 
