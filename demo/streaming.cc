@@ -74,7 +74,14 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
       std::this_thread::sleep_until(start + std::chrono::microseconds(int64_t(read * 1e6 / fps)));
       return Status::Ok();
     };
-    Result<EncodeStats> es = EncodeFile(input, kc, options, paced);
+    // An exception must not leave this thread (std::terminate): it ends the
+    // stream with its message, as it would on the main thread.
+    Result<EncodeStats> es = IoError("nothing was encoded");
+    try {
+      es = EncodeFile(input, kc, options, paced);
+    } catch (const std::exception& e) {
+      es = Status(StatusCode::kInternal, std::string("encoder: ") + e.what());
+    }
     {
       std::lock_guard<std::mutex> lock(mu);
       encoded = std::move(es);
