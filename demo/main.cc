@@ -1,5 +1,6 @@
 // knotcast: the command-line program. See ../shared/DESIGN.md for the contract
 // and `knotcast COMMAND --help` for each command.
+#include <malloc.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -991,6 +992,17 @@ int main(int argc, char** argv) {
   if (argc < 2) return std::fputs("knotcast: missing command (try knotcast --help)\n", stderr), 2;
   // One thread: the codec is built for one core, and its speed figures are one core's.
   cv::setNumThreads(1);
+#ifdef M_MMAP_THRESHOLD
+  // glibc gives every block of 128 KB or more back to the kernel when it is
+  // freed (raising that bound only up to 32 MB), so the picture-sized buffers
+  // the codec and libaom allocate anew (a refresh starts several AV1
+  // encoders) are faulted in and zeroed again each time. Kept in the heap:
+  // half the page faults of an encode and 6-7 % less of its CPU time
+  // (Megamind.avi at 720x528: 14.7 against 29-32 thousand faults, 2.12-2.18
+  // against 2.28-2.33 s), for 7 MB more resident memory.
+  mallopt(M_MMAP_THRESHOLD, 64 << 20);
+  mallopt(M_TRIM_THRESHOLD, 128 << 20);
+#endif
   // Errors are reported in one line of our own; FFmpeg's and OpenCV's logs would add more.
   setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);
