@@ -8,6 +8,8 @@
 // - BM_MeshWarp/WxH: the decoder's piecewise-affine warp of a call's picture
 //   (100 knots, the face's moving, the background's still);
 //   BM_MeshWarpAllMoving/WxH: every knot moving.
+// - BM_KnotSearchError/WxH: the error of each tracked knot's triangles
+//   against the next frame, as the encoder's knot search measures it.
 // - BM_TpsWarp/WxH: the thin-plate-spline warp of the same picture, the
 //   spline's fit and field included.
 // - BM_RbfFit/N: an exact thin-plate-spline fit through N 2-D examples.
@@ -278,6 +280,40 @@ void BM_MeshWarp(benchmark::State& state, int w, int h, bool all_moving) {
   state.counters["mad_vs_remap"] = MeanAbsDiff(dst, ref);
 }
 
+// What the encoder's knot search measures for each candidate position of a
+// knot (here a pixel to the right of the scene's): the error of its
+// triangles against the frame, sampled on the grid
+// it uses at this size (every min(w, h) / 100-th pixel). One item is one
+// tracked knot's measurement.
+void BM_KnotSearchError(benchmark::State& state, int w, int h) {
+  const WarpScene& s = GetWarpScene(w, h);
+  cv::Mat next;
+  cv::resize(GetClip().frames[1], next, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+  const FrameView target = ViewOf(next);
+  const int grid = std::max(1, std::min(w, h) / 100);
+  std::vector<std::vector<Triangle>> incident(s.src_knots.size());
+  for (const Triangle& t : s.mesh)
+    for (uint16_t v : {t.a, t.b, t.c}) incident[v].push_back(t);
+  const size_t border = BorderKnots(w, h, kBorderPerEdge).size();
+  // Each knot a pixel to the right of where the scene has it: a candidate,
+  // so that all its triangles are sampled, none copied.
+  std::vector<Knot> moved = s.dst_knots;
+  uint64_t sum = 0, samples = 0;
+  for (auto _ : state) {
+    for (size_t k = border; k < s.src_knots.size(); ++k) {
+      moved[k].x += 1.0f;
+      const WarpError e = MeasureWarpError(s.src, s.src_knots, moved, incident[k], target, grid);
+      moved[k].x -= 1.0f;
+      sum += e.sum, samples += e.samples;
+    }
+    benchmark::DoNotOptimize(sum);
+  }
+  state.SetItemsProcessed(state.iterations() * int64_t(s.src_knots.size() - border));
+  state.counters["samples_per_knot"] = double(samples) / 3.0 / double(state.iterations()) /
+                                       double(s.src_knots.size() - border);
+  state.counters["mean_error"] = samples ? double(sum) / double(samples) : 0.0;
+}
+
 // The thin-plate-spline warp of the same view through the same knots,
 // everything included: the spline's fit, its field on the lattice, the warp.
 void BM_TpsWarp(benchmark::State& state, int w, int h) {
@@ -327,6 +363,8 @@ const bool kWarpBenchmarksRegistered = [] {
     benchmark::RegisterBenchmark(("BM_MeshWarpAllMoving/" + size).c_str(), BM_MeshWarp, w, h, true)
         ->Unit(benchmark::kMicrosecond);
     benchmark::RegisterBenchmark(("BM_TpsWarp/" + size).c_str(), BM_TpsWarp, w, h)->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_KnotSearchError/" + size).c_str(), BM_KnotSearchError, w, h)
+        ->Unit(benchmark::kMicrosecond);
   }
   return true;
 }();

@@ -52,7 +52,7 @@ const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
-    "         [--no-history] [--stats FILE.json]\n"
+    "         [--knot-search N] [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE] [--key FILE]\n"
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE] [--key FILE]\n"
@@ -130,8 +130,8 @@ const char* kBenchHelp =
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
-    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --no-history,\n"
-    "  --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
+    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --knot-search N,\n"
+    "  --no-history, --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
     "  --json            print JSON instead of a table\n"
     "Animation: multi-D in-betweening of the synthetic wire-frame head from 5 examples (knot error at\n"
     "unseen parameters, per kernel, RBF and HyperBF), 1-D in-betweening of each INPUT (default\n"
@@ -163,6 +163,8 @@ const char* kEncodeHelp =
     "  --no-face         do not look for a face; spread the knots over the frame\n"
     "  --rd-lambda L     weight of a knot's bits against its triangles' error when its step is chosen\n"
     "                    (default 100; 0: the tracker's knots as they are)\n"
+    "  --knot-search N   passes of that choice over all the knots, 1..8 (default 2): after the first, a\n"
+    "                    knot whose triangles changed tries a step further or back on each axis\n"
     "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
     "                    motion until the next keyframe instead of putting the knots off until a refresh)\n"
     "  --no-view-updates a refresh within a shot is a keyframe, not an AV1 inter picture predicted from\n"
@@ -190,7 +192,7 @@ const char* kDemoHelp =
     "encode and decode fps, and the network: kbit/s on the wire, loss, concealment, freezes, latency.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face, --rd-lambda L, --no-history, --keyframe-codec av1|webp,\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --knot-search N, --no-history, --keyframe-codec av1|webp,\n"
     "  --no-view-updates, --no-tone, --view-memory N, --view-candidates N, --view-ranking nearest|rbf\n"
     "                    as for encode (see encode --help)\n"
     "  --impair SPEC, --bundle N  the loopback link's impairment and bundling (see send --help)\n"
@@ -203,7 +205,7 @@ const char* kDemoHelp =
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
     "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-    "--keyframe-codec", "--rd-lambda", "--view-memory", "--view-candidates", "--view-ranking"};
+    "--keyframe-codec", "--rd-lambda", "--knot-search", "--view-memory", "--view-candidates", "--view-ranking"};
 
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
@@ -232,6 +234,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->tone = !a.flags.count("--no-tone");
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
+         NumberOption(a, "--knot-search", 1, knotcast::kMaxKnotSearchPasses, &o->knot_search_passes, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
          NumberOption(a, "--packet-rate", 0.5, 1000, &o->packet_rate, err) &&

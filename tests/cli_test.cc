@@ -743,6 +743,7 @@ TEST_F(CliTest, UnknownOptionsAndMissingArguments) {
   ExpectCleanFailure(Knotcast({"encode", "-o", "a.kc"}), a, "missing input");
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--kbps", "lots"}), a, "bad --kbps");
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--knots", "2"}), a, "bad --knots");
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--knot-search", "9"}), a, "bad --knot-search");
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--step", "0"}), a, "bad --step");
   ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "x.y4m", "-o", "a.kc"}), a, "two inputs");
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);

@@ -342,6 +342,28 @@ TEST(RoundTripTest, KnotChoiceByRateDistortion) {
   EXPECT_LT(cheap.param_bytes, plain.param_bytes * 0.9);
 }
 
+TEST(RoundTripTest, KnotSearchFitsTheViewBetter) {
+  // Passes of the knots' choice after the first (each knot a step further or
+  // back where its triangles changed): the search the first pass alone
+  // stops short of. Fixed-quality keyframes, so only the knots differ: a
+  // lower error of the warped picture against the frame, at no more than a
+  // few more parameter bytes (their bits are in the cost): a better picture.
+  auto run = [](int passes) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.knot_search_passes = passes;
+    return TrackAndRoundTrip(Frames(), ec);
+  };
+  const RunResult one = run(1), searched = run(4);
+  ASSERT_FALSE(HasFailure());
+  Report("knot-search-1", one);
+  Report("knot-search-4", searched);
+  std::printf("PSNR %.3f dB with one pass, %.3f with four; parameter bytes %llu and %llu\n", one.psnr,
+              searched.psnr, (unsigned long long)one.param_bytes, (unsigned long long)searched.param_bytes);
+  EXPECT_EQ(one.keyframes, searched.keyframes);
+  EXPECT_GT(searched.psnr, one.psnr);
+  EXPECT_GE(searched.ssim, one.ssim);
+}
+
 TEST(RoundTripTest, RateControlMeetsTheTargetOverTenSeconds) {
   // A 10-second clip of known length: the whole stream, keyframes and
   // framing included, within 10 % of the target at a low and a high rate.
@@ -683,7 +705,15 @@ TEST(RoundTripTest, KnotRefreshRestoresALostTone) {
       dec->DecodeLost();
       continue;
     }
-    ASSERT_TRUE(dec->Decode(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+    const Status st = dec->Decode(e.packet.data(), e.packet.size());
+    if (!st.ok()) {
+      // After the loss, a knot packet that predicts from the lost history is
+      // refused, and a receiver shows the picture it has (as net/'s does)
+      // until the refresh.
+      ASSERT_TRUE(lost_at >= 0 && exact_at < 0 && parsed && p.body_case() == wire::Packet::kParams)
+          << "frame " << t << ": " << st.message();
+      continue;
+    }
     const bool same = dec->picture().pixels == enc->reconstruction().pixels;
     if (lost_at >= 0 && exact_at < 0 && t > 31 && parsed && p.body_case() == wire::Packet::kKnotRefresh) {
       EXPECT_TRUE(same) << "frame " << t << ": the refresh must restore knots and tone";
@@ -1375,6 +1405,11 @@ TEST(RoundTripTest, EncoderRefusesBadConfigAndFrames) {
     c = ec;
     c.min_update_interval_s = l;
     EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << "update interval " << l;
+  }
+  for (int passes : {0, -1, kMaxKnotSearchPasses + 1}) {
+    c = ec;
+    c.knot_search_passes = passes;
+    EXPECT_FALSE(Encoder::Create(c, &truth).ok()) << "knot search passes " << passes;
   }
   c = ec;
   c.keyframe_codec = static_cast<KeyframeCodec>(7);

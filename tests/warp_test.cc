@@ -413,6 +413,52 @@ TEST(WarpTest, GridRenderEqualsFullRenderOnItsPixels) {
   }
 }
 
+TEST(WarpTest, MeasuredErrorEqualsErrorOfTheRender) {
+  // The encoder's knot search measures its triangles' error with a fused
+  // sample-and-compare span (SIMD where it can): the same sum, sample for
+  // sample, as drawing each triangle on the grid and comparing the pixels
+  // it drew with the target, the slow way.
+  std::mt19937 rng(12);
+  for (int grid : {1, 2, 5}) {
+    for (int trial = 0; trial < 20; ++trial) {
+      const int w = trial % 2 ? 97 : 64, h = trial % 2 ? 61 : 48;
+      const Image src = RandomPicture(rng, w, h, trial % 3 != 0);
+      const Image target_image = RandomPicture(rng, w, h, true);
+      const FrameView target{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
+      const Mesh m = RandomMesh(rng, w, h, 3 + trial);
+      const std::vector<Knot> dst = Displace(rng, m, w, h, trial % 4 == 0 ? 15.0 : 2.0, trial % 4 != 0);
+      uint64_t sum = 0, samples = 0;
+      for (const Triangle& t : m.tris) {
+        Image zero = Filled(w, h, 0), full = Filled(w, h, 255);
+        WarpMesh(src, m.knots, dst, {t}, &zero, grid);
+        WarpMesh(src, m.knots, dst, {t}, &full, grid);
+        for (int y = 0; y < h; y += grid)
+          for (int x = 0; x < w; x += grid) {
+            const size_t i = (static_cast<size_t>(y) * w + x) * 3;
+            if (zero.pixels[i] != full.pixels[i] || zero.pixels[i + 1] != full.pixels[i + 1] ||
+                zero.pixels[i + 2] != full.pixels[i + 2])
+              continue;  // not drawn
+            for (int c = 0; c < 3; ++c) sum += std::abs(int(zero.pixels[i + c]) - int(target_image.pixels[i + c]));
+            samples += 3;
+          }
+      }
+      const WarpError e = MeasureWarpError(src, m.knots, dst, m.tris, target, grid);
+      ASSERT_EQ(e.sum, sum) << "grid " << grid << " trial " << trial;
+      ASSERT_EQ(e.samples, samples) << "grid " << grid << " trial " << trial;
+      // Told to give up above a sum it reaches, it may stop early, with a
+      // sum above the limit; above the whole sum it measures it all.
+      if (sum > 1) {
+        const WarpError part = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, sum / 2);
+        EXPECT_GT(part.sum, sum / 2);
+        EXPECT_LE(part.sum, sum);
+        const WarpError whole = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, sum);
+        EXPECT_EQ(whole.sum, sum);
+        EXPECT_EQ(whole.samples, samples);
+      }
+    }
+  }
+}
+
 TEST(WarpTest, BadInputsLeaveDestinationAlone) {
   std::mt19937 rng(10);
   const Image src = RandomPicture(rng, 32, 24, true);

@@ -8,6 +8,7 @@
 #include <limits>
 #include <numeric>
 #include <optional>
+#include <string>
 #include <opencv2/core.hpp>
 
 #include "knot_coding.h"
@@ -490,10 +491,11 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   const int ceiling = config_.target_kbps <= 0 ? config_.keyframe_quality
                                                : std::clamp(picture_hint_.quality > 0 ? picture_hint_.quality : 40, 1, 100);
   // Above it as far as the stream is under its budget (a still scene at a
-  // generous rate), or the bits would go unspent: 15 steps of quality per
-  // 10 % unspent beyond the first 5 %.
+  // generous rate), or the bits would go unspent: 30 steps of quality per
+  // 10 % unspent beyond the first 5 %. (Half that left a well-warped clip
+  // 11 % under 16 kbit/s once the knot search fitted its views better.)
   const double unspent = Unspent((frame_index_ + 1) / fps_);
-  const int above = static_cast<int>(std::lround(150.0 * std::max(0.0, unspent - 0.05)));
+  const int above = static_cast<int>(std::lround(300.0 * std::max(0.0, unspent - 0.05)));
   int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
   int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
   InterPicture best;
@@ -837,6 +839,12 @@ double StepBits(IntPoint s) {
 // the prediction for free; where the tracker is off, a cheaper place is often
 // also a better one. With lambda 0 only holding is considered, when it is
 // clearly better. Returns whether any step changed.
+// Then, with knot_search_passes > 1, a local search over the knots jointly:
+// a knot whose triangles changed since it was last visited (it or a
+// neighbour moved) is visited again and tries one step further or back on
+// each axis from where it is, until nothing changes or the passes are spent.
+// A knot's best place depends on where its neighbours went: the first pass
+// alone leaves each knot fitted to neighbours that then moved.
 // A refresh codes the knots from the view's own; holding a knot still means
 // coding where the receiver has it now.
 bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) {
@@ -866,59 +874,89 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
   const double lambda = config_.knot_rd_lambda;
+  const int passes = lambda > 0 ? std::max(1, config_.knot_search_passes) : 1;
+  // The knots to visit: all at first, then those whose triangles changed.
+  std::vector<char> dirty(n, 1);
+  auto moved_knot = [&](size_t k) {
+    for (const Triangle& t : incident_[k])
+      for (uint16_t v : {t.a, t.b, t.c})
+        if (v >= border) dirty[v - border] = 1;
+  };
   bool changed = false;
-  for (size_t i = 0; i < n; ++i) {
-    const size_t k = border + i;
-    const IntPoint& c = cur[k];
-    const IntPoint& f = from[k];
-    const IntPoint go = m->steps[i];
-    const IntPoint hold{QuantiseMotion(c.x - f.x - base[i].x, step), QuantiseMotion(c.y - f.y - base[i].y, step)};
-    auto toward = [](int32_t v) { return v > 0 ? v - 1 : v < 0 ? v + 1 : 0; };
-    const IntPoint all[] = {go,
-                            hold,
-                            IntPoint{0, 0},
-                            IntPoint{go.x / 2, go.y / 2},
-                            IntPoint{toward(go.x), toward(go.y)},
-                            IntPoint{toward(go.x), go.y},
-                            IntPoint{go.x, toward(go.y)},
-                            IntPoint{0, go.y},
-                            IntPoint{go.x, 0}};
-    const int count = lambda > 0 ? int(std::size(all)) : 2;
-    IntPoint distinct[std::size(all)];
-    int distinct_count = 0;
-    for (int j = 0; j < count; ++j)
-      if (std::find(distinct, distinct + distinct_count, all[j]) == distinct + distinct_count) distinct[distinct_count++] = all[j];
-    if (distinct_count == 1) continue;  // nothing to choose (a still knot): go it is
-    IntPoint candidates[std::size(all)];
-    double error[std::size(all)];
-    int tried = 0;
-    double go_samples = 0;
-    for (int j = 0; j < distinct_count; ++j) {
-      moved[k] = place(i, distinct[j]);
-      const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
-      if (e.samples == 0) {
-        if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
-        continue;
+  for (int pass = 0; pass < passes; ++pass) {
+    bool any = false;
+    for (size_t i = 0; i < n; ++i) {
+      if (!dirty[i]) continue;
+      dirty[i] = 0;
+      const size_t k = border + i;
+      const IntPoint go = m->steps[i];
+      IntPoint distinct[9];
+      int distinct_count = 0;
+      auto add = [&](IntPoint s) {
+        if (std::find(distinct, distinct + distinct_count, s) == distinct + distinct_count) distinct[distinct_count++] = s;
+      };
+      if (pass == 0) {
+        const IntPoint& c = cur[k];
+        const IntPoint& f = from[k];
+        const IntPoint hold{QuantiseMotion(c.x - f.x - base[i].x, step), QuantiseMotion(c.y - f.y - base[i].y, step)};
+        auto toward = [](int32_t v) { return v > 0 ? v - 1 : v < 0 ? v + 1 : 0; };
+        const IntPoint all[] = {go,
+                                hold,
+                                IntPoint{0, 0},
+                                IntPoint{go.x / 2, go.y / 2},
+                                IntPoint{toward(go.x), toward(go.y)},
+                                IntPoint{toward(go.x), go.y},
+                                IntPoint{go.x, toward(go.y)},
+                                IntPoint{0, go.y},
+                                IntPoint{go.x, 0}};
+        const int count = lambda > 0 ? int(std::size(all)) : 2;
+        for (int j = 0; j < count; ++j) add(all[j]);
+      } else {
+        for (IntPoint s : {go, IntPoint{go.x + 1, go.y}, IntPoint{go.x - 1, go.y}, IntPoint{go.x, go.y + 1},
+                           IntPoint{go.x, go.y - 1}})
+          add(s);
       }
-      candidates[tried] = distinct[j];
-      if (tried == 0) go_samples = double(e.samples);
-      error[tried++] = e.mean();
-    }
-    int choice = 0;
-    if (tried > 1 && lambda > 0) {
-      // Rate-distortion: the error summed over the knot's triangles plus
-      // lambda per (estimated) bit.
-      double cost = 0;
-      for (int j = 0; j < tried; ++j) {
-        const double c = error[j] * go_samples + lambda * StepBits(candidates[j]);
-        if (j == 0 || c < cost) cost = c, choice = j;
+      if (distinct_count == 1) continue;  // nothing to choose (a still knot): go it is
+      IntPoint choice = go;
+      if (lambda > 0) {
+        // Rate-distortion: the error summed over the knot's triangles plus
+        // lambda per (estimated) bit. A candidate's measurement stops once
+        // its error alone costs more than the best so far: it cannot win.
+        double best = 0;
+        bool judged = false;
+        for (int j = 0; j < distinct_count; ++j) {
+          const double bits = lambda * StepBits(distinct[j]);
+          if (judged && bits >= best) continue;
+          const uint64_t limit = judged ? static_cast<uint64_t>(best - bits) : UINT64_MAX;
+          moved[k] = place(i, distinct[j]);
+          const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid, limit);
+          if (e.samples == 0) {
+            if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
+            continue;
+          }
+          if (judged && e.sum > limit) continue;
+          const double cost = double(e.sum) + bits;
+          if (!judged || cost < best) best = cost, choice = distinct[j];
+          judged = true;
+        }
+      } else {
+        double error[2] = {0, 0};
+        int tried = 0;
+        for (int j = 0; j < 2; ++j) {
+          moved[k] = place(i, distinct[j]);
+          const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
+          if (e.samples == 0) break;
+          error[tried++] = e.mean();
+        }
+        if (tried == 2 && error[1] < kGateMargin * error[0]) choice = distinct[1];  // holding is clearly better
       }
-    } else if (tried > 1 && error[1] < kGateMargin * error[0]) {
-      choice = 1;  // holding is clearly better
+      moved[k] = place(i, choice);
+      if (!(choice == go)) {
+        m->steps[i] = choice, changed = any = true;
+        moved_knot(k);
+      }
     }
-    if (tried == 0) candidates[0] = go;
-    moved[k] = place(i, candidates[choice]);
-    if (choice != 0) m->steps[i] = candidates[choice], changed = true;
+    if (!any) break;
   }
   return changed;
 }
@@ -1064,8 +1102,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
     // A stream that has spent well under its budget so far refreshes at a
     // smaller growth still (nothing else would spend the bits): none at
-    // 15 % unspent.
-    wanted *= std::clamp(1.0 - 10.0 * (Unspent(now) - 0.05), 0.0, 1.0);
+    // 10 % unspent.
+    wanted *= std::clamp(1.0 - 20.0 * (Unspent(now) - 0.05), 0.0, 1.0);
     if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
                                  : avail >= affordable && last_error_ - keyframe_error_ > wanted)
       reason = KeyframeReason::kRefresh;
@@ -1260,6 +1298,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (config.view_candidates < 0 || config.view_candidates > kMaxViews) return InvalidArgument("view_candidates must be 0..64");
   if (!(config.switch_gain >= 0 && config.switch_gain < 1)) return InvalidArgument("switch_gain must be in [0, 1)");
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
+  if (config.knot_search_passes < 1 || config.knot_search_passes > kMaxKnotSearchPasses)
+    return InvalidArgument("knot_search_passes must be 1.." + std::to_string(kMaxKnotSearchPasses));
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
   if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))
     return InvalidArgument("expected_duration_s out of range");

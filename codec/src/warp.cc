@@ -207,6 +207,37 @@ __attribute__((target("ssse3,sse4.1"))) void SampleSse41(const uint8_t* s, int s
   }
 }
 
+// The sum over the span of |sample - target| on all three channels, the
+// samples exactly as SampleSse41 makes them; the target's pixels are
+// `target_step` bytes apart. The encoder's knot search spends most of its
+// time here.
+__attribute__((target("ssse3,sse4.1"))) uint64_t SpanErrorSse41(const uint8_t* s, int stride, int n, int64_t sx,
+                                                                int64_t sy, int64_t gsx, int64_t gsy,
+                                                                const uint8_t* target, int target_step) {
+  const __m128i pairs = _mm_setr_epi8(KNOTCAST_PAIRS);
+  const __m128i round = _mm_set1_epi32(1 << 14);
+  __m128i acc = _mm_setzero_si128();
+  for (int i = 0; i < n; ++i, sx += gsx, sy += gsy, target += target_step) {
+    const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
+    const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+    const uint8_t* p = s + (cy >> 16) * stride + (cx >> 16) * 3;
+    const __m128i top = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
+    const __m128i bottom = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
+    const __m128i v = _mm_srli_epi16(_mm_add_epi16(_mm_mullo_epi16(top, _mm_set1_epi16(int16_t(256 - fy))),
+                                                   _mm_mullo_epi16(bottom, _mm_set1_epi16(int16_t(fy)))),
+                                     1);
+    __m128i r = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs), _mm_set1_epi32((fx << 16) | (256 - fx)));
+    r = _mm_srli_epi32(_mm_add_epi32(r, round), 15);
+    r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
+    // b g r 0 against the target's b g r 0 (three bytes read: the last
+    // pixel of a picture has nothing after it).
+    const __m128i got = _mm_cvtsi32_si128(_mm_cvtsi128_si32(r));
+    const int32_t want = int32_t(target[0]) | int32_t(target[1]) << 8 | int32_t(target[2]) << 16;
+    acc = _mm_add_epi64(acc, _mm_sad_epu8(got, _mm_cvtsi32_si128(want)));
+  }
+  return static_cast<uint64_t>(_mm_cvtsi128_si64(acc));
+}
+
 #undef KNOTCAST_PAIRS
 
 
@@ -234,21 +265,63 @@ bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx
 
 namespace {
 
+// SpanErrorSse41 where this CPU and span allow it (as SampleSpanSimd).
+bool SpanErrorSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, const uint8_t* target,
+                   int target_step, uint64_t* sum) {
+#if defined(__x86_64__) || defined(__i386__)
+  static const bool available = __builtin_cpu_supports("ssse3") && __builtin_cpu_supports("sse4.1");
+  if (!available || n <= 0) return false;
+  const int64_t ey = sy + int64_t(n - 1) * gsy;
+  if (((std::max(sy, ey) >> 16) + kHalfStep) >> 16 >= src.height - 2) return false;
+  *sum = SpanErrorSse41(src.pixels.data(), src.width * 3, n, sx, sy, gsx, gsy, target, target_step);
+  return true;
+#else
+  (void)src, (void)n, (void)sx, (void)sy, (void)gsx, (void)gsy, (void)target, (void)target_step, (void)sum;
+  return false;
+#endif
+}
+
+}  // namespace
+
+namespace {
+
+// Division by the grid without a division instruction per row (spans are
+// a few samples long at coarse grids, so the divider showed in profiles):
+// q = v / grid for v >= 0 by a multiply-shift, corrected, so exact.
+struct GridRounder {
+  int grid;
+  uint64_t inverse;  // ceil(2^32 / grid)
+  explicit GridRounder(int g) : grid(g), inverse(((uint64_t{1} << 32) + uint64_t(g) - 1) / uint64_t(g)) {}
+  int Div(int v) const {
+    if (grid == 1) return v;
+    int64_t q = int64_t((uint64_t(uint32_t(v)) * inverse) >> 32);
+    while (q * grid > v) --q;
+    while ((q + 1) * grid <= v) ++q;
+    return int(q);
+  }
+  // The first multiple of the grid at or after v >= 0.
+  int Up(int v) const {
+    const int q = Div(v);
+    return q * grid == v ? v : (q + 1) * grid;
+  }
+};
+
 // Draws pixels first, first + grid, ... <= last of row y, whose source
 // positions start at (sx, sy) and step by (gsx, gsy) per drawn pixel (32.32
 // fixed point). `sink.Target(y, first, n)` says where the n pixels go
 // (contiguous), `sink.Done(y, first, n, pixels)` takes them.
 template <typename Sink>
-inline void DrawSpan(const Image& src, int y, int first, int last, int grid, int64_t sx, int64_t sy, int64_t gsx,
-                     int64_t gsy, Sink& sink) {
+inline void DrawSpan(const Image& src, int y, int first, int last, const GridRounder& grid, int64_t sx, int64_t sy,
+                     int64_t gsx, int64_t gsy, Sink& sink) {
   if (first > last) return;
-  const int n = (last - first) / grid + 1;
+  const int n = grid.Div(last - first) + 1;
   const SpanGeometry g = GeometryOf(src);
   // The source position is linear along the span: when both ends are
   // inside the picture every pixel is, and the clamps can go.
   const int64_t ex = sx + int64_t(n - 1) * gsx, ey = sy + int64_t(n - 1) * gsy;
   const bool inside = std::min(sx, ex) >= 0 && std::max(sx, ex) >> 16 <= g.xmax && std::min(sy, ey) >= 0 &&
                       std::max(sy, ey) >> 16 <= g.ymax;
+  if (inside && sink.Span(src, y, first, n, sx, sy, gsx, gsy)) return;
   uint8_t* px = sink.Target(y, first, n);
   if (!inside || !SampleSpanSimd(src, n, sx, sy, gsx, gsy, px))
     SampleSpanPortable(src, n, sx, sy, gsx, gsy, !inside, px);
@@ -258,9 +331,10 @@ inline void DrawSpan(const Image& src, int y, int first, int last, int grid, int
 // Copies pixels first, first + grid, ... <= last of row y of `src` as they
 // are: a span that did not move.
 template <typename Sink>
-inline void CopySpan(const Image& src, int y, int first, int last, int grid, Sink& sink) {
+inline void CopySpan(const Image& src, int y, int first, int last, const GridRounder& rounder, Sink& sink) {
   if (first > last) return;
-  const int n = (last - first) / grid + 1;
+  const int grid = rounder.grid;
+  const int n = rounder.Div(last - first) + 1;
   uint8_t* px = sink.Target(y, first, n);
   const uint8_t* from = src.row(y) + first * 3;
   if (grid == 1) {
@@ -277,6 +351,9 @@ struct ImageSink {
   Image* dst;
   int grid;
   std::vector<uint8_t> scratch;
+  bool Stop() const { return false; }
+  // A span inside the picture, sampled and taken at once; false: use Target and Done.
+  bool Span(const Image&, int, int, int, int64_t, int64_t, int64_t, int64_t) { return false; }
   uint8_t* Target(int y, int first, int n) {
     if (grid == 1) return dst->row(y) + first * 3;
     if (scratch.size() < size_t(n) * 3) scratch.resize(size_t(n) * 3);
@@ -294,7 +371,17 @@ struct ErrorSink {
   const FrameView* target;
   int grid;
   WarpError* e;
+  uint64_t give_up_above;
   std::vector<uint8_t> scratch;
+  bool Stop() const { return e->sum > give_up_above; }
+  bool Span(const Image& src, int y, int first, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy) {
+    uint64_t sum;
+    if (!SpanErrorSimd(src, n, sx, sy, gsx, gsy, target->data + y * target->stride + first * 3, 3 * grid, &sum))
+      return false;
+    e->sum += sum;
+    e->samples += uint64_t(n) * 3;
+    return true;
+  }
   uint8_t* Target(int, int, int n) {
     if (scratch.size() < size_t(n) * 3) scratch.resize(size_t(n) * 3);
     return scratch.data();
@@ -316,6 +403,7 @@ template <typename Sink>
 void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                 const std::vector<Triangle>& tris, int grid, Sink& sink) {
   const int w = src.width, h = src.height;
+  const GridRounder round_up(grid);
   TriangleSetup t;
   for (const Triangle& tri : tris) {
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
@@ -325,12 +413,13 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
                        src_knots[tri.c] == dst_knots[tri.c];
     const int64_t dsx = ToFixed(t.m[0]);
     const int64_t dsy = ToFixed(t.m[3]);
-    for (int y = t.ymin + (grid - t.ymin % grid) % grid; y <= t.ymax; y += grid) {
+    for (int y = round_up.Up(t.ymin); y <= t.ymax; y += grid) {
+      if (sink.Stop()) return;
       int lo, hi;
       RowSpan(t, y, w, &lo, &hi);
       if (lo > hi) continue;
       if (still) {
-        CopySpan(src, y, lo + (grid - lo % grid) % grid, hi, grid, sink);
+        CopySpan(src, y, round_up.Up(lo), hi, round_up, sink);
         continue;
       }
       double fsx = t.m[0] * lo + t.m[1] * y + t.m[2];
@@ -339,11 +428,11 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
       fsy = std::clamp(fsy, -2.0 * h, 3.0 * h);
       int64_t sx = ToFixed(fsx);
       int64_t sy = ToFixed(fsy);
-      const int first = lo + (grid - lo % grid) % grid;  // the same start value, advanced exactly
+      const int first = round_up.Up(lo);  // the same start value, advanced exactly
       sx += (first - lo) * dsx;
       sy += (first - lo) * dsy;
       if (first > hi) continue;
-      DrawSpan(src, y, first, hi, grid, sx, sy, dsx * grid, dsy * grid, sink);
+      DrawSpan(src, y, first, hi, round_up, sx, sy, dsx * grid, dsy * grid, sink);
     }
   }
 }
@@ -358,10 +447,11 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
 }
 
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-                           const std::vector<Triangle>& tris, const FrameView& target, int grid) {
+                           const std::vector<Triangle>& tris, const FrameView& target, int grid,
+                           uint64_t give_up_above) {
   WarpError e;
   if (src.width < 2 || src.height < 2 || target.width != src.width || target.height != src.height || grid < 1) return e;
-  ErrorSink sink{&target, grid, &e, {}};
+  ErrorSink sink{&target, grid, &e, give_up_above, {}};
   RasterMesh(src, src_knots, dst_knots, tris, grid, sink);
   return e;
 }
@@ -542,8 +632,9 @@ void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid)
   if (w < 2 || h < 2 || dst->width != w || dst->height != h || field.width != w || field.height != h || grid < 1)
     return;
   ImageSink sink{dst, grid, {}};
+  const GridRounder rounder(grid);
   if (field.identity) {
-    for (int y = 0; y < h; y += grid) CopySpan(src, y, 0, w - 1, grid, sink);
+    for (int y = 0; y < h; y += grid) CopySpan(src, y, 0, w - 1, rounder, sink);
     return;
   }
   const size_t cols = field.xs.size(), rows = field.ys.size();
@@ -569,7 +660,7 @@ void WarpTpsField(const Image& src, const TpsField& field, Image* dst, int grid)
         if (first > x_last) continue;
         const double fsx = std::clamp(lx[i] + stx * (first - x0), -2.0 * w, 3.0 * w);
         const double fsy = std::clamp(ly[i] + sty * (first - x0), -2.0 * h, 3.0 * h);
-        DrawSpan(src, y, first, x_last, grid, ToFixed(fsx),
+        DrawSpan(src, y, first, x_last, rounder, ToFixed(fsx),
                  ToFixed(fsy),
                  ToFixed(stx * grid),
                  ToFixed(sty * grid), sink);

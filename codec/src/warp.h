@@ -31,8 +31,12 @@ struct WarpError {
   uint64_t samples = 0;  // pixel channels visited
   double mean() const { return samples ? double(sum) / samples : 0.0; }
 };
+// With `give_up_above`, the measurement may stop as soon as the sum passes
+// it (a candidate that cannot win): the sum returned is then above it, and
+// neither it nor the samples are the whole triangles'.
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-                           const std::vector<Triangle>& tris, const FrameView& target, int grid);
+                           const std::vector<Triangle>& tris, const FrameView& target, int grid,
+                           uint64_t give_up_above = UINT64_MAX);
 
 // The same picture computed the obvious way: for every pixel, the last
 // triangle that contains it, its affine map in double precision and a

@@ -52,6 +52,8 @@ enum class KeyframeCodec : uint32_t { kWebP = 0, kAv1 = 1 };
 // chose at earlier packets.
 enum class ViewRanking : uint32_t { kNearest = 0, kRbf = 1 };
 
+constexpr int kMaxKnotSearchPasses = 8;  // EncoderConfig::knot_search_passes
+
 struct EncoderConfig {
   StreamInfo stream;                     // width, height and frame rate: required
   double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
@@ -75,6 +77,10 @@ struct EncoderConfig {
                                          // (mean absolute error x samples, about 2-8 thousand samples a knot)
                                          // plus this times its bits; 0: the tracker's knots as they are,
                                          // except those clearly better held still
+  int knot_search_passes = 2;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
+                                         // first, a knot whose triangles changed tries a step further or
+                                         // back on each axis (a local search of all knots together; 1: each
+                                         // knot chosen once, against neighbours not yet moved)
   bool predict_from_history = true;      // knot packets may predict from the motions decoded before (the
                                          // previous one, the motion subspace): 7-20 % fewer bits, but a lost
                                          // packet then puts the receiver off until the next knot refresh
