@@ -204,6 +204,42 @@ TEST(WarpTest, SimdSamplerEqualsPortableSampler) {
 #endif
 }
 
+TEST(WarpTest, SimdSpanErrorEqualsPortableSpanError) {
+  // The knot search's fused sample-and-compare span against sampling the
+  // portable way and comparing: the same sum on every span, target pixels
+  // strided as on a coarse grid.
+  std::mt19937 rng(22);
+  const Image src = RandomPicture(rng, 203, 117, false);
+  const Image target = RandomPicture(rng, 203 * 5, 117, true);  // room for a stride of 5 pixels
+  std::uniform_real_distribution<double> px(0, 202), py(0, 116), step(-1.7, 1.7);
+  std::uniform_int_distribution<int> len(1, 150), stride(1, 5);
+  int simd_spans = 0;
+  for (int trial = 0; trial < 4000; ++trial) {
+    const int n = len(rng), g = stride(rng);
+    const double x0 = px(rng), y0 = py(rng), dx = step(rng) * (trial % 3 ? 1 : 0.01), dy = step(rng) * (trial % 2);
+    const double x1 = x0 + dx * (n - 1), y1 = y0 + dy * (n - 1);
+    if (x1 < 0 || x1 > 201.9 || y1 < 0 || y1 > 115.9) continue;
+    const int64_t sx = std::llround(x0 * 4294967296.0), sy = std::llround(y0 * 4294967296.0);
+    const int64_t gx = std::llround(dx * 4294967296.0), gy = std::llround(dy * 4294967296.0);
+    // The target span ends on the buffer's last pixel now and then.
+    const size_t last = target.pixels.size() - 3;
+    const size_t first = trial % 7 == 0 && last >= size_t(n - 1) * 3 * g ? last - size_t(n - 1) * 3 * g
+                                                                         : size_t(trial % 50) * 3;
+    const uint8_t* t = target.pixels.data() + first;
+    const uint64_t slow = SpanErrorPortable(src, n, sx, sy, gx, gy, t, 3 * g);
+    uint64_t fast = ~uint64_t{0};
+    if (!SpanErrorSimd(src, n, sx, sy, gx, gy, t, 3 * g, &fast)) continue;
+    ++simd_spans;
+    ASSERT_EQ(fast, slow) << "trial " << trial;
+  }
+  std::printf("%d spans through the SIMD span error\n", simd_spans);
+#if defined(__x86_64__)
+  if (__builtin_cpu_supports("sse4.1") && __builtin_cpu_supports("ssse3")) {
+    EXPECT_GT(simd_spans, 1000);
+  }
+#endif
+}
+
 TEST(WarpTest, SubpixelTranslationOfCheckerboard) {
   // The smallest case: the two-triangle mesh of a 16x16 0/255 checkerboard
   // moved by a sub-pixel shift. Pixel (0,0) samples the source at
@@ -413,11 +449,13 @@ TEST(WarpTest, GridRenderEqualsFullRenderOnItsPixels) {
   }
 }
 
-TEST(WarpTest, MeasuredErrorEqualsErrorOfTheRender) {
-  // The encoder's knot search measures its triangles' error with a fused
-  // sample-and-compare span (SIMD where it can): the same sum, sample for
-  // sample, as drawing each triangle on the grid and comparing the pixels
-  // it drew with the target, the slow way.
+TEST(WarpTest, MeasuredErrorIsTheErrorOfTheRender) {
+  // The encoder's knot search measures its triangles' error row by row
+  // (edges found by a multiplication, spans by the fused sample-and-compare)
+  // against drawing each triangle on the grid and comparing the pixels it
+  // drew with the target, the slow way: the same samples but for pixels
+  // whose centres lie on an edge (at most the two ends of a row of a
+  // triangle), so the same sum within those.
   std::mt19937 rng(12);
   for (int grid : {1, 2, 5}) {
     for (int trial = 0; trial < 20; ++trial) {
@@ -427,33 +465,46 @@ TEST(WarpTest, MeasuredErrorEqualsErrorOfTheRender) {
       const FrameView target{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
       const Mesh m = RandomMesh(rng, w, h, 3 + trial);
       const std::vector<Knot> dst = Displace(rng, m, w, h, trial % 4 == 0 ? 15.0 : 2.0, trial % 4 != 0);
-      uint64_t sum = 0, samples = 0;
+      uint64_t total = 0;
       for (const Triangle& t : m.tris) {
         Image zero = Filled(w, h, 0), full = Filled(w, h, 255);
         WarpMesh(src, m.knots, dst, {t}, &zero, grid);
         WarpMesh(src, m.knots, dst, {t}, &full, grid);
-        for (int y = 0; y < h; y += grid)
+        uint64_t sum = 0, samples = 0;
+        int rows = 0;
+        for (int y = 0; y < h; y += grid) {
+          bool row = false;
           for (int x = 0; x < w; x += grid) {
             const size_t i = (static_cast<size_t>(y) * w + x) * 3;
             if (zero.pixels[i] != full.pixels[i] || zero.pixels[i + 1] != full.pixels[i + 1] ||
                 zero.pixels[i + 2] != full.pixels[i + 2])
               continue;  // not drawn
             for (int c = 0; c < 3; ++c) sum += std::abs(int(zero.pixels[i + c]) - int(target_image.pixels[i + c]));
-            samples += 3;
+            samples += 3, row = true;
           }
+          rows += row;
+        }
+        const WarpError e = MeasureWarpError(src, m.knots, dst, {t}, target, grid);
+        const int64_t extra = std::abs(int64_t(e.samples) - int64_t(samples)) / 3;
+        ASSERT_LE(extra, 2 * (rows + 1)) << "grid " << grid << " trial " << trial;
+        ASSERT_LE(std::abs(int64_t(e.sum) - int64_t(sum)), 765 * 2 * (rows + 1)) << "grid " << grid << " trial " << trial;
+        if (samples > 300) {
+          EXPECT_NEAR(double(e.samples), double(samples), 0.05 * double(samples));
+          EXPECT_NEAR(e.mean(), double(sum) / double(samples), 0.03 * double(sum) / double(samples) + 0.05);
+        }
+        total += e.sum;
       }
-      const WarpError e = MeasureWarpError(src, m.knots, dst, m.tris, target, grid);
-      ASSERT_EQ(e.sum, sum) << "grid " << grid << " trial " << trial;
-      ASSERT_EQ(e.samples, samples) << "grid " << grid << " trial " << trial;
       // Told to give up above a sum it reaches, it may stop early, with a
       // sum above the limit; above the whole sum it measures it all.
-      if (sum > 1) {
-        const WarpError part = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, sum / 2);
-        EXPECT_GT(part.sum, sum / 2);
-        EXPECT_LE(part.sum, sum);
-        const WarpError whole = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, sum);
-        EXPECT_EQ(whole.sum, sum);
-        EXPECT_EQ(whole.samples, samples);
+      const WarpError all = MeasureWarpError(src, m.knots, dst, m.tris, target, grid);
+      EXPECT_EQ(all.sum, total);
+      if (all.sum > 1) {
+        const WarpError part = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, all.sum / 2);
+        EXPECT_GT(part.sum, all.sum / 2);
+        EXPECT_LE(part.sum, all.sum);
+        const WarpError whole = MeasureWarpError(src, m.knots, dst, m.tris, target, grid, all.sum);
+        EXPECT_EQ(whole.sum, all.sum);
+        EXPECT_EQ(whole.samples, all.samples);
       }
     }
   }

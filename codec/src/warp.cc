@@ -20,6 +20,7 @@ namespace {
 // pixels on it between them without gap or overlap.
 struct Edge {
   double A, B, C;
+  double neg_inv_a;  // -1 / A (0 when A is 0), for RowSpanApprox
 };
 
 struct TriangleSetup {
@@ -47,6 +48,7 @@ TriangleSetup Setup(const Knot& d0, const Knot& d1in, const Knot& d2in, const Kn
     t.e[i].A = double(a.y) - double(b.y);
     t.e[i].B = double(b.x) - double(a.x);
     t.e[i].C = double(a.x) * double(b.y) - double(a.y) * double(b.x);
+    t.e[i].neg_inv_a = t.e[i].A != 0 ? -1.0 / t.e[i].A : 0.0;
   }
   // M = S * D^-1 with D, S the edge vectors from vertex 0.
   const double dx1 = double(d1.x) - d0.x, dy1 = double(d1.y) - d0.y;
@@ -79,6 +81,28 @@ void RowSpan(const TriangleSetup& t, int y, int width, int* lo, int* hi) {
       xlo = std::max(xlo, -k / e.A);  // x >= t
     } else if (e.A < 0) {
       xhi = std::min(xhi, -k / e.A);  // x < t
+    } else if (!(k > 0 || (k == 0 && e.B > 0))) {
+      *lo = 1;
+      *hi = 0;
+      return;
+    }
+  }
+  *lo = std::max(0, static_cast<int>(std::ceil(std::clamp(xlo, -1.0, double(width)))));
+  *hi = std::min(width - 1, static_cast<int>(std::ceil(std::clamp(xhi, -1.0, double(width)))) - 1);
+}
+
+// RowSpan with a multiplication where it divides: a pixel whose centre is
+// on an edge (within a rounding) may go to either triangle or both. For
+// measuring an error, not for drawing: the knot search calls it for every
+// row of every candidate, and the divisions showed in its profile.
+void RowSpanApprox(const TriangleSetup& t, int y, int width, int* lo, int* hi) {
+  double xlo = -1, xhi = width;
+  for (const Edge& e : t.e) {
+    const double k = e.B * y + e.C;
+    if (e.A > 0) {
+      xlo = std::max(xlo, k * e.neg_inv_a);
+    } else if (e.A < 0) {
+      xhi = std::min(xhi, k * e.neg_inv_a);
     } else if (!(k > 0 || (k == 0 && e.B > 0))) {
       *lo = 1;
       *hi = 0;
@@ -263,8 +287,6 @@ bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx
 #endif
 }
 
-namespace {
-
 // SpanErrorSse41 where this CPU and span allow it (as SampleSpanSimd).
 bool SpanErrorSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, const uint8_t* target,
                    int target_step, uint64_t* sum) {
@@ -281,7 +303,16 @@ bool SpanErrorSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx,
 #endif
 }
 
-}  // namespace
+
+uint64_t SpanErrorPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy,
+                           const uint8_t* target, int target_step) {
+  std::vector<uint8_t> px(size_t(std::max(n, 0)) * 3);
+  SampleSpanPortable(src, n, sx, sy, gsx, gsy, /*clamp=*/false, px.data());
+  uint64_t sum = 0;
+  for (int i = 0; i < n; ++i, target += target_step)
+    for (int c = 0; c < 3; ++c) sum += uint64_t(std::abs(int(px[3 * i + c]) - int(target[c])));
+  return sum;
+}
 
 namespace {
 
@@ -348,6 +379,7 @@ inline void CopySpan(const Image& src, int y, int first, int last, const GridRou
 // Sinks. Writing into an image: with grid 1 the pixels go straight into
 // the row; otherwise through a scratch span, then every grid-th pixel.
 struct ImageSink {
+  static constexpr bool kExactEdges = true;  // a picture: every pixel drawn once
   Image* dst;
   int grid;
   std::vector<uint8_t> scratch;
@@ -368,6 +400,7 @@ struct ImageSink {
 
 // Comparing with a target frame.
 struct ErrorSink {
+  static constexpr bool kExactEdges = false;  // an error: a pixel on an edge may count twice or not at all
   const FrameView* target;
   int grid;
   WarpError* e;
@@ -416,7 +449,8 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
     for (int y = round_up.Up(t.ymin); y <= t.ymax; y += grid) {
       if (sink.Stop()) return;
       int lo, hi;
-      RowSpan(t, y, w, &lo, &hi);
+      if constexpr (Sink::kExactEdges) RowSpan(t, y, w, &lo, &hi);
+      else RowSpanApprox(t, y, w, &lo, &hi);
       if (lo > hi) continue;
       if (still) {
         CopySpan(src, y, round_up.Up(lo), hi, round_up, sink);

@@ -53,6 +53,14 @@ void WarpMeshReference(const Image& src, const std::vector<Knot>& src_knots, con
 void SampleSpanPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, bool clamp,
                         uint8_t* out);
 bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out);
+// What MeasureWarpError adds up for a span: the sum of |sample - target|
+// over the n samples and three channels, the target's pixels target_step
+// bytes apart. The SIMD one samples and compares in one go (the knot
+// search's inner loop), under the same conditions as SampleSpanSimd.
+uint64_t SpanErrorPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy,
+                           const uint8_t* target, int target_step);
+bool SpanErrorSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, const uint8_t* target,
+                   int target_step, uint64_t* sum);
 
 // ---------------------------------------------------------------------------
 // Thin-plate-spline warp: the smooth map (r^2 log r plus an affine part) that
