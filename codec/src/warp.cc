@@ -208,24 +208,33 @@ namespace {
 // pairs (x0, x0 + 1) of each channel for madd.
 #define KNOTCAST_PAIRS 0, 1, 6, 7, 2, 3, 8, 9, 4, 5, 10, 11, -1, -1, -1, -1
 
+// One bilinear sample at (sx, sy) (32.32), its b g r in the low three
+// bytes and 0 in the fourth: the arithmetic of SamplePixel, four channels
+// at once (the fourth a copy of nothing).
+__attribute__((target("ssse3,sse4.1"), always_inline)) inline __m128i BilinearSse41(const uint8_t* s, int stride,
+                                                                                     int64_t sx, int64_t sy,
+                                                                                     __m128i pairs, __m128i round) {
+  const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
+  const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
+  const uint8_t* p = s + (cy >> 16) * stride + (cx >> 16) * 3;
+  const __m128i top = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
+  const __m128i bottom = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
+  const __m128i v = _mm_srli_epi16(_mm_add_epi16(_mm_mullo_epi16(top, _mm_set1_epi16(int16_t(256 - fy))),
+                                                 _mm_mullo_epi16(bottom, _mm_set1_epi16(int16_t(fy)))),
+                                   1);
+  __m128i r = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs), _mm_set1_epi32((fx << 16) | (256 - fx)));
+  r = _mm_srli_epi32(_mm_add_epi32(r, round), 15);
+  r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
+  return _mm_cvtsi32_si128(_mm_cvtsi128_si32(r));
+}
+
 // SSSE3 + SSE4.1, one pixel per step.
 __attribute__((target("ssse3,sse4.1"))) void SampleSse41(const uint8_t* s, int stride, int n, int64_t sx, int64_t sy,
                                                          int64_t gsx, int64_t gsy, uint8_t* out) {
   const __m128i pairs = _mm_setr_epi8(KNOTCAST_PAIRS);
   const __m128i round = _mm_set1_epi32(1 << 14);
   for (int i = 0; i < n; ++i, sx += gsx, sy += gsy) {
-    const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
-    const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
-    const uint8_t* p = s + (cy >> 16) * stride + (cx >> 16) * 3;
-    const __m128i top = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
-    const __m128i bottom = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
-    const __m128i v = _mm_srli_epi16(_mm_add_epi16(_mm_mullo_epi16(top, _mm_set1_epi16(int16_t(256 - fy))),
-                                                   _mm_mullo_epi16(bottom, _mm_set1_epi16(int16_t(fy)))),
-                                     1);
-    __m128i r = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs), _mm_set1_epi32((fx << 16) | (256 - fx)));
-    r = _mm_srli_epi32(_mm_add_epi32(r, round), 15);
-    r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
-    const uint32_t bgr = static_cast<uint32_t>(_mm_cvtsi128_si32(r));
+    const uint32_t bgr = static_cast<uint32_t>(_mm_cvtsi128_si32(BilinearSse41(s, stride, sx, sy, pairs, round)));
     // Four bytes, the last one overwritten by the next pixel; the last pixel three.
     std::memcpy(out + 3 * i, &bgr, i + 1 < n ? 4 : 3);
   }
@@ -242,20 +251,9 @@ __attribute__((target("ssse3,sse4.1"))) uint64_t SpanErrorSse41(const uint8_t* s
   const __m128i round = _mm_set1_epi32(1 << 14);
   __m128i acc = _mm_setzero_si128();
   for (int i = 0; i < n; ++i, sx += gsx, sy += gsy, target += target_step) {
-    const int32_t cx = static_cast<int32_t>(sx >> 16) + kHalfStep, cy = static_cast<int32_t>(sy >> 16) + kHalfStep;
-    const int fx = (cx >> 8) & 0xFF, fy = (cy >> 8) & 0xFF;
-    const uint8_t* p = s + (cy >> 16) * stride + (cx >> 16) * 3;
-    const __m128i top = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p)));
-    const __m128i bottom = _mm_cvtepu8_epi16(_mm_loadl_epi64(reinterpret_cast<const __m128i*>(p + stride)));
-    const __m128i v = _mm_srli_epi16(_mm_add_epi16(_mm_mullo_epi16(top, _mm_set1_epi16(int16_t(256 - fy))),
-                                                   _mm_mullo_epi16(bottom, _mm_set1_epi16(int16_t(fy)))),
-                                     1);
-    __m128i r = _mm_madd_epi16(_mm_shuffle_epi8(v, pairs), _mm_set1_epi32((fx << 16) | (256 - fx)));
-    r = _mm_srli_epi32(_mm_add_epi32(r, round), 15);
-    r = _mm_packus_epi16(_mm_packus_epi32(r, r), r);
     // b g r 0 against the target's b g r 0 (three bytes read: the last
     // pixel of a picture has nothing after it).
-    const __m128i got = _mm_cvtsi32_si128(_mm_cvtsi128_si32(r));
+    const __m128i got = BilinearSse41(s, stride, sx, sy, pairs, round);
     const int32_t want = int32_t(target[0]) | int32_t(target[1]) << 8 | int32_t(target[2]) << 16;
     acc = _mm_add_epi64(acc, _mm_sad_epu8(got, _mm_cvtsi32_si128(want)));
   }
