@@ -175,33 +175,53 @@ void CheckAgainstReference(const Case& cs, int trials, uint32_t seed, double min
   ::testing::Test::RecordProperty("identical_share", std::to_string(share));
 }
 
-// The SIMD sampler gives the portable one's bytes exactly, on random spans
-// anywhere inside the picture (steps forwards, backwards, steep, tiny).
-TEST(WarpTest, SimdSamplerEqualsPortableSampler) {
-  std::mt19937 rng(21);
-  const Image src = RandomPicture(rng, 203, 117, false);
+// A random span of the 203x117 test picture in 32.32 fixed point: steps
+// forwards, backwards, steep, tiny. False when it leaves the picture (the
+// SIMD span code needs positions inside).
+struct FixedSpan {
+  int n = 0;
+  int64_t sx = 0, sy = 0, gx = 0, gy = 0;
+};
+bool RandomSpanInside(std::mt19937& rng, int trial, int max_len, FixedSpan* span) {
   std::uniform_real_distribution<double> px(0, 202), py(0, 116), step(-1.7, 1.7);
-  std::uniform_int_distribution<int> len(1, 300);
-  int simd_spans = 0;
-  for (int trial = 0; trial < 4000; ++trial) {
-    const int n = len(rng);
-    const double x0 = px(rng), y0 = py(rng), dx = step(rng) * (trial % 3 ? 1 : 0.01), dy = step(rng) * (trial % 2);
-    const double x1 = x0 + dx * (n - 1), y1 = y0 + dy * (n - 1);
-    if (x1 < 0 || x1 > 201.9 || y1 < 0 || y1 > 115.9) continue;  // the SIMD sampler needs positions inside
-    const int64_t sx = std::llround(x0 * 4294967296.0), sy = std::llround(y0 * 4294967296.0);
-    const int64_t gx = std::llround(dx * 4294967296.0), gy = std::llround(dy * 4294967296.0);
-    std::vector<uint8_t> a(size_t(n) * 3, 0), b(size_t(n) * 3, 1);
-    SampleSpanPortable(src, n, sx, sy, gx, gy, false, a.data());
-    if (!SampleSpanSimd(src, n, sx, sy, gx, gy, b.data())) continue;
-    ++simd_spans;
-    ASSERT_EQ(a, b) << "trial " << trial;
-  }
-  std::printf("%d spans through the SIMD sampler\n", simd_spans);
+  std::uniform_int_distribution<int> len(1, max_len);
+  const int n = len(rng);
+  const double x0 = px(rng), y0 = py(rng), dx = step(rng) * (trial % 3 ? 1 : 0.01), dy = step(rng) * (trial % 2);
+  const double x1 = x0 + dx * (n - 1), y1 = y0 + dy * (n - 1);
+  if (x1 < 0 || x1 > 201.9 || y1 < 0 || y1 > 115.9) return false;
+  *span = FixedSpan{n, std::llround(x0 * 4294967296.0), std::llround(y0 * 4294967296.0),
+                    std::llround(dx * 4294967296.0), std::llround(dy * 4294967296.0)};
+  return true;
+}
+
+// Most random spans must have gone through the SIMD code where the CPU has it.
+void ExpectManySimdSpans(int simd_spans) {
 #if defined(__x86_64__)
   if (__builtin_cpu_supports("sse4.1") && __builtin_cpu_supports("ssse3")) {
     EXPECT_GT(simd_spans, 1000);
   }
+#else
+  (void)simd_spans;
 #endif
+}
+
+// The SIMD sampler gives the portable one's bytes exactly, on random spans
+// anywhere inside the picture.
+TEST(WarpTest, SimdSamplerEqualsPortableSampler) {
+  std::mt19937 rng(21);
+  const Image src = RandomPicture(rng, 203, 117, false);
+  int simd_spans = 0;
+  for (int trial = 0; trial < 4000; ++trial) {
+    FixedSpan sp;
+    if (!RandomSpanInside(rng, trial, 300, &sp)) continue;
+    std::vector<uint8_t> a(size_t(sp.n) * 3, 0), b(size_t(sp.n) * 3, 1);
+    SampleSpanPortable(src, sp.n, sp.sx, sp.sy, sp.gx, sp.gy, false, a.data());
+    if (!SampleSpanSimd(src, sp.n, sp.sx, sp.sy, sp.gx, sp.gy, b.data())) continue;
+    ++simd_spans;
+    ASSERT_EQ(a, b) << "trial " << trial;
+  }
+  std::printf("%d spans through the SIMD sampler\n", simd_spans);
+  ExpectManySimdSpans(simd_spans);
 }
 
 TEST(WarpTest, SimdSpanErrorEqualsPortableSpanError) {
@@ -211,33 +231,25 @@ TEST(WarpTest, SimdSpanErrorEqualsPortableSpanError) {
   std::mt19937 rng(22);
   const Image src = RandomPicture(rng, 203, 117, false);
   const Image target = RandomPicture(rng, 203 * 5, 117, true);  // room for a stride of 5 pixels
-  std::uniform_real_distribution<double> px(0, 202), py(0, 116), step(-1.7, 1.7);
-  std::uniform_int_distribution<int> len(1, 150), stride(1, 5);
+  std::uniform_int_distribution<int> stride(1, 5);
   int simd_spans = 0;
   for (int trial = 0; trial < 4000; ++trial) {
-    const int n = len(rng), g = stride(rng);
-    const double x0 = px(rng), y0 = py(rng), dx = step(rng) * (trial % 3 ? 1 : 0.01), dy = step(rng) * (trial % 2);
-    const double x1 = x0 + dx * (n - 1), y1 = y0 + dy * (n - 1);
-    if (x1 < 0 || x1 > 201.9 || y1 < 0 || y1 > 115.9) continue;
-    const int64_t sx = std::llround(x0 * 4294967296.0), sy = std::llround(y0 * 4294967296.0);
-    const int64_t gx = std::llround(dx * 4294967296.0), gy = std::llround(dy * 4294967296.0);
+    FixedSpan sp;
+    if (!RandomSpanInside(rng, trial, 150, &sp)) continue;
+    const int g = stride(rng);
     // The target span ends on the buffer's last pixel now and then.
     const size_t last = target.pixels.size() - 3;
-    const size_t first = trial % 7 == 0 && last >= size_t(n - 1) * 3 * g ? last - size_t(n - 1) * 3 * g
-                                                                         : size_t(trial % 50) * 3;
+    const size_t first = trial % 7 == 0 && last >= size_t(sp.n - 1) * 3 * g ? last - size_t(sp.n - 1) * 3 * g
+                                                                            : size_t(trial % 50) * 3;
     const uint8_t* t = target.pixels.data() + first;
-    const uint64_t slow = SpanErrorPortable(src, n, sx, sy, gx, gy, t, 3 * g);
+    const uint64_t slow = SpanErrorPortable(src, sp.n, sp.sx, sp.sy, sp.gx, sp.gy, t, 3 * g);
     uint64_t fast = ~uint64_t{0};
-    if (!SpanErrorSimd(src, n, sx, sy, gx, gy, t, 3 * g, &fast)) continue;
+    if (!SpanErrorSimd(src, sp.n, sp.sx, sp.sy, sp.gx, sp.gy, t, 3 * g, &fast)) continue;
     ++simd_spans;
     ASSERT_EQ(fast, slow) << "trial " << trial;
   }
   std::printf("%d spans through the SIMD span error\n", simd_spans);
-#if defined(__x86_64__)
-  if (__builtin_cpu_supports("sse4.1") && __builtin_cpu_supports("ssse3")) {
-    EXPECT_GT(simd_spans, 1000);
-  }
-#endif
+  ExpectManySimdSpans(simd_spans);
 }
 
 TEST(WarpTest, SubpixelTranslationOfCheckerboard) {

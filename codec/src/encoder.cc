@@ -874,7 +874,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
   const double lambda = config_.knot_rd_lambda;
-  const int passes = lambda > 0 ? std::max(1, config_.knot_search_passes) : 1;
+  const int passes = lambda > 0 ? config_.knot_search_passes : 1;  // 1.. by Create's check
   // The knots to visit: all at first, then those whose triangles changed.
   std::vector<char> dirty(n, 1);
   auto moved_knot = [&](size_t k) {

@@ -20,7 +20,7 @@ namespace {
 // pixels on it between them without gap or overlap.
 struct Edge {
   double A, B, C;
-  double neg_inv_a;  // -1 / A (0 when A is 0), for RowSpanApprox
+  double neg_inv_a;  // -1 / A (0 when A is 0), for RowSpan<false>
 };
 
 struct TriangleSetup {
@@ -73,36 +73,20 @@ TriangleSetup Setup(const Knot& d0, const Knot& d1in, const Knot& d2in, const Kn
 }
 
 // The pixels [*lo, *hi] of row y inside the triangle (empty when lo > hi).
+// Not `exact`, each edge's bound is a multiplication instead of a division:
+// a pixel whose centre is on an edge (within a rounding) may then go to
+// either triangle or both. That is for measuring an error, not for
+// drawing: the knot search finds the span of every row of every candidate,
+// and the divisions showed in its profile.
+template <bool exact>
 void RowSpan(const TriangleSetup& t, int y, int width, int* lo, int* hi) {
   double xlo = -1, xhi = width;  // inclusive lower bound, exclusive upper bound
   for (const Edge& e : t.e) {
     const double k = e.B * y + e.C;
     if (e.A > 0) {
-      xlo = std::max(xlo, -k / e.A);  // x >= t
+      xlo = std::max(xlo, exact ? -k / e.A : k * e.neg_inv_a);  // x >= t
     } else if (e.A < 0) {
-      xhi = std::min(xhi, -k / e.A);  // x < t
-    } else if (!(k > 0 || (k == 0 && e.B > 0))) {
-      *lo = 1;
-      *hi = 0;
-      return;
-    }
-  }
-  *lo = std::max(0, static_cast<int>(std::ceil(std::clamp(xlo, -1.0, double(width)))));
-  *hi = std::min(width - 1, static_cast<int>(std::ceil(std::clamp(xhi, -1.0, double(width)))) - 1);
-}
-
-// RowSpan with a multiplication where it divides: a pixel whose centre is
-// on an edge (within a rounding) may go to either triangle or both. For
-// measuring an error, not for drawing: the knot search calls it for every
-// row of every candidate, and the divisions showed in its profile.
-void RowSpanApprox(const TriangleSetup& t, int y, int width, int* lo, int* hi) {
-  double xlo = -1, xhi = width;
-  for (const Edge& e : t.e) {
-    const double k = e.B * y + e.C;
-    if (e.A > 0) {
-      xlo = std::max(xlo, k * e.neg_inv_a);
-    } else if (e.A < 0) {
-      xhi = std::min(xhi, k * e.neg_inv_a);
+      xhi = std::min(xhi, exact ? -k / e.A : k * e.neg_inv_a);  // x < t
     } else if (!(k > 0 || (k == 0 && e.B > 0))) {
       *lo = 1;
       *hi = 0;
@@ -266,50 +250,65 @@ __attribute__((target("ssse3,sse4.1"))) uint64_t SpanErrorSse41(const uint8_t* s
 }  // namespace
 #endif
 
-bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out) {
+namespace {
+
+// Whether the SSE4.1 span code can take this span on this CPU. Its 8-byte
+// loads read two bytes past pixel x0 + 1: only the last pixels of the
+// picture have nothing there, and spans reaching its last two rows take
+// the portable code.
+bool SimdSpanFits(const Image& src, int n, int64_t sy, int64_t gsy) {
 #if defined(__x86_64__) || defined(__i386__)
-  // (An AVX2 version, two pixels per step, measured slower here: the
-  // per-pixel address and weight set-up dominates, not the arithmetic.)
   static const bool available = __builtin_cpu_supports("ssse3") && __builtin_cpu_supports("sse4.1");
   if (!available || n <= 0) return false;
-  // The 8-byte loads read two bytes past pixel x0 + 1: only the last pixels
-  // of the picture have nothing there, and spans reaching its last two rows
-  // take the portable sampler.
   const int64_t ey = sy + int64_t(n - 1) * gsy;
-  if (((std::max(sy, ey) >> 16) + kHalfStep) >> 16 >= src.height - 2) return false;
+  return (((std::max(sy, ey) >> 16) + kHalfStep) >> 16) < src.height - 2;
+#else
+  (void)src, (void)n, (void)sy, (void)gsy;
+  return false;
+#endif
+}
+
+// Sum over n pixels and three channels of |px - target|, the target's
+// pixels target_step bytes apart.
+uint64_t SumAbsDiff(const uint8_t* px, int n, const uint8_t* target, int target_step) {
+  uint64_t sum = 0;
+  for (int i = 0; i < n; ++i, px += 3, target += target_step)
+    sum += std::abs(px[0] - target[0]) + std::abs(px[1] - target[1]) + std::abs(px[2] - target[2]);
+  return sum;
+}
+
+}  // namespace
+
+bool SampleSpanSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, uint8_t* out) {
+  // (An AVX2 version, two pixels per step, measured slower here: the
+  // per-pixel address and weight set-up dominates, not the arithmetic.)
+  if (!SimdSpanFits(src, n, sy, gsy)) return false;
+#if defined(__x86_64__) || defined(__i386__)
   SampleSse41(src.pixels.data(), src.width * 3, n, sx, sy, gsx, gsy, out);
   return true;
 #else
-  (void)src, (void)n, (void)sx, (void)sy, (void)gsx, (void)gsy, (void)out;
+  (void)sx, (void)gsx, (void)out;
   return false;
 #endif
 }
 
-// SpanErrorSse41 where this CPU and span allow it (as SampleSpanSimd).
 bool SpanErrorSimd(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy, const uint8_t* target,
                    int target_step, uint64_t* sum) {
+  if (!SimdSpanFits(src, n, sy, gsy)) return false;
 #if defined(__x86_64__) || defined(__i386__)
-  static const bool available = __builtin_cpu_supports("ssse3") && __builtin_cpu_supports("sse4.1");
-  if (!available || n <= 0) return false;
-  const int64_t ey = sy + int64_t(n - 1) * gsy;
-  if (((std::max(sy, ey) >> 16) + kHalfStep) >> 16 >= src.height - 2) return false;
   *sum = SpanErrorSse41(src.pixels.data(), src.width * 3, n, sx, sy, gsx, gsy, target, target_step);
   return true;
 #else
-  (void)src, (void)n, (void)sx, (void)sy, (void)gsx, (void)gsy, (void)target, (void)target_step, (void)sum;
+  (void)sx, (void)gsx, (void)target, (void)target_step, (void)sum;
   return false;
 #endif
 }
-
 
 uint64_t SpanErrorPortable(const Image& src, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy,
                            const uint8_t* target, int target_step) {
   std::vector<uint8_t> px(size_t(std::max(n, 0)) * 3);
   SampleSpanPortable(src, n, sx, sy, gsx, gsy, /*clamp=*/false, px.data());
-  uint64_t sum = 0;
-  for (int i = 0; i < n; ++i, target += target_step)
-    for (int c = 0; c < 3; ++c) sum += uint64_t(std::abs(int(px[3 * i + c]) - int(target[c])));
-  return sum;
+  return SumAbsDiff(px.data(), n, target, target_step);
 }
 
 namespace {
@@ -418,11 +417,7 @@ struct ErrorSink {
     return scratch.data();
   }
   void Done(int y, int first, int n, const uint8_t* px) {
-    const uint8_t* q = target->data + y * target->stride + first * 3;
-    uint64_t sum = 0;
-    for (int i = 0; i < n; ++i, px += 3, q += 3 * grid)
-      sum += std::abs(px[0] - q[0]) + std::abs(px[1] - q[1]) + std::abs(px[2] - q[2]);
-    e->sum += sum;
+    e->sum += SumAbsDiff(px, n, target->data + y * target->stride + first * 3, 3 * grid);
     e->samples += uint64_t(n) * 3;
   }
 };
@@ -447,8 +442,7 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
     for (int y = round_up.Up(t.ymin); y <= t.ymax; y += grid) {
       if (sink.Stop()) return;
       int lo, hi;
-      if constexpr (Sink::kExactEdges) RowSpan(t, y, w, &lo, &hi);
-      else RowSpanApprox(t, y, w, &lo, &hi);
+      RowSpan<Sink::kExactEdges>(t, y, w, &lo, &hi);
       if (lo > hi) continue;
       if (still) {
         CopySpan(src, y, round_up.Up(lo), hi, round_up, sink);
