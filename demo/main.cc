@@ -163,7 +163,7 @@ const char* kEncodeHelp =
     "  --no-face         do not look for a face; spread the knots over the frame\n"
     "  --rd-lambda L     weight of a knot's bits against its triangles' error when its step is chosen\n"
     "                    (default 100; 0: the tracker's knots as they are)\n"
-    "  --knot-search N   passes of that choice over all the knots, 1..8 (default 2): after the first, a\n"
+    "  --knot-search N   passes of that choice over all the knots, 1..8 (default 4): after the first, a\n"
     "                    knot whose triangles changed tries a step further or back on each axis\n"
     "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
     "                    motion until the next keyframe instead of putting the knots off until a refresh)\n"

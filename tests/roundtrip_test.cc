@@ -323,9 +323,11 @@ TEST(RoundTripTest, KnotChoiceByRateDistortion) {
   // against coding the tracker's knots as they are (lambda 0): at the
   // default lambda no worse a picture, and the larger lambda, the fewer
   // parameter bytes. Fixed-quality keyframes, so only the knots differ.
+  // One pass: the choice itself (the passes after it are the next test's).
   auto run = [](double lambda) {
     EncoderConfig ec = FixedQualityConfig();
     ec.knot_rd_lambda = lambda;
+    ec.knot_search_passes = 1;
     return TrackAndRoundTrip(Frames(), ec);
   };
   const RunResult plain = run(0), chosen = run(EncoderConfig{}.knot_rd_lambda), cheap = run(1000);

@@ -77,7 +77,7 @@ struct EncoderConfig {
                                          // (mean absolute error x samples, about 2-8 thousand samples a knot)
                                          // plus this times its bits; 0: the tracker's knots as they are,
                                          // except those clearly better held still
-  int knot_search_passes = 2;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
+  int knot_search_passes = 4;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
                                          // first, a knot whose triangles changed tries a step further or
                                          // back on each axis (a local search of all knots together; 1: each
                                          // knot chosen once, against neighbours not yet moved)
