@@ -73,6 +73,7 @@ struct RunResult {
   size_t frames = 0, keyframes = 0, updates = 0, switches = 0;
   uint64_t bytes = 0, param_bytes = 0;  // all records; knot packets (not keyframes, not view updates)
   std::vector<size_t> update_sizes, refresh_sizes;  // of each view update, each refresh keyframe
+  std::vector<size_t> update_frames;                // the frame of each view update
   double ssim = 0, psnr = 0;                // decoded vs source, mean over frames
   double frozen_ssim = 0, frozen_psnr = 0;  // source frame 0 held, vs source
   std::vector<std::vector<uint8_t>> packets;
@@ -113,7 +114,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       const size_t framed = framing.Add(e.packet);
       out.bytes += framed;
       if (e.keyframe == KeyframeReason::kNone && !e.view_update) out.param_bytes += framed;
-      if (e.view_update) ++out.updates, out.update_sizes.push_back(framed);
+      if (e.view_update) ++out.updates, out.update_sizes.push_back(framed), out.update_frames.push_back(t);
       out.switches += e.view_switch;
       if (e.keyframe == KeyframeReason::kRefresh) out.refresh_sizes.push_back(framed);
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
@@ -532,6 +533,46 @@ TEST(RoundTripTest, ViewUpdatesRefreshWithoutKeyframes) {
   EXPECT_LT(biggest_update, keyframed.refresh_sizes[0] * 3 / 4);
   EXPECT_GT(updated.ssim, keyframed.ssim - 0.005);
   EXPECT_GT(updated.psnr, keyframed.psnr - 0.2);
+}
+
+TEST(RoundTripTest, AmpleBudgetRefreshesMoreOften) {
+  // A mouth that keeps opening and closing, which no warp can draw, so a
+  // refresh is always wanted. At 0.19 bits a pixel a second (8 kbit/s at
+  // 240x176) view updates stay min_update_interval_s (1 s) apart; at four
+  // times the rate the spacing and the pictures shrink to half (never
+  // closer), and the picture is better for it than with 1 s between updates
+  // at that rate (min_update_interval_s = 2, halved).
+  const std::vector<cv::Mat> frames = FramesWithMouth({}, 240, [](int t) {
+    return int(std::lround(4 + 20 * (0.5 - 0.5 * std::cos(2 * M_PI * t / 75.0))));
+  });
+  auto run = [&](double kbps, double min_update_interval_s) {
+    EncoderConfig ec;
+    ec.target_kbps = kbps;
+    ec.expected_duration_s = frames.size() / 30.0;
+    ec.min_update_interval_s = min_update_interval_s;
+    return TrackAndRoundTrip(frames, ec);
+  };
+  auto closest = [](const RunResult& r) {
+    size_t gap = SIZE_MAX;
+    for (size_t i = 1; i < r.update_frames.size(); ++i) gap = std::min(gap, r.update_frames[i] - r.update_frames[i - 1]);
+    return gap;
+  };
+  const RunResult tight = run(8, 1.0), ample = run(32, 1.0), ample_1s = run(32, 2.0);
+  ASSERT_FALSE(HasFailure());
+  Report("8-kbit/s", tight);
+  Report("32-kbit/s", ample);
+  Report("32-kbit/s-updates-1s-apart", ample_1s);
+  std::printf("updates %zu / %zu / %zu, closest %zu / %zu / %zu frames apart\n", tight.updates, ample.updates,
+              ample_1s.updates, closest(tight), closest(ample), closest(ample_1s));
+  ASSERT_GE(tight.updates, 2u);
+  ASSERT_GE(ample.updates, 2u);
+  ASSERT_GE(ample_1s.updates, 2u);
+  EXPECT_GE(closest(tight), 30u) << "1 s at 30 fps";
+  EXPECT_GE(closest(ample_1s), 30u);
+  EXPECT_LT(closest(ample), 30u);
+  EXPECT_GE(closest(ample), 15u) << "never closer than half the interval";
+  EXPECT_GT(ample.updates, ample_1s.updates);
+  EXPECT_GT(ample.ssim, ample_1s.ssim);
 }
 
 // The synthetic clip, moving gently (a head held fairly still), with a dark

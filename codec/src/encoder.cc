@@ -47,6 +47,9 @@ constexpr int kGateSamplesAcross = 100;
 // A new tone is sent when it lowers the mean absolute error of the picture
 // by at least this much (grey levels, on the samples it was fitted to).
 constexpr double kToneWorthGrey = 0.5;
+// A budget of this many bits a pixel a second or more is ample (240x176 at
+// 8 kbit/s: 0.19): refreshes come more often, with smaller pictures.
+constexpr double kAmpleBitsPerPixel = 0.2;
 
 // Copies the frame's rows into `out`, a picture of its size.
 void CopyFrame(const FrameView& frame, Image* out) {
@@ -179,6 +182,19 @@ class EncoderImpl final : public Encoder {
                                                int(kMaxQuantStep));
     quant_step_ = base_step_;
     packet_interval_ = PacketInterval(c);
+    // A generous budget refreshes more often with smaller pictures: past
+    // kAmpleBitsPerPixel the update spacing and the seconds of budget a
+    // keyframe after the first takes shrink with the rate, to half at twice
+    // that. A warp drifts from its view within a second or two whatever the
+    // rate, and a bigger picture does not help the frames after it
+    // (megacrop240 at 16 kbit/s: 1.7 s of 8 grey levels of error before the
+    // first update). The first keyframe keeps its share: updates are never
+    // of a higher quality than it, and a static scene lives on it (vtest240
+    // at 16 kbit/s: SSIM 0.823 instead of 0.902 with it halved too).
+    const double bits_per_pixel_s = c.target_kbps * 1000.0 / (double(st.width) * st.height);
+    const double ample = c.target_kbps > 0 ? std::clamp(bits_per_pixel_s / kAmpleBitsPerPixel, 1.0, 2.0) : 1.0;
+    update_interval_s_ = c.min_update_interval_s / ample;
+    keyframe_budget_s_ = c.min_keyframe_interval_s / ample;
     slot_shown_.assign(receiver_.view_memory(), 0);
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
@@ -292,6 +308,8 @@ class EncoderImpl final : public Encoder {
   double last_error_ = 0;
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
   int packet_interval_ = 1;
+  double update_interval_s_ = 1;  // view updates no closer than this, and the budget one may take
+  double keyframe_budget_s_ = 2;  // seconds of budget a keyframe after the first may take
   std::vector<Held> held_;
   std::vector<Image> spare_images_;  // pictures of spans sent, reused: a fresh one a frame costs page faults
   bool force_keyframe_ = false;  // the last knots were refused: start a new view
@@ -420,7 +438,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
     if (!full.ok()) return full.status();
     image = CodedPicture{std::move(full.value()), 1, config_.keyframe_quality};
   } else {
-    image = EncodePicture(picture, PictureBudget(first ? config_.first_keyframe_seconds : config_.min_keyframe_interval_s, knot_bytes.size() + 16), &picture_hint_, codec);
+    image = EncodePicture(picture, PictureBudget(first ? config_.first_keyframe_seconds : keyframe_budget_s_, knot_bytes.size() + 16), &picture_hint_, codec);
   }
   if (!image.ok()) return image.status();
   kf->set_image(image->bytes.data(), image->bytes.size());
@@ -487,7 +505,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // fewer, larger updates), or the highest below it that fits the budget, in
   // a few encodes.
   const size_t budget =
-      config_.target_kbps <= 0 ? SIZE_MAX : PictureBudget(config_.min_update_interval_s, coded_motion.size() + 24);
+      config_.target_kbps <= 0 ? SIZE_MAX : PictureBudget(update_interval_s_, coded_motion.size() + 24);
   const int ceiling = config_.target_kbps <= 0 ? config_.keyframe_quality
                                                : std::clamp(picture_hint_.quality > 0 ? picture_hint_.quality : 40, 1, 100);
   // Above it as far as the stream is under its budget (a still scene at a
@@ -1081,7 +1099,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // (A knot refresh cannot restore a lost update; a receiver that reports
     // holding the view shown lost none.)
     reason = KeyframeReason::kRequested;
-  } else if (since_key >= (UpdatesOn() ? config_.min_update_interval_s : config_.min_keyframe_interval_s) &&
+  } else if (since_key >= (UpdatesOn() ? update_interval_s_ : config_.min_keyframe_interval_s) &&
              last_error_ > keyframe_error_ && !receiver_.dissolving()) {
     // (The error of a switch's cross-dissolve passes by itself.)
     // Refresh only when the budget can pay for a picture like the last one;
@@ -1094,7 +1112,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     const double picture_bits = 8.0 * (update && last_update_bytes_ > 0 ? last_update_bytes_
                                                                          : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
-    const bool last_interval = left <= (update ? config_.min_update_interval_s : config_.min_keyframe_interval_s);
+    const bool last_interval = left <= (update ? update_interval_s_ : config_.min_keyframe_interval_s);
     const double avail = last_interval ? Budget(now + left) - bits_spent_ - motion_share_ * Budget(left)
                                        : Budget(now + 0.5) - bits_spent_;
     // A smaller picture than the last is worth it at the end (else the bits go unspent).

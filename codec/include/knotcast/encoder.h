@@ -62,7 +62,12 @@ struct EncoderConfig {
   int border_per_edge = 4;               // fixed knots on each frame edge, corners included, 2..64
   int quant_step = 0;                    // knot motion step in 1/8 pixel, 1..64; 0: 1/320 of the larger side,
                                          // moved by rate control
-  double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override
+  // Above 0.2 bits a pixel a second (8.4 kbit/s at 240x176) the budget is
+  // ample: min_update_interval_s and the seconds of budget a keyframe after
+  // the first takes (min_keyframe_interval_s) shrink with the rate, to half
+  // at twice that, for more and smaller refreshes.
+  double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override.
+                                         // Also the seconds of budget a keyframe after the first may take
   double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
                                          // levels, above which a refresh is wanted when the budget allows
@@ -91,7 +96,7 @@ struct EncoderConfig {
                                          // A receiver that lost an update is put right by the next keyframe
                                          // only, so with knot_refresh_s > 0 (a lossy stream without
                                          // feedback) updates are not used
-  double min_update_interval_s = 1.0;    // view updates no closer than this
+  double min_update_interval_s = 1.0;    // view updates no closer than this, and the seconds of budget one may take
   // The receiver keeps stream.view_memory views (bitstream version 5): a
   // keyframe or view update takes an empty slot, else the one shown least
   // recently (a view of other knots first: only views of the knots shown can
