@@ -542,7 +542,7 @@ TEST(RoundTripTest, AmpleBudgetRefreshesMoreOften) {
   // times the rate the spacing and the pictures shrink to half (never
   // closer), and the picture is better for it than with 1 s between updates
   // at that rate (min_update_interval_s = 2, halved).
-  const std::vector<cv::Mat> frames = FramesWithMouth({}, 240, [](int t) {
+  const std::vector<cv::Mat> frames = FramesWithMouth({}, 150, [](int t) {
     return int(std::lround(4 + 20 * (0.5 - 0.5 * std::cos(2 * M_PI * t / 75.0))));
   });
   auto run = [&](double kbps, double min_update_interval_s) {
@@ -550,6 +550,11 @@ TEST(RoundTripTest, AmpleBudgetRefreshesMoreOften) {
     ec.target_kbps = kbps;
     ec.expected_duration_s = frames.size() / 30.0;
     ec.min_update_interval_s = min_update_interval_s;
+    // The refreshes are under test, and the test must stay quick under the
+    // sanitizers: one pass of the knot search, a first keyframe that repays
+    // its budget within the first second, a 5-second clip.
+    ec.knot_search_passes = 1;
+    ec.first_keyframe_seconds = 1.0;
     return TrackAndRoundTrip(frames, ec);
   };
   auto closest = [](const RunResult& r) {
