@@ -275,6 +275,8 @@ class EncoderImpl final : public Encoder {
   // Whether refreshes within a shot are view updates: not with periodic knot
   // refreshes, which could not repair a receiver that lost one.
   bool UpdatesOn() const { return config_.view_updates && config_.knot_refresh_s <= 0; }
+  // Refreshes come no closer than this, seconds: view updates' spacing, or keyframes'.
+  double RefreshSpacing() const { return UpdatesOn() ? update_interval_s_ : config_.min_keyframe_interval_s; }
   // Seconds of the stream after `now` by its expected duration (0 at the
   // last frame); infinite when that is unknown (live) or passed by more than
   // a second (the guess was wrong).
@@ -1099,7 +1101,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // (A knot refresh cannot restore a lost update; a receiver that reports
     // holding the view shown lost none.)
     reason = KeyframeReason::kRequested;
-  } else if (since_key >= (UpdatesOn() ? update_interval_s_ : config_.min_keyframe_interval_s) &&
+  } else if (since_key >= RefreshSpacing() &&
              last_error_ > keyframe_error_ && !receiver_.dissolving()) {
     // (The error of a switch's cross-dissolve passes by itself.)
     // Refresh only when the budget can pay for a picture like the last one;
@@ -1112,7 +1114,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     const double picture_bits = 8.0 * (update && last_update_bytes_ > 0 ? last_update_bytes_
                                                                          : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
-    const bool last_interval = left <= (update ? update_interval_s_ : config_.min_keyframe_interval_s);
+    const bool last_interval = left <= RefreshSpacing();
     const double avail = last_interval ? Budget(now + left) - bits_spent_ - motion_share_ * Budget(left)
                                        : Budget(now + 0.5) - bits_spent_;
     // A smaller picture than the last is worth it at the end (else the bits go unspent).
