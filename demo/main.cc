@@ -27,6 +27,7 @@
 #include "animate_command.h"
 #include "animation_suite.h"
 #include "command_line.h"
+#include "params_suite.h"
 #include "pipeline.h"
 #include "quality.h"
 #include "rate_quality.h"
@@ -52,7 +53,7 @@ const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
-    "         [--knot-search N] [--no-history] [--stats FILE.json]\n"
+    "         [--knot-bits B] [--knot-search N] [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE] [--key FILE]\n"
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE] [--key FILE]\n"
@@ -125,12 +126,18 @@ const char* kBenchHelp =
     "(default 3), as ratios; with knotcast_bench beside the program, its Google Benchmark figures too.\n"
     "Params: what the knots cost: encodes each INPUT (default: OpenCV's Megamind.avi) and reports the\n"
     "parameter bits per frame (knot packets' bytes x 8 / frames that are not keyframes), knots, packets\n"
-    "a second and the bitrate. Nothing is written but a temporary file, removed afterwards.\n"
+    "a second, the bitrate and SSIM (frame and face). Then, at fixed knot steps, knotcast's coder\n"
+    "against the simple one at the same step (--rd-lambda 0 --no-history): bits and SSIM of both, and\n"
+    "whether knotcast loses any SSIM. The steps: --step with --rd-lambda when given, else the default\n"
+    "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 48). Only temporary\n"
+    "files are written.\n"
     "  --knots N         tracked knots (default 64)\n"
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
+    "  --roi x,y,w,h     the face region to judge (default: the face the tracker finds)\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
-    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --knot-search N,\n"
+    "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --knot-bits B,\n"
+    "  --knot-search N,\n"
     "  --no-history, --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
     "  --json            print JSON instead of a table\n"
     "Animation: multi-D in-betweening of the synthetic wire-frame head from 5 examples (knot error at\n"
@@ -163,6 +170,9 @@ const char* kEncodeHelp =
     "  --no-face         do not look for a face; spread the knots over the frame\n"
     "  --rd-lambda L     weight of a knot's bits against its triangles' error when its step is chosen\n"
     "                    (default 100; 0: the tracker's knots as they are)\n"
+    "  --knot-bits B     a ceiling on the knots' mean bits a frame (knot records over the frames that\n"
+    "                    are not keyframes or view updates): the weight above rises, up to 16 times\n"
+    "                    --rd-lambda, while the stream is over it (default 0: none)\n"
     "  --knot-search N   passes of that choice over all the knots, 1..8 (default 4): after the first, a\n"
     "                    knot whose triangles changed tries a step further or back on each axis\n"
     "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
@@ -192,7 +202,8 @@ const char* kDemoHelp =
     "encode and decode fps, and the network: kbit/s on the wire, loss, concealment, freezes, latency.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face, --rd-lambda L, --knot-search N, --no-history, --keyframe-codec av1|webp,\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --knot-bits B, --knot-search N, --no-history,\n"
+    "  --keyframe-codec av1|webp,\n"
     "  --no-view-updates, --no-tone, --view-memory N, --view-candidates N, --view-ranking nearest|rbf\n"
     "                    as for encode (see encode --help)\n"
     "  --impair SPEC, --bundle N  the loopback link's impairment and bundling (see send --help)\n"
@@ -205,7 +216,7 @@ const char* kDemoHelp =
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
     "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-    "--keyframe-codec", "--rd-lambda", "--knot-search", "--view-memory", "--view-candidates", "--view-ranking"};
+    "--keyframe-codec", "--rd-lambda", "--knot-bits", "--knot-search", "--view-memory", "--view-candidates", "--view-ranking"};
 
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
@@ -234,6 +245,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->tone = !a.flags.count("--no-tone");
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
+         NumberOption(a, "--knot-bits", 0, knotcast::kMaxKnotBitsPerFrame, &o->knot_bits, err) &&
          NumberOption(a, "--knot-search", 1, knotcast::kMaxKnotSearchPasses, &o->knot_search_passes, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&
@@ -776,70 +788,6 @@ int BenchSpeed(Args& a) {
   return 0;
 }
 
-int BenchParams(Args& a) {
-  std::string err;
-  kd::EncodeOptions o;
-  o.knots = 64;
-  o.quiet = true;
-  if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
-  std::vector<std::string> inputs = a.positional;
-  if (inputs.empty()) inputs.push_back(kDefaultClip);
-  char dir_template[] = "/tmp/knotcast-bench-XXXXXX";
-  if (!mkdtemp(dir_template)) return Fail("cannot create a temporary directory");
-  const std::string kc = std::string(dir_template) + "/params.kc";
-  std::vector<kd::JsonObject> rows;
-  int status = 0;
-  for (const std::string& input : inputs) {
-    auto st = kd::EncodeFile(input, kc, o);
-    std::remove(kc.c_str());
-    if (!st.ok()) {
-      status = Fail(input + ": " + st.status().message());
-      break;
-    }
-    const size_t param_frames = st->param_frames();
-    const double packets = double(std::count_if(st->per_frame.begin(), st->per_frame.end(), [](const kd::FrameStat& f) {
-      return f.keyframe == knotcast::KeyframeReason::kNone && !f.view_update && f.bytes > 1;
-    }));
-    // Knots of the view each parameter frame moves, border knots included.
-    double knot_sum = 0;
-    for (const kd::FrameStat& f : st->per_frame)
-      if (f.keyframe == knotcast::KeyframeReason::kNone && !f.view_update) knot_sum += double(f.knots);
-    const double mean_knots = param_frames ? knot_sum / param_frames : 0.0;
-    const double seconds = st->duration_s, param_bits = st->param_bytes * 8.0;
-    const double per_frame = param_frames ? param_bits / param_frames : 0.0;
-    const double per_packet = packets > 0 ? param_bits / packets : 0.0;
-    const double packet_rate = seconds > 0 ? packets / seconds : 0.0;
-    const double param_kbps = seconds > 0 ? param_bits / seconds / 1000.0 : 0.0;
-    kd::JsonObject r;
-    r.Add("input", input)
-        .Add("frames", double(st->frames))
-        .Add("fps", seconds > 0 ? st->frames / seconds : 0.0)
-        .Add("knots", double(st->knots))
-        .Add("mean_knots", mean_knots)
-        .Add("param_bits_per_frame", per_frame)
-        .Add("param_bits_per_packet", per_packet)
-        .Add("packets_per_second", packet_rate)
-        .Add("param_kbps", param_kbps)
-        .Add("kbps", st->kbps())
-        .Add("keyframes", double(st->keyframes))
-        .Add("updates", double(st->updates));
-    if (!a.flags.count("--json"))
-      std::printf("%s: %zu frames, %zu knots at most, %.1f on average (border included), %.1f parameter bits/frame "
-                  "(%.1f a packet, %.1f packets/s), %.2f kbit/s of %.2f\n",
-                  input.c_str(), st->frames, st->knots, mean_knots, per_frame, per_packet, packet_rate, param_kbps,
-                  st->kbps());
-    rows.push_back(r);
-  }
-  rmdir(dir_template);
-  if (status != 0) return status;
-  if (a.flags.count("--json")) {
-    kd::JsonObject j;
-    j.Add("suite", "params").Add("results", rows);
-    std::printf("%s\n", j.str().c_str());
-  }
-  return 0;
-}
-
 // A directory for a suite's temporary files, removed with everything in it.
 class TempDir {
  public:
@@ -856,6 +804,48 @@ class TempDir {
  private:
   std::string path_;
 };
+
+int BenchParams(Args& a) {
+  std::string err;
+  kd::ParamsConfig c;
+  c.options.knots = 64;
+  if (!EncodeOptionsFrom(a, &c.options, &err)) return Fail(err);
+  if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &c.roi)) return Fail("--roi must be x,y,w,h");
+  std::vector<std::string> inputs = a.positional;
+  if (inputs.empty()) inputs.push_back(kDefaultClip);
+  TempDir dir;
+  if (dir.path().empty()) return Fail("cannot create a temporary directory");
+  c.work_dir = dir.path();
+  std::vector<kd::JsonObject> rows;
+  const bool json = a.flags.count("--json");
+  for (const std::string& input : inputs) {
+    c.input = input;
+    auto r = kd::RunParams(c);
+    if (!r.ok()) return Fail(input + ": " + r.status().message());
+    const kd::ParamsCoding& g = r->given;
+    if (!json) {
+      std::printf("%s: %zu frames, %zu knots at most, %.1f on average (border included), %.1f parameter bits/frame "
+                  "(%.1f a packet, %.1f packets/s), %.2f kbit/s of %.2f; SSIM %.4f",
+                  input.c_str(), g.frames, g.knots, g.mean_knots, g.param_bits_per_frame, g.param_bits_per_packet,
+                  g.packets_per_second, g.param_kbps, g.kbps, g.ssim);
+      if (!r->roi.whole()) std::printf(" / face %.4f (%d,%d,%dx%d)", g.face_ssim, r->roi.x, r->roi.y, r->roi.width, r->roi.height);
+      std::printf("\n");
+      for (const kd::ParamsPrecision& p : r->precisions)
+        std::printf("  step %d, lambda %g, knot bits %g: %.1f bits/frame, SSIM %.4f / %.4f; simple coder %.1f bits/frame, SSIM "
+                    "%.4f / %.4f: %.2f of its bits, %s\n",
+                    p.knotcast.step, p.knotcast.rd_lambda, p.knotcast.knot_bits, p.knotcast.param_bits_per_frame, p.knotcast.ssim,
+                    p.knotcast.face_ssim, p.simple.param_bits_per_frame, p.simple.ssim, p.simple.face_ssim, p.bit_ratio(),
+                    p.no_ssim_loss() ? "no SSIM lost" : "SSIM lost");
+    }
+    rows.push_back(r->Json());
+  }
+  if (json) {
+    kd::JsonObject j;
+    j.Add("suite", "params").Add("results", rows);
+    std::printf("%s\n", j.str().c_str());
+  }
+  return 0;
+}
 
 int BenchAnimation(Args& a) {
   int every = 4;
@@ -983,7 +973,7 @@ int Bench(int argc, char** argv) {
     return BenchScaling(a);
   }
   if (suite == "params") {
-    for (const char* o : {"--out", "--codecs", "--roi", "--frames", "--max-points", "--packet-interval", "--sizes"})
+    for (const char* o : {"--out", "--codecs", "--frames", "--max-points", "--packet-interval", "--sizes"})
       if (a.options.count(o)) return Fail(std::string(o) + " is not an option of the params suite");
     if (a.flags.count("--keep")) return Fail("--keep is not an option of the params suite");
     return BenchParams(a);

@@ -351,21 +351,90 @@ TEST_F(CliTest, InbetweeningFollowsThePacketIntervalUnlessGiven) {
                      P("bad.kc"), "both");
 }
 
+// The SSIM FFmpeg's filter gives DISTORTED against REFERENCE ("All").
+double PlainFfmpegSsim(const fs::path& distorted, const fs::path& reference) {
+  const std::string cmd = "ffmpeg -nostdin -hide_banner -i '" + distorted.string() + "' -i '" + reference.string() +
+                          "' -lavfi '[0:v][1:v]ssim' -f null - 2>&1";
+  std::FILE* f = popen(cmd.c_str(), "r");
+  if (!f) return std::nan("");
+  std::string out;
+  char line[512];
+  while (std::fgets(line, sizeof line, f)) out += line;
+  pclose(f);
+  std::smatch m;
+  return std::regex_search(out, m, std::regex("All:([0-9.]+)")) ? std::stod(m[1]) : std::nan("");
+}
+
 TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   WriteClip("clip.y4m", 45);
-  const RunResult r = Knotcast({"bench", "--suite", "params", "clip.y4m", "--knots", "40", "--json"});
+  const RunResult r = Knotcast({"bench", "--suite", "params", "clip.y4m", "--knots", "40", "--json"}, 300);
   ASSERT_EQ(r.code, 0) << Describe(r);
   for (const char* key : {"frames", "fps", "knots", "param_bits_per_frame", "param_bits_per_packet", "packets_per_second",
-                          "param_kbps", "kbps", "keyframes"})
+                          "param_kbps", "kbps", "keyframes", "ssim"})
     EXPECT_FALSE(std::isnan(JsonNumber(r.out, key))) << key << " missing: " << r.out.substr(0, 300);
   EXPECT_EQ(JsonNumber(r.out, "frames"), 45);
   EXPECT_GT(JsonNumber(r.out, "param_bits_per_frame"), 0);
-  // The same encode through `encode --stats` gives the same figure.
+  // The same encode through `encode --stats` gives the same figure, and its
+  // decoded frames the same SSIM by plain FFmpeg.
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--knots", "40", "--stats", "s.json"}).code, 0);
   EXPECT_NEAR(JsonNumber(r.out, "param_bits_per_frame"), JsonNumber(ReadText(P("s.json")), "param_bits_per_frame"), 1e-3);
+  ASSERT_EQ(Knotcast({"decode", "a.kc", "-o", "a.y4m"}).code, 0);
+  EXPECT_NEAR(JsonNumber(r.out, "ssim"), PlainFfmpegSsim(P("a.y4m"), P("clip.y4m")), 1e-4);
+  // Two precisions without --step: the default step (6 at 240x176) and the
+  // compact point (14, lambda 300, a ceiling of 48 knot bits a frame), each
+  // with the simple coder at that step.
+  const size_t at = r.out.find("\"precisions\"");
+  ASSERT_NE(at, std::string::npos) << r.out.substr(0, 400);
+  const std::string precisions = r.out.substr(at);
+  const size_t compact_at = precisions.find("\"step\": 14");
+  ASSERT_NE(compact_at, std::string::npos) << precisions;
+  EXPECT_EQ(JsonNumber(precisions, "step"), 6);
+  const std::string compact = precisions.substr(compact_at);
+  EXPECT_EQ(JsonNumber(compact, "rd_lambda"), 300);
+  EXPECT_EQ(JsonNumber(compact, "knot_bits"), 48);
+  const size_t simple_at = compact.find("\"simple\"");
+  ASSERT_NE(simple_at, std::string::npos) << compact;
+  const std::string simple = compact.substr(simple_at);
+  EXPECT_EQ(JsonNumber(simple, "rd_lambda"), 0);
+  EXPECT_EQ(JsonNumber(simple, "history"), 0);
+  EXPECT_EQ(JsonNumber(simple, "knot_bits"), 0);
+  const double verdict = JsonNumber(compact, "no_ssim_loss");
+  EXPECT_TRUE(verdict == 0 || verdict == 1) << compact;
+  // The compact rows are those encodes as the encoder makes them by hand.
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "c.kc", "--knots", "40", "--step", "14", "--rd-lambda", "300",
+                      "--knot-bits", "48", "--stats", "c.json"})
+                .code,
+            0);
+  const size_t knotcast_at = compact.find("\"knotcast\"");
+  ASSERT_NE(knotcast_at, std::string::npos);
+  EXPECT_NEAR(JsonNumber(compact.substr(knotcast_at), "param_bits_per_frame"),
+              JsonNumber(ReadText(P("c.json")), "param_bits_per_frame"), 1e-3);
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "s.kc", "--knots", "40", "--step", "14", "--rd-lambda", "0",
+                      "--no-history", "--stats", "ss.json"})
+                .code,
+            0);
+  EXPECT_NEAR(JsonNumber(simple, "param_bits_per_frame"), JsonNumber(ReadText(P("ss.json")), "param_bits_per_frame"), 1e-3);
+  ASSERT_EQ(Knotcast({"decode", "s.kc", "-o", "s.y4m"}).code, 0);
+  EXPECT_NEAR(JsonNumber(simple, "ssim"), PlainFfmpegSsim(P("s.y4m"), P("clip.y4m")), 1e-4);
+  // With a step given, one precision: that step.
+  const RunResult one = Knotcast({"bench", "--suite", "params", "clip.y4m", "--knots", "40", "--step", "9", "--roi",
+                                  "40,40,96,80", "--json"},
+                                 300);
+  ASSERT_EQ(one.code, 0) << Describe(one);
+  EXPECT_EQ(JsonNumber(one.out, "step"), 9);
+  EXPECT_EQ(one.out.find("\"step\": 14"), std::string::npos);
+  EXPECT_EQ(JsonNumber(one.out, "width"), 240);
+  const size_t roi_at = one.out.find("\"roi\"");
+  ASSERT_NE(roi_at, std::string::npos) << one.out.substr(0, 400);
+  EXPECT_EQ(JsonNumber(one.out.substr(roi_at), "width"), 96);
+  EXPECT_FALSE(std::isnan(JsonNumber(one.out, "face_ssim")));
   const RunResult bad = Knotcast({"bench", "--suite", "nonsense", "clip.y4m"});
   EXPECT_NE(bad.code, 0);
   EXPECT_EQ(std::count(bad.err.begin(), bad.err.end(), '\n'), 1) << bad.err;
+  ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "bad.kc", "--knot-bits", "-1"}), P("bad.kc"), "knot-bits");
+  const RunResult bad_roi = Knotcast({"bench", "--suite", "params", "clip.y4m", "--roi", "1,2,3"});
+  EXPECT_NE(bad_roi.code, 0);
+  EXPECT_EQ(std::count(bad_roi.err.begin(), bad_roi.err.end(), '\n'), 1) << bad_roi.err;
 }
 
 // The rate-quality suite on a short clip: its reports exist and agree with

@@ -345,6 +345,44 @@ TEST(RoundTripTest, KnotChoiceByRateDistortion) {
   EXPECT_LT(cheap.param_bytes, plain.param_bytes * 0.9);
 }
 
+TEST(RoundTripTest, KnotBitCeilingHoldsTheKnotsUnderIt) {
+  // EncoderConfig::knot_bits_per_frame: with a ceiling well under what the
+  // knots cost at lambda 300, they cost about the ceiling (on this 2-second
+  // clip the first packets, before the weight has risen, leave the mean up
+  // to 30 % over it); with one far above, the weight never rises and the
+  // stream is the same byte for byte. Fixed-quality keyframes, a knot every
+  // other frame, one pass.
+  auto run = [](double ceiling) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.knot_rd_lambda = 300;
+    ec.knot_search_passes = 1;
+    ec.knot_bits_per_frame = ceiling;
+    return TrackAndRoundTrip(Frames(), ec);
+  };
+  auto bits_per_frame = [](const RunResult& r) {
+    return 8.0 * double(r.param_bytes) / double(r.frames - r.keyframes - r.updates);
+  };
+  const RunResult free = run(0);
+  ASSERT_FALSE(HasFailure());
+  const double cost = bits_per_frame(free);
+  const RunResult held = run(0.6 * cost), above = run(1e5);
+  ASSERT_FALSE(HasFailure());
+  Report("knot-bits-free", free);
+  Report("knot-bits-held", held);
+  std::printf("knot bits a frame: %.1f free, %.1f under a ceiling of %.1f\n", cost, bits_per_frame(held), 0.6 * cost);
+  EXPECT_EQ(free.keyframes, held.keyframes);
+  EXPECT_LE(bits_per_frame(held), 0.6 * cost * 1.3);
+  EXPECT_LT(bits_per_frame(held), 0.8 * cost);
+  EXPECT_GT(held.ssim, free.frozen_ssim);  // the knots still move
+  EXPECT_EQ(above.packets, free.packets);
+  EncoderConfig bad = FixedQualityConfig();
+  bad.stream = Stream();
+  bad.knot_bits_per_frame = -1;
+  const std::unique_ptr<Tracker> source = PlainTracker();
+  ASSERT_TRUE(source);
+  EXPECT_EQ(Encoder::Create(bad, source.get()).status().code(), StatusCode::kInvalidArgument);
+}
+
 TEST(RoundTripTest, KnotSearchFitsTheViewBetter) {
   // Passes of the knots' choice after the first (each knot a step further or
   // back where its triangles changed): the search the first pass alone

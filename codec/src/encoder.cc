@@ -4,6 +4,7 @@
 #include <array>
 #include <cmath>
 #include <cstring>
+#include <deque>
 #include <iterator>
 #include <limits>
 #include <numeric>
@@ -50,6 +51,9 @@ constexpr double kToneWorthGrey = 0.5;
 // A budget of this many bits a pixel a second or more is ample (240x176 at
 // 8 kbit/s: 0.19): refreshes come more often, with smaller pictures.
 constexpr double kAmpleBitsPerPixel = 0.2;
+// The knots' ceiling (EncoderConfig::knot_bits_per_frame) is held over the
+// records of about this many seconds.
+constexpr double kKnotCostWindowS = 2.0;
 
 // Copies the frame's rows into `out`, a picture of its size.
 void CopyFrame(const FrameView& frame, Image* out) {
@@ -175,12 +179,9 @@ class EncoderImpl final : public Encoder {
       : config_(c), source_(s), receiver_(c.stream, DecoderConfig{}), framing_(c.stream) {
     const StreamInfo& st = c.stream;
     fps_ = st.fps();
-    // 1/320 of the picture's larger side (3/4 pixel at 240x176): finer costs
-    // knot bits that buy more picture as keyframe bytes (measured at 8 kbit/s).
-    base_step_ = c.quant_step > 0 ? c.quant_step
-                                  : std::clamp(static_cast<int>(std::lround(6.0 * std::max(st.width, st.height) / 240.0)), 1,
-                                               int(kMaxQuantStep));
+    base_step_ = c.quant_step > 0 ? c.quant_step : DefaultKnotStep(st.width, st.height);
     quant_step_ = base_step_;
+    knot_lambda_ = c.knot_rd_lambda;
     packet_interval_ = PacketInterval(c);
     // A generous budget refreshes more often with smaller pictures: past
     // kAmpleBitsPerPixel the update spacing and the seconds of budget a
@@ -295,6 +296,11 @@ class EncoderImpl final : public Encoder {
   double motion_bits_ = 0;     // parameter bits since the last keyframe
   uint32_t motion_frames_ = 0;
   double motion_share_ = 0.3;  // parameter bits' share of the budget, as last measured
+  // The knots' weight on their bits, and what they cost since the stream
+  // began (EncoderConfig::knot_bits_per_frame).
+  double knot_lambda_ = 0;
+  std::deque<double> recent_knot_bits_;  // per knot or empty record, the last kKnotCostWindowS
+  void AdaptKnotLambda();
   uint32_t frame_index_ = 0;
   uint32_t generation_ = 0;
   std::vector<size_t> order_;  // stream order of tracked knots -> index in the KnotSet
@@ -353,6 +359,20 @@ void EncoderImpl::AdaptStep() {
   }
   motion_bits_ = 0;
   motion_frames_ = 0;
+}
+
+// After each span: the weight follows what the knots of the last
+// kKnotCostWindowS cost against the ceiling, at most 10 % a span. (The
+// stream's mean since its start would wind the weight up: a new view's
+// first packets, with no history to predict from, keep it high for seconds
+// after they are paid for.)
+void EncoderImpl::AdaptKnotLambda() {
+  const double ceiling = config_.knot_bits_per_frame, floor = config_.knot_rd_lambda;
+  if (!(ceiling > 0) || !(floor > 0) || recent_knot_bits_.empty()) return;
+  double bits = 0;
+  for (double b : recent_knot_bits_) bits += b;
+  const double ratio = bits / double(recent_knot_bits_.size()) / ceiling;
+  knot_lambda_ = std::clamp(knot_lambda_ * std::clamp(ratio, 0.9, 1.1), floor, kMaxKnotLambdaRise * floor);
 }
 
 namespace {
@@ -893,7 +913,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
     moved[border + i] = place(i, m->steps[i]);
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
-  const double lambda = config_.knot_rd_lambda;
+  const double lambda = knot_lambda_;
   const int passes = lambda > 0 ? config_.knot_search_passes : 1;  // 1.. by Create's check
   // The knots to visit: all at first, then those whose triangles changed.
   std::vector<char> dirty(n, 1);
@@ -986,7 +1006,14 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
   KNOTCAST_RETURN_IF_ERROR(receiver_.Apply(packet.data(), packet.size()));
   const double bits = 8.0 * framing_.Add(packet);
   bits_spent_ += bits;
-  if (reason == KeyframeReason::kNone && !view_update) motion_bits_ += bits, ++motion_frames_;
+  if (reason == KeyframeReason::kNone && !view_update) {
+    motion_bits_ += bits, ++motion_frames_;
+    if (config_.knot_bits_per_frame > 0) {
+      recent_knot_bits_.push_back(bits);
+      while (recent_knot_bits_.size() > std::max<size_t>(1, size_t(std::lround(kKnotCostWindowS * fps_))))
+        recent_knot_bits_.pop_front();
+    }
+  }
   EncodedFrame e;
   e.packet = packet;
   e.keyframe = reason;
@@ -1062,6 +1089,7 @@ Status EncoderImpl::EmitSpan(std::vector<EncodedFrame>* out, double refresh_grow
     if (!st.ok()) return Status(StatusCode::kInternal, "encoder cannot decode its own record: " + st.message());
   }
   if (!still) pending_tone_.reset();
+  AdaptKnotLambda();
   if (config_.tone_compensation) {
     // The next packet's tone: the picture now shown against the frame it stands for.
     const FrameView last = held_.back().image.view();
@@ -1293,6 +1321,12 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Flush() {
 
 }  // namespace
 
+// 1/320 of the picture's larger side: finer costs knot bits that buy more
+// picture as keyframe bytes (measured at 8 kbit/s).
+int DefaultKnotStep(int width, int height) {
+  return std::clamp(static_cast<int>(std::lround(6.0 * std::max(width, height) / 240.0)), 1, int(kMaxQuantStep));
+}
+
 int PacketInterval(const EncoderConfig& config) {
   return config.packet_interval > 0 ? config.packet_interval : AutoPacketInterval(config);
 }
@@ -1318,6 +1352,8 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (config.view_candidates < 0 || config.view_candidates > kMaxViews) return InvalidArgument("view_candidates must be 0..64");
   if (!(config.switch_gain >= 0 && config.switch_gain < 1)) return InvalidArgument("switch_gain must be in [0, 1)");
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
+  if (!(config.knot_bits_per_frame >= 0 && config.knot_bits_per_frame <= kMaxKnotBitsPerFrame))
+    return InvalidArgument("knot_bits_per_frame must be 0..1e6");
   if (config.knot_search_passes < 1 || config.knot_search_passes > kMaxKnotSearchPasses)
     return InvalidArgument("knot_search_passes must be 1.." + std::to_string(kMaxKnotSearchPasses));
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");

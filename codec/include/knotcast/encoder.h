@@ -53,6 +53,8 @@ enum class KeyframeCodec : uint32_t { kWebP = 0, kAv1 = 1 };
 enum class ViewRanking : uint32_t { kNearest = 0, kRbf = 1 };
 
 constexpr int kMaxKnotSearchPasses = 8;  // EncoderConfig::knot_search_passes
+constexpr double kMaxKnotLambdaRise = 16;  // EncoderConfig::knot_bits_per_frame
+constexpr double kMaxKnotBitsPerFrame = 1e6;
 
 struct EncoderConfig {
   StreamInfo stream;                     // width, height and frame rate: required
@@ -82,6 +84,14 @@ struct EncoderConfig {
                                          // (mean absolute error x samples, about 2-8 thousand samples a knot)
                                          // plus this times its bits; 0: the tracker's knots as they are,
                                          // except those clearly better held still
+  // With knot_rd_lambda > 0, a ceiling on what the knots cost: the knot
+  // records' bits (container framing included) a frame, over the frames that
+  // are not keyframes or view updates. While those of the last 2 seconds
+  // cost more, the weight on a knot's bits rises by up to 10 % a packet (to
+  // at most 16 times knot_rd_lambda); below, it falls back toward
+  // knot_rd_lambda. 0: no ceiling. For streams that are mostly knots (an
+  // avatar driven by them) or must keep them under a budget.
+  double knot_bits_per_frame = 0;
   int knot_search_passes = 4;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
                                          // first, a knot whose triangles changed tries a step further or
                                          // back on each axis (a local search of all knots together; 1: each
@@ -135,6 +145,9 @@ struct EncodedFrame {
 // The packet interval an encoder with this config uses: config.packet_interval,
 // or when that is 0 the automatic one.
 int PacketInterval(const EncoderConfig& config);
+// The knot step (1/8 pixel) an encoder with quant_step 0 starts from, and
+// never goes below: 1/320 of the picture's larger side (6, 3/4 pixel, at 240x176).
+int DefaultKnotStep(int width, int height);
 
 // The in-betweening a stream should ask for when the caller has no
 // preference: the RBF in time once knot packets are 4 or more frames apart
