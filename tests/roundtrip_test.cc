@@ -352,11 +352,12 @@ TEST(RoundTripTest, KnotBitCeilingHoldsTheKnotsUnderIt) {
   // to 30 % over it); with one far above, the weight never rises and the
   // stream is the same byte for byte. Fixed-quality keyframes, a knot every
   // other frame, one pass.
-  auto run = [](double ceiling) {
+  auto run = [](double ceiling, double known_length_s = 0) {
     EncoderConfig ec = FixedQualityConfig();
     ec.knot_rd_lambda = 300;
     ec.knot_search_passes = 1;
     ec.knot_bits_per_frame = ceiling;
+    ec.expected_duration_s = known_length_s;
     return TrackAndRoundTrip(Frames(), ec);
   };
   auto bits_per_frame = [](const RunResult& r) {
@@ -366,10 +367,16 @@ TEST(RoundTripTest, KnotBitCeilingHoldsTheKnotsUnderIt) {
   ASSERT_FALSE(HasFailure());
   const double cost = bits_per_frame(free);
   const RunResult held = run(0.6 * cost), above = run(1e5);
+  // A file's length known: the packets after an overrun aim under the
+  // ceiling. (Near it: far under, the weight rises as fast as it may either way.)
+  const RunResult near = run(0.85 * cost), file = run(0.85 * cost, double(Frames().size()) / Stream().fps());
   ASSERT_FALSE(HasFailure());
   Report("knot-bits-free", free);
   Report("knot-bits-held", held);
-  std::printf("knot bits a frame: %.1f free, %.1f under a ceiling of %.1f\n", cost, bits_per_frame(held), 0.6 * cost);
+  std::printf("knot bits a frame: %.1f free, %.1f under a ceiling of %.1f; %.1f under %.1f, %.1f with the length known\n",
+              cost, bits_per_frame(held), 0.6 * cost, bits_per_frame(near), 0.85 * cost, bits_per_frame(file));
+  EXPECT_LT(bits_per_frame(file), bits_per_frame(near));
+  EXPECT_LE(bits_per_frame(file), 0.85 * cost * 1.05);
   EXPECT_EQ(free.keyframes, held.keyframes);
   EXPECT_LE(bits_per_frame(held), 0.6 * cost * 1.3);
   EXPECT_LT(bits_per_frame(held), 0.8 * cost);

@@ -300,6 +300,8 @@ class EncoderImpl final : public Encoder {
   // began (EncoderConfig::knot_bits_per_frame).
   double knot_lambda_ = 0;
   std::deque<double> recent_knot_bits_;  // per knot or empty record, the last kKnotCostWindowS
+  double knot_bits_total_ = 0;           // and since the stream began
+  uint64_t knot_frames_total_ = 0;
   void AdaptKnotLambda();
   uint32_t frame_index_ = 0;
   uint32_t generation_ = 0;
@@ -362,16 +364,24 @@ void EncoderImpl::AdaptStep() {
 }
 
 // After each span: the weight follows what the knots of the last
-// kKnotCostWindowS cost against the ceiling, at most 10 % a span. (The
-// stream's mean since its start would wind the weight up: a new view's
-// first packets, with no history to predict from, keep it high for seconds
-// after they are paid for.)
+// kKnotCostWindowS cost against the ceiling, at most 10 % a span (faster
+// swings cost picture: megacrop240 at 25 % fell below the simple coder's
+// SSIM). The stream's mean since its start as the measure would wind the
+// weight up: it stays high for seconds after a costly start is paid for.
 void EncoderImpl::AdaptKnotLambda() {
   const double ceiling = config_.knot_bits_per_frame, floor = config_.knot_rd_lambda;
   if (!(ceiling > 0) || !(floor > 0) || recent_knot_bits_.empty()) return;
   double bits = 0;
   for (double b : recent_knot_bits_) bits += b;
-  const double ratio = bits / double(recent_knot_bits_.size()) / ceiling;
+  // With the stream's length known, the window aims at what is left of the
+  // ceiling over what is left of the stream (within half and 1.5 times it).
+  double aim = ceiling;
+  const double left_s = SecondsLeft((frame_index_ + 1) / fps_);
+  if (std::isfinite(left_s)) {
+    const double left = std::max(1.0, left_s * fps_), done = double(knot_frames_total_);
+    aim = std::clamp((ceiling * (done + left) - knot_bits_total_) / left, 0.5 * ceiling, 1.5 * ceiling);
+  }
+  const double ratio = bits / double(recent_knot_bits_.size()) / aim;
   knot_lambda_ = std::clamp(knot_lambda_ * std::clamp(ratio, 0.9, 1.1), floor, kMaxKnotLambdaRise * floor);
 }
 
@@ -1009,6 +1019,7 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
   if (reason == KeyframeReason::kNone && !view_update) {
     motion_bits_ += bits, ++motion_frames_;
     if (config_.knot_bits_per_frame > 0) {
+      knot_bits_total_ += bits, ++knot_frames_total_;
       recent_knot_bits_.push_back(bits);
       while (recent_knot_bits_.size() > std::max<size_t>(1, size_t(std::lround(kKnotCostWindowS * fps_))))
         recent_knot_bits_.pop_front();

@@ -89,8 +89,10 @@ struct EncoderConfig {
   // are not keyframes or view updates. While those of the last 2 seconds
   // cost more, the weight on a knot's bits rises by up to 10 % a packet (to
   // at most 16 times knot_rd_lambda); below, it falls back toward
-  // knot_rd_lambda. 0: no ceiling. For streams that are mostly knots (an
-  // avatar driven by them) or must keep them under a budget.
+  // knot_rd_lambda. With expected_duration_s the window aims at what is
+  // left of the ceiling over the rest of the stream (half to 1.5 times it),
+  // so that an overrun is paid back. 0: no ceiling. For streams that are
+  // mostly knots (an avatar driven by them) or must keep them under a budget.
   double knot_bits_per_frame = 0;
   int knot_search_passes = 4;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
                                          // first, a knot whose triangles changed tries a step further or
