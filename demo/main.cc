@@ -556,11 +556,7 @@ int Demo(int argc, char** argv) {
   if (!es->warning.empty()) std::printf("note: %s\n", es->warning.c_str());
   auto cs = WriteComparisons(input, dec, side, frozen);
   if (!cs.ok()) return Fail(cs);
-  if (roi.whole() && es->face.width > 0) {
-    roi = kd::Region{es->face.x, es->face.y, es->face.width & ~1, es->face.height & ~1};
-    roi.width = std::min(roi.width, (es->width - roi.x) & ~1);
-    roi.height = std::min(roi.height, (es->height - roi.y) & ~1);
-  }
+  if (roi.whole()) roi = kd::FaceRegion(es->face.x, es->face.y, es->face.width, es->face.height, es->width, es->height);
   auto full = kd::MeasureQuality(input, dec);
   if (!full.ok()) return Fail(full.status());
   auto frozen_full = kd::MeasureQuality(input, frozen);

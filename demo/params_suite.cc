@@ -14,15 +14,6 @@ int CompactKnotStep(int width, int height) {
 
 namespace {
 
-// The face region in the picture, on even coordinates (FFmpeg's crop of 4:2:0).
-Region FaceRegion(const FaceBox& face, int width, int height) {
-  if (face.width <= 0 || face.height <= 0) return {};
-  Region r{face.x & ~1, face.y & ~1, face.width & ~1, face.height & ~1};
-  r.width = std::min(r.width, (width - r.x) & ~1);
-  r.height = std::min(r.height, (height - r.y) & ~1);
-  return r.width > 0 && r.height > 0 ? r : Region{};
-}
-
 // Encodes, decodes and measures one coding; `roi` is filled from the
 // tracker's face when it is whole and a face was found.
 Result<ParamsCoding> Measure(const ParamsConfig& c, const EncodeOptions& o, Region* roi) {
@@ -35,7 +26,7 @@ Result<ParamsCoding> Measure(const ParamsConfig& c, const EncodeOptions& o, Regi
     std::remove(dec.c_str());
     return ds.status();
   }
-  if (roi->whole()) *roi = FaceRegion(st->face, st->width, st->height);
+  if (roi->whole()) *roi = FaceRegion(st->face.x, st->face.y, st->face.width, st->face.height, st->width, st->height);
   auto full = MeasureQuality(c.input, dec);
   Result<Quality> face = Quality{};
   if (full.ok() && !roi->whole()) face = MeasureQuality(c.input, dec, *roi);

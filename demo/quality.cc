@@ -1,5 +1,6 @@
 #include "quality.h"
 
+#include <algorithm>
 #include <array>
 #include <cstdio>
 #include <cstdlib>
@@ -11,6 +12,14 @@ std::string ShellQuote(const std::string& s) {
   std::string o = "'";
   for (char c : s) o += (c == '\'') ? std::string("'\\''") : std::string(1, c);
   return o + "'";
+}
+
+Region FaceRegion(int x, int y, int w, int h, int width, int height) {
+  if (w <= 0 || h <= 0) return {};
+  Region r{x, y, w & ~1, h & ~1};
+  r.width = std::min(r.width, (width - r.x) & ~1);
+  r.height = std::min(r.height, (height - r.y) & ~1);
+  return r.width > 0 && r.height > 0 ? r : Region{};
 }
 
 bool ParseRegion(const std::string& text, Region* r) {

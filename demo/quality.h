@@ -27,6 +27,10 @@ std::string ShellQuote(const std::string& s);
 // Parses "x,y,w,h".
 bool ParseRegion(const std::string& text, Region* region);
 
+// A face box (x, y, w, h) as a region of a width x height picture: even
+// sizes (FFmpeg's crop of 4:2:0), inside the picture; whole when empty.
+Region FaceRegion(int x, int y, int w, int h, int width, int height);
+
 }  // namespace knotcast::demo
 
 #endif  // KNOTCAST_DEMO_QUALITY_H_

@@ -53,7 +53,9 @@ enum class KeyframeCodec : uint32_t { kWebP = 0, kAv1 = 1 };
 enum class ViewRanking : uint32_t { kNearest = 0, kRbf = 1 };
 
 constexpr int kMaxKnotSearchPasses = 8;  // EncoderConfig::knot_search_passes
-constexpr double kMaxKnotLambdaRise = 16;  // EncoderConfig::knot_bits_per_frame
+// EncoderConfig::knot_bits_per_frame: how far it may raise the weight on the
+// knots' bits, and its largest value.
+constexpr double kMaxKnotLambdaRise = 16;
 constexpr double kMaxKnotBitsPerFrame = 1e6;
 
 struct EncoderConfig {
