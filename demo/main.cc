@@ -129,8 +129,8 @@ const char* kBenchHelp =
     "a second, the bitrate and SSIM (frame and face). Then, at fixed knot steps, knotcast's coder\n"
     "against the simple one at the same step (--rd-lambda 0 --no-history): bits and SSIM of both, and\n"
     "whether knotcast loses any SSIM. The steps: --step with --rd-lambda when given, else the default\n"
-    "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 48). Only temporary\n"
-    "files are written.\n"
+    "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 48, 6 knot packets a\n"
+    "second). Only temporary files are written.\n"
     "  --knots N         tracked knots (default 64)\n"
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker finds)\n"
@@ -827,9 +827,10 @@ int BenchParams(Args& a) {
       if (!r->roi.whole()) std::printf(" / face %.4f (%d,%d,%dx%d)", g.face_ssim, r->roi.x, r->roi.y, r->roi.width, r->roi.height);
       std::printf("\n");
       for (const kd::ParamsPrecision& p : r->precisions)
-        std::printf("  step %d, lambda %g, knot bits %g: %.1f bits/frame, SSIM %.4f / %.4f; simple coder %.1f bits/frame, SSIM "
+        std::printf("  step %d, lambda %g, knot bits %g, packet rate %g: %.1f bits/frame, SSIM %.4f / %.4f; simple coder %.1f bits/frame, SSIM "
                     "%.4f / %.4f: %.2f of its bits, %s\n",
-                    p.knotcast.step, p.knotcast.rd_lambda, p.knotcast.knot_bits, p.knotcast.param_bits_per_frame, p.knotcast.ssim,
+                    p.knotcast.step, p.knotcast.rd_lambda, p.knotcast.knot_bits, p.knotcast.packet_rate,
+                    p.knotcast.param_bits_per_frame, p.knotcast.ssim,
                     p.knotcast.face_ssim, p.simple.param_bits_per_frame, p.simple.ssim, p.simple.face_ssim, p.bit_ratio(),
                     p.no_ssim_loss() ? "no SSIM lost" : "SSIM lost");
     }

@@ -38,6 +38,7 @@ Result<ParamsCoding> Measure(const ParamsConfig& c, const EncodeOptions& o, Regi
   r.step = o.quant_step;
   r.rd_lambda = o.rd_lambda >= 0 ? o.rd_lambda : EncoderConfig().knot_rd_lambda;
   r.knot_bits = o.knot_bits;
+  r.packet_rate = o.packet_rate;
   r.history = o.history;
   r.width = st->width;
   r.height = st->height;
@@ -84,6 +85,7 @@ void ParamsCoding::AddTo(JsonObject* j) const {
       .Add("step", double(step))
       .Add("rd_lambda", rd_lambda)
       .Add("knot_bits", knot_bits)
+      .Add("packet_rate", packet_rate)
       .Add("history", history ? 1.0 : 0.0)
       .Add("ssim", ssim)
       .Add("face_ssim", face_ssim);
@@ -94,6 +96,7 @@ JsonObject ParamsPrecision::Json() const {
   j.Add("step", double(knotcast.step))
       .Add("rd_lambda", knotcast.rd_lambda)
       .Add("knot_bits", knotcast.knot_bits)
+      .Add("packet_rate", knotcast.packet_rate)
       .Add("knotcast", knotcast.Json())
       .Add("simple", simple.Json())
       .Add("bit_ratio", bit_ratio())
@@ -132,7 +135,8 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
       precisions.push_back({given.quant_step, given.rd_lambda, given.knot_bits});
     } else {
       precisions.push_back({DefaultKnotStep(out.given.width, out.given.height), given.rd_lambda, given.knot_bits});
-      precisions.push_back({CompactKnotStep(out.given.width, out.given.height), kCompactRdLambda, kCompactKnotBits});
+      precisions.push_back(
+          {CompactKnotStep(out.given.width, out.given.height), kCompactRdLambda, kCompactKnotBits, kCompactPacketRate});
     }
   }
   for (const KnotPrecision& precision : precisions) {
@@ -141,6 +145,7 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
     o.quant_step = precision.step;
     o.rd_lambda = precision.rd_lambda;
     o.knot_bits = precision.knot_bits;
+    if (precision.packet_rate > 0) o.packet_rate = precision.packet_rate, o.packet_interval = 0;
     auto k = Measure(c, o, &out.roi);
     if (!k.ok()) return k.status();
     // The simple coder: the tracker's knots from the frame before, no ceiling.

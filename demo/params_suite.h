@@ -22,20 +22,23 @@
 namespace knotcast::demo {
 
 // The compact operating point: a knot step 7/3 of the default (1 3/4 pixel
-// at 240x176), a heavier weight on each knot's bits, and a ceiling on their
-// mean bits a frame that raises the weight where the motion needs more.
-// Where knots are most of what is sent (an avatar driven by them, the
-// lowest rates) it halves their bits; at 8 kbit/s the default puts them to
-// better use.
+// at 240x176), a heavier weight on each knot's bits, a ceiling on their
+// mean bits a frame that raises the weight where the motion needs more, and
+// 6 knot packets a second (at 30 fps one every 5 frames: a frame more of
+// latency than the default's 7.5). Where knots are most of what is sent (an
+// avatar driven by them, the lowest rates) it halves their bits; at 8
+// kbit/s the default puts them to better use.
 int CompactKnotStep(int width, int height);
 constexpr double kCompactRdLambda = 300;
 constexpr double kCompactKnotBits = 48;
+constexpr double kCompactPacketRate = 6;
 
 // A knot precision to compare the coders at.
 struct KnotPrecision {
   int step = 0;           // 1/8 pixel
   double rd_lambda = -1;  // < 0: the encoder's default
   double knot_bits = 0;   // EncoderConfig::knot_bits_per_frame
+  double packet_rate = 0; // knot packets a second; 0: the options' packet rate
 };
 
 struct ParamsConfig {
@@ -54,6 +57,7 @@ struct ParamsCoding {
   int step = 0;          // the knot step asked for (0: rate control's)
   double rd_lambda = 0;  // as the encoder used it
   double knot_bits = 0;
+  double packet_rate = 0;  // as asked for; 0: automatic
   bool history = true;
   int width = 0, height = 0;
   size_t frames = 0, knots = 0, keyframes = 0, updates = 0;

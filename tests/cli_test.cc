@@ -381,8 +381,8 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   ASSERT_EQ(Knotcast({"decode", "a.kc", "-o", "a.y4m"}).code, 0);
   EXPECT_NEAR(JsonNumber(r.out, "ssim"), PlainFfmpegSsim(P("a.y4m"), P("clip.y4m")), 1e-4);
   // Two precisions without --step: the default step (6 at 240x176) and the
-  // compact point (14, lambda 300, a ceiling of 48 knot bits a frame), each
-  // with the simple coder at that step.
+  // compact point (14, lambda 300, a ceiling of 48 knot bits a frame, 6
+  // packets a second), each with the simple coder at that step.
   const size_t at = r.out.find("\"precisions\"");
   ASSERT_NE(at, std::string::npos) << r.out.substr(0, 400);
   const std::string precisions = r.out.substr(at);
@@ -392,6 +392,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   const std::string compact = precisions.substr(compact_at);
   EXPECT_EQ(JsonNumber(compact, "rd_lambda"), 300);
   EXPECT_EQ(JsonNumber(compact, "knot_bits"), 48);
+  EXPECT_EQ(JsonNumber(compact, "packet_rate"), 6);
   const size_t simple_at = compact.find("\"simple\"");
   ASSERT_NE(simple_at, std::string::npos) << compact;
   const std::string simple = compact.substr(simple_at);
@@ -402,7 +403,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_TRUE(verdict == 0 || verdict == 1) << compact;
   // The compact rows are those encodes as the encoder makes them by hand.
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "c.kc", "--knots", "40", "--step", "14", "--rd-lambda", "300",
-                      "--knot-bits", "48", "--stats", "c.json"})
+                      "--knot-bits", "48", "--packet-rate", "6", "--stats", "c.json"})
                 .code,
             0);
   const size_t knotcast_at = compact.find("\"knotcast\"");
@@ -410,7 +411,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_NEAR(JsonNumber(compact.substr(knotcast_at), "param_bits_per_frame"),
               JsonNumber(ReadText(P("c.json")), "param_bits_per_frame"), 1e-3);
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "s.kc", "--knots", "40", "--step", "14", "--rd-lambda", "0",
-                      "--no-history", "--stats", "ss.json"})
+                      "--no-history", "--packet-rate", "6", "--stats", "ss.json"})
                 .code,
             0);
   EXPECT_NEAR(JsonNumber(simple, "param_bits_per_frame"), JsonNumber(ReadText(P("ss.json")), "param_bits_per_frame"), 1e-3);
