@@ -146,7 +146,11 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
     o.rd_lambda = precision.rd_lambda;
     o.knot_bits = precision.knot_bits;
     if (precision.packet_rate > 0) o.packet_rate = precision.packet_rate, o.packet_interval = 0;
-    auto k = Measure(c, o, &out.roi);
+    // A precision that is the options as given (a --step given) is that encode: not made twice.
+    const bool as_given = o.quant_step == given.quant_step && o.rd_lambda == given.rd_lambda &&
+                          o.knot_bits == given.knot_bits && o.packet_rate == given.packet_rate &&
+                          o.packet_interval == given.packet_interval;
+    auto k = as_given ? Result<ParamsCoding>(out.given) : Measure(c, o, &out.roi);
     if (!k.ok()) return k.status();
     // The simple coder: the tracker's knots from the frame before, no ceiling.
     o.rd_lambda = 0;
