@@ -90,6 +90,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
   RunResult out;
   const uint32_t view_memory = config.stream.view_memory;  // what a test may set in the stream
   config.stream = Stream();
+  if (!frames.empty()) config.stream.width = frames[0].cols, config.stream.height = frames[0].rows;
   config.stream.warp = warp;
   config.stream.view_memory = view_memory;
   auto enc = Encoder::Create(config, source);
@@ -121,8 +122,8 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
       const Image& pic = dec.value()->picture();
-      EXPECT_EQ(pic.width, 240);
-      EXPECT_EQ(pic.height, 176);
+      EXPECT_EQ(pic.width, frames[t].cols);
+      EXPECT_EQ(pic.height, frames[t].rows);
       if (::testing::Test::HasFailure()) return false;
       const cv::Mat shown = MatOf(pic);
       out.ssim += demo::Ssim(shown, frames[t]);
@@ -388,6 +389,63 @@ TEST(RoundTripTest, KnotBitCeilingHoldsTheKnotsUnderIt) {
   const std::unique_ptr<Tracker> source = PlainTracker();
   ASSERT_TRUE(source);
   EXPECT_EQ(Encoder::Create(bad, source.get()).status().code(), StatusCode::kInvalidArgument);
+}
+
+// The clip's true knots in a copy of it scaled `factor` times (pixel
+// centres kept where they were in the picture).
+class ScaledTruth : public KnotSource {
+ public:
+  ScaledTruth(const SyntheticClip* clip, int factor) : truth_(clip), clip_(clip), factor_(factor) {}
+  Result<KnotSet> Track(const FrameView& frame) override { return Scaled(truth_.Track(Small(frame))); }
+  Result<KnotSet> Reseed(const FrameView& frame) override { return Scaled(truth_.Reseed(Small(frame))); }
+
+ private:
+  // The truth reads only the frame's size: the clip's own.
+  FrameView Small(const FrameView& frame) const {
+    FrameView v = frame;
+    v.width = clip_->width(), v.height = clip_->height();
+    return v;
+  }
+  Result<KnotSet> Scaled(Result<KnotSet> s) const {
+    if (!s.ok()) return s;
+    for (Knot& k : s->knots) k = Knot{(k.x + 0.5f) * factor_ - 0.5f, (k.y + 0.5f) * factor_ - 0.5f};
+    return s;
+  }
+  GroundTruthKnots truth_;
+  const SyntheticClip* clip_;
+  int factor_;
+};
+
+TEST(RoundTripTest, KnotWeightIsTheSameAtEverySize) {
+  // knot_rd_lambda weighs a bit against a share of the picture, not against
+  // a count of samples: the same clip at 240x176 and scaled to 720x528 (a
+  // sample every 5 pixels there) spends about the same on its knots (46.2
+  // and 47.4 bits a frame). When the samples counted alone it spent a
+  // quarter less at 720x528 (35.0), and the knots held where they should
+  // have moved. True knots, fixed-quality keyframes, one pass.
+  const SyntheticClip clip;
+  std::vector<cv::Mat> large;
+  for (const cv::Mat& f : Frames()) {
+    large.emplace_back();
+    cv::resize(f, large.back(), cv::Size(), 3, 3, cv::INTER_CUBIC);
+  }
+  auto run = [&](const std::vector<cv::Mat>& frames, int factor) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.knot_search_passes = 1;
+    ec.knot_rd_lambda = 1000;  // where the weight decides much: many knots held
+    ScaledTruth truth(&clip, factor);
+    return EncodeAndDecode(frames, &truth, ec);
+  };
+  const RunResult small = run(Frames(), 1), big = run(large, 3);
+  ASSERT_FALSE(HasFailure());
+  auto bits_per_frame = [](const RunResult& r) {
+    return 8.0 * double(r.param_bytes) / double(r.frames - r.keyframes - r.updates);
+  };
+  std::printf("knot bits a frame: %.1f at 240x176, %.1f at 720x528; SSIM %.4f and %.4f\n", bits_per_frame(small),
+              bits_per_frame(big), small.ssim, big.ssim);
+  EXPECT_EQ(small.keyframes, big.keyframes);
+  EXPECT_GT(bits_per_frame(big), 0.9 * bits_per_frame(small));
+  EXPECT_LT(bits_per_frame(big), 1.12 * bits_per_frame(small));
 }
 
 TEST(RoundTripTest, KnotSearchFitsTheViewBetter) {

@@ -45,6 +45,18 @@ int AnalysisStep(int width, int height) { return std::max(2, std::min(width, hei
 // triangles are sampled on a grid about this many samples across the picture.
 constexpr double kGateMargin = 0.97;
 constexpr int kGateSamplesAcross = 100;
+// knot_rd_lambda weighs a bit against the error summed over the pixels of a
+// picture this size (240x176). The knot search's sums, over a grid of
+// samples in a picture of another size, are scaled to it, so that a lambda
+// buys the same share of the picture at every size: at 720x528 a sample
+// every 5 pixels counted alone made a bit weigh 2.8 times as much, and the
+// knots held where the face moved.
+constexpr double kRdReferencePixels = 240.0 * 176.0;
+// The factor that takes the knot search's error sums (one sample every
+// `grid` pixels each way) to kRdReferencePixels' scale.
+double RdErrorScale(int width, int height, int grid) {
+  return double(grid) * grid * kRdReferencePixels / (double(width) * height);
+}
 // A new tone is sent when it lowers the mean absolute error of the picture
 // by at least this much (grey levels, on the samples it was fitted to).
 constexpr double kToneWorthGrey = 0.5;
@@ -923,7 +935,8 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
     moved[border + i] = place(i, m->steps[i]);
   }
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
-  const double lambda = knot_lambda_;
+  // The weight of a bit in the units of this picture's sampled sums.
+  const double lambda = knot_lambda_ / RdErrorScale(target.width, target.height, grid);
   const int passes = lambda > 0 ? config_.knot_search_passes : 1;  // 1.. by Create's check
   // The knots to visit: all at first, then those whose triangles changed.
   std::vector<char> dirty(n, 1);

@@ -83,9 +83,10 @@ struct EncoderConfig {
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
   double knot_rd_lambda = 100;           // each knot's step minimises its triangles' error against the frame
-                                         // (mean absolute error x samples, about 2-8 thousand samples a knot)
-                                         // plus this times its bits; 0: the tracker's knots as they are,
-                                         // except those clearly better held still
+                                         // (absolute error summed over their pixels, counted as in a 240x176
+                                         // picture: about 2-8 thousand a knot, whatever the size) plus this
+                                         // times its bits; 0: the tracker's knots as they are, except those
+                                         // clearly better held still
   // With knot_rd_lambda > 0, a ceiling on what the knots cost: the knot
   // records' bits (container framing included) a frame, over the frames that
   // are not keyframes or view updates. While those of the last 2 seconds
