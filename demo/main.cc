@@ -53,7 +53,7 @@ const char* kUsage =
     "usage: knotcast COMMAND [ARGS]\n"
     "  encode INPUT -o OUT.kc [--kbps N] [--knots N] [--quality Q] [--step S] [--packet-interval N]\n"
     "         [--packet-rate R] [--inbetween linear|rbf] [--warp mesh|tps] [--no-face] [--rd-lambda L]\n"
-    "         [--knot-bits B] [--knot-search N] [--no-history] [--stats FILE.json]\n"
+    "         [--knot-bits B] [--face-weight W] [--knot-search N] [--no-history] [--stats FILE.json]\n"
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE] [--key FILE]\n"
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE] [--key FILE]\n"
@@ -130,14 +130,14 @@ const char* kBenchHelp =
     "against the simple one at the same step (--rd-lambda 0 --no-history): bits and SSIM of both, and\n"
     "whether knotcast loses any SSIM. The steps: --step with --rd-lambda when given, else the default\n"
     "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 48, 6 knot packets a\n"
-    "second). Only temporary files are written.\n"
+    "second, --face-weight 2). Only temporary files are written.\n"
     "  --knots N         tracked knots (default 64)\n"
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"
     "  --roi x,y,w,h     the face region to judge (default: the face the tracker finds)\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --packet-rate R   knot packets a second (default: automatic)\n"
     "  --quality Q, --inbetween linear|rbf, --warp mesh|tps, --no-face, --rd-lambda L, --knot-bits B,\n"
-    "  --knot-search N,\n"
+    "  --face-weight W, --knot-search N,\n"
     "  --no-history, --keyframe-codec av1|webp, --no-view-updates, --no-tone as for encode\n"
     "  --json            print JSON instead of a table\n"
     "Animation: multi-D in-betweening of the synthetic wire-frame head from 5 examples (knot error at\n"
@@ -173,6 +173,8 @@ const char* kEncodeHelp =
     "  --knot-bits B     a ceiling on the knots' mean bits a frame (knot records over the frames that\n"
     "                    are not keyframes or view updates): the weight above rises, up to 16 times\n"
     "                    --rd-lambda, while the stream is over it (default 0: none)\n"
+    "  --face-weight W   the error of knots seeded on the face counts W times in that choice, 1..16\n"
+    "                    (default 1: every knot alike)\n"
     "  --knot-search N   passes of that choice over all the knots, 1..8 (default 4): after the first, a\n"
     "                    knot whose triangles changed tries a step further or back on each axis\n"
     "  --no-history      knot packets do not predict from earlier motion (a loss then costs one frame's\n"
@@ -202,7 +204,8 @@ const char* kDemoHelp =
     "encode and decode fps, and the network: kbit/s on the wire, loss, concealment, freezes, latency.\n"
     "  --kbps N          target bitrate (default 8)\n"
     "  --knots N, --quality Q, --step S, --packet-interval N, --packet-rate R, --inbetween linear|rbf,\n"
-    "  --warp mesh|tps, --no-face, --rd-lambda L, --knot-bits B, --knot-search N, --no-history,\n"
+    "  --warp mesh|tps, --no-face, --rd-lambda L, --knot-bits B, --face-weight W, --knot-search N,\n"
+    "  --no-history,\n"
     "  --keyframe-codec av1|webp,\n"
     "  --no-view-updates, --no-tone, --view-memory N, --view-candidates N, --view-ranking nearest|rbf\n"
     "                    as for encode (see encode --help)\n"
@@ -216,7 +219,7 @@ const char* kDemoHelp =
 const std::set<std::string> kEncodeFlags = {"--no-face", "--no-history", "--no-view-updates", "--no-tone"};
 const std::set<std::string> kEncodeValueOptions = {
     "--kbps", "--knots", "--quality", "--step", "--packet-interval", "--packet-rate", "--inbetween", "--warp",
-    "--keyframe-codec", "--rd-lambda", "--knot-bits", "--knot-search", "--view-memory", "--view-candidates", "--view-ranking"};
+    "--keyframe-codec", "--rd-lambda", "--knot-bits", "--face-weight", "--knot-search", "--view-memory", "--view-candidates", "--view-ranking"};
 
 std::set<std::string> With(std::set<std::string> names, std::initializer_list<std::string> more) {
   names.insert(more);
@@ -246,6 +249,7 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   return NumberOption(a, "--kbps", 0, 100000, &o->kbps, err) && NumberOption(a, "--quality", 1, 100, &o->quality, err) &&
          NumberOption(a, "--rd-lambda", 0, 1e6, &o->rd_lambda, err) &&
          NumberOption(a, "--knot-bits", 0, knotcast::kMaxKnotBitsPerFrame, &o->knot_bits, err) &&
+         NumberOption(a, "--face-weight", 1, 16, &o->face_weight, err) &&
          NumberOption(a, "--knot-search", 1, knotcast::kMaxKnotSearchPasses, &o->knot_search_passes, err) &&
          NumberOption(a, "--knots", 4, 1024, &o->knots, err) &&
          NumberOption(a, "--packet-interval", 1, 16, &o->packet_interval, err) &&

@@ -38,6 +38,7 @@ Result<ParamsCoding> Measure(const ParamsConfig& c, const EncodeOptions& o, Regi
   r.step = o.quant_step;
   r.rd_lambda = o.rd_lambda >= 0 ? o.rd_lambda : EncoderConfig().knot_rd_lambda;
   r.knot_bits = o.knot_bits;
+  r.face_weight = o.face_weight;
   r.packet_rate = o.packet_rate;
   r.history = o.history;
   r.width = st->width;
@@ -85,6 +86,7 @@ void ParamsCoding::AddTo(JsonObject* j) const {
       .Add("step", double(step))
       .Add("rd_lambda", rd_lambda)
       .Add("knot_bits", knot_bits)
+      .Add("face_weight", face_weight)
       .Add("packet_rate", packet_rate)
       .Add("history", history ? 1.0 : 0.0)
       .Add("ssim", ssim)
@@ -96,6 +98,7 @@ JsonObject ParamsPrecision::Json() const {
   j.Add("step", double(knotcast.step))
       .Add("rd_lambda", knotcast.rd_lambda)
       .Add("knot_bits", knotcast.knot_bits)
+      .Add("face_weight", knotcast.face_weight)
       .Add("packet_rate", knotcast.packet_rate)
       .Add("knotcast", knotcast.Json())
       .Add("simple", simple.Json())
@@ -135,8 +138,8 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
       precisions.push_back({given.quant_step, given.rd_lambda, given.knot_bits});
     } else {
       precisions.push_back({DefaultKnotStep(out.given.width, out.given.height), given.rd_lambda, given.knot_bits});
-      precisions.push_back(
-          {CompactKnotStep(out.given.width, out.given.height), kCompactRdLambda, kCompactKnotBits, kCompactPacketRate});
+      precisions.push_back({CompactKnotStep(out.given.width, out.given.height), kCompactRdLambda, kCompactKnotBits,
+                            kCompactPacketRate, kCompactFaceWeight});
     }
   }
   for (const KnotPrecision& precision : precisions) {
@@ -146,9 +149,11 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
     o.rd_lambda = precision.rd_lambda;
     o.knot_bits = precision.knot_bits;
     if (precision.packet_rate > 0) o.packet_rate = precision.packet_rate, o.packet_interval = 0;
+    if (precision.face_weight > 0) o.face_weight = precision.face_weight;
     // A precision that is the options as given (a --step given) is that encode: not made twice.
     const bool as_given = o.quant_step == given.quant_step && o.rd_lambda == given.rd_lambda &&
-                          o.knot_bits == given.knot_bits && o.packet_rate == given.packet_rate &&
+                          o.knot_bits == given.knot_bits && o.face_weight == given.face_weight &&
+                          o.packet_rate == given.packet_rate &&
                           o.packet_interval == given.packet_interval;
     auto k = as_given ? Result<ParamsCoding>(out.given) : Measure(c, o, &out.roi);
     if (!k.ok()) return k.status();

@@ -25,13 +25,15 @@ namespace knotcast::demo {
 // at 240x176), a heavier weight on each knot's bits, a ceiling on their
 // mean bits a frame that raises the weight where the motion needs more, and
 // 6 knot packets a second (at 30 fps one every 5 frames: a frame more of
-// latency than the default's 7.5). Where knots are most of what is sent (an
-// avatar driven by them, the lowest rates) it halves their bits; at 8
-// kbit/s the default puts them to better use.
+// latency than the default's 7.5), and the face's knots' error counted
+// twice, so that under the ceiling the bits go to the face. Where knots are
+// most of what is sent (an avatar driven by them, the lowest rates) it
+// halves their bits; at 8 kbit/s the default puts them to better use.
 int CompactKnotStep(int width, int height);
 constexpr double kCompactRdLambda = 300;
 constexpr double kCompactKnotBits = 48;
 constexpr double kCompactPacketRate = 6;
+constexpr double kCompactFaceWeight = 2;
 
 // A knot precision to compare the coders at.
 struct KnotPrecision {
@@ -39,6 +41,7 @@ struct KnotPrecision {
   double rd_lambda = -1;  // < 0: the encoder's default
   double knot_bits = 0;   // EncoderConfig::knot_bits_per_frame
   double packet_rate = 0; // knot packets a second; 0: the options' packet rate
+  double face_weight = 0; // EncoderConfig::face_weight; 0: the options'
 };
 
 struct ParamsConfig {
@@ -57,6 +60,7 @@ struct ParamsCoding {
   int step = 0;          // the knot step asked for (0: rate control's)
   double rd_lambda = 0;  // as the encoder used it
   double knot_bits = 0;
+  double face_weight = 1;
   double packet_rate = 0;  // as asked for; 0: automatic
   bool history = true;
   int width = 0, height = 0;

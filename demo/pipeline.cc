@@ -119,6 +119,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   ec.expected_duration_s = src.expected_frames() / info.fps();
   if (opt.rd_lambda >= 0) ec.knot_rd_lambda = opt.rd_lambda;
   ec.knot_bits_per_frame = opt.knot_bits;
+  ec.face_weight = opt.face_weight;
   ec.knot_search_passes = opt.knot_search_passes;
   ec.predict_from_history = opt.history;
   if (opt.packet_rate > 0)

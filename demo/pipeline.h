@@ -26,6 +26,7 @@ struct EncodeOptions {
   double packet_rate = 0;   // knot packets a second; 0: packet_interval decides
   double rd_lambda = -1;    // EncoderConfig::knot_rd_lambda; < 0: its default
   double knot_bits = 0;     // EncoderConfig::knot_bits_per_frame
+  double face_weight = 1;   // EncoderConfig::face_weight
   int knot_search_passes = EncoderConfig().knot_search_passes;
   bool history = true;      // EncoderConfig::predict_from_history
   KeyframeCodec keyframe_codec = EncoderConfig().keyframe_codec;

@@ -382,7 +382,8 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_NEAR(JsonNumber(r.out, "ssim"), PlainFfmpegSsim(P("a.y4m"), P("clip.y4m")), 1e-4);
   // Two precisions without --step: the default step (6 at 240x176) and the
   // compact point (14, lambda 300, a ceiling of 48 knot bits a frame, 6
-  // packets a second), each with the simple coder at that step.
+  // packets a second, the face's knots' error counted twice), each with the
+  // simple coder at that step.
   const size_t at = r.out.find("\"precisions\"");
   ASSERT_NE(at, std::string::npos) << r.out.substr(0, 400);
   const std::string precisions = r.out.substr(at);
@@ -393,6 +394,8 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_EQ(JsonNumber(compact, "rd_lambda"), 300);
   EXPECT_EQ(JsonNumber(compact, "knot_bits"), 48);
   EXPECT_EQ(JsonNumber(compact, "packet_rate"), 6);
+  EXPECT_EQ(JsonNumber(compact, "face_weight"), 2);
+  EXPECT_EQ(JsonNumber(precisions, "face_weight"), 1);  // the default step's: the options'
   const size_t simple_at = compact.find("\"simple\"");
   ASSERT_NE(simple_at, std::string::npos) << compact;
   const std::string simple = compact.substr(simple_at);

@@ -85,8 +85,9 @@ struct RunResult {
 // at once; its reconstruction() is what a decoder shows after the last of
 // them, so the decoder is compared with it, byte for byte, after every batch
 // (with N = 1: after every frame).
+// With `decoded`, every decoded picture is kept there too.
 RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source, EncoderConfig config,
-                          WarpKind warp = WarpKind::kMesh) {
+                          WarpKind warp = WarpKind::kMesh, std::vector<cv::Mat>* decoded = nullptr) {
   RunResult out;
   const uint32_t view_memory = config.stream.view_memory;  // what a test may set in the stream
   config.stream = Stream();
@@ -131,6 +132,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       out.frozen_ssim += demo::Ssim(frames[0], frames[t]);
       out.frozen_psnr += Mse(frames[0], frames[t]);
       out.packets.push_back(e.packet);
+      if (decoded) decoded->push_back(shown.clone());
       ++out.frames;
     }
     if (!batch->empty()) {
@@ -446,6 +448,78 @@ TEST(RoundTripTest, KnotWeightIsTheSameAtEverySize) {
   EXPECT_EQ(small.keyframes, big.keyframes);
   EXPECT_GT(bits_per_frame(big), 0.9 * bits_per_frame(small));
   EXPECT_LT(bits_per_frame(big), 1.12 * bits_per_frame(small));
+}
+
+// The clip's true knots, those seeded on the left half of the picture
+// flagged as the face's (KnotSet::on_face).
+class LeftIsFace : public KnotSource {
+ public:
+  explicit LeftIsFace(const SyntheticClip* clip) : truth_(clip), width_(clip->width()) {}
+  Result<KnotSet> Track(const FrameView& frame) override { return Flag(truth_.Track(frame), false); }
+  Result<KnotSet> Reseed(const FrameView& frame) override { return Flag(truth_.Reseed(frame), true); }
+
+ private:
+  Result<KnotSet> Flag(Result<KnotSet> s, bool seeded) {
+    if (!s.ok()) return s;
+    if (seeded || flags_.size() != s->knots.size()) {
+      flags_.clear();
+      for (const Knot& k : s->knots) flags_.push_back(k.x < width_ / 2.0);
+    }
+    s->on_face = flags_;
+    return s;
+  }
+  GroundTruthKnots truth_;
+  int width_;
+  std::vector<uint8_t> flags_;
+};
+
+TEST(RoundTripTest, FaceWeightPutsTheFacesKnotsBetter) {
+  // EncoderConfig::face_weight: with the error of the knots seeded on the
+  // "face" (here the left half) counted 4 times, those knots are placed
+  // better and the left half of the picture comes much nearer the source
+  // (mean absolute error 8.12 -> 7.47), the right half hardly (7.53 ->
+  // 7.48: the triangles across the middle share both halves' knots). True
+  // knots, fixed-quality keyframes, a heavy weight on the bits (where the
+  // choice decides much), one pass.
+  const SyntheticClip clip;
+  auto run = [&](double face_weight, std::vector<cv::Mat>* decoded) {
+    EncoderConfig ec = FixedQualityConfig();
+    ec.knot_search_passes = 1;
+    ec.knot_rd_lambda = 3000;
+    ec.face_weight = face_weight;
+    LeftIsFace source(&clip);
+    return EncodeAndDecode(Frames(), &source, ec, WarpKind::kMesh, decoded);
+  };
+  std::vector<cv::Mat> alike, weighed;
+  const RunResult a = run(1, &alike), w = run(4, &weighed);
+  ASSERT_FALSE(HasFailure());
+  ASSERT_EQ(alike.size(), Frames().size());
+  ASSERT_EQ(weighed.size(), Frames().size());
+  // Mean absolute error of a half, over the frames.
+  auto half_error = [&](const std::vector<cv::Mat>& shown, bool left) {
+    const int w2 = Frames()[0].cols / 2;
+    const cv::Rect r = left ? cv::Rect(0, 0, w2, Frames()[0].rows) : cv::Rect(w2, 0, w2, Frames()[0].rows);
+    double sum = 0;
+    for (size_t t = 0; t < shown.size(); ++t) sum += cv::norm(shown[t](r), Frames()[t](r), cv::NORM_L1) / (r.area() * 3.0);
+    return sum / shown.size();
+  };
+  const double left_alike = half_error(alike, true), left_weighed = half_error(weighed, true);
+  const double right_alike = half_error(alike, false), right_weighed = half_error(weighed, false);
+  std::printf("left half error %.3f -> %.3f, right half %.3f -> %.3f; parameter bytes %llu -> %llu\n", left_alike,
+              left_weighed, right_alike, right_weighed, (unsigned long long)a.param_bytes,
+              (unsigned long long)w.param_bytes);
+  EXPECT_EQ(a.keyframes, w.keyframes);
+  EXPECT_LT(left_weighed, left_alike - 0.3);
+  EXPECT_GT(left_alike - left_weighed, 3 * (right_alike - right_weighed));
+  EXPECT_GT(w.param_bytes, a.param_bytes);  // the face's knots take more bits
+  EncoderConfig bad = FixedQualityConfig();
+  bad.stream = Stream();
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
+  for (double weight : {0.5, 17.0, std::nan("")}) {
+    bad.face_weight = weight;
+    EXPECT_EQ(Encoder::Create(bad, tracker.get()).status().code(), StatusCode::kInvalidArgument) << weight;
+  }
 }
 
 TEST(RoundTripTest, KnotSearchFitsTheViewBetter) {

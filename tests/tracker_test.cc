@@ -12,6 +12,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "synthetic_clip.h"
+#include "video_io.h"
 
 namespace knotcast {
 namespace {
@@ -383,6 +384,56 @@ TEST(TrackerTest, DefaultCascadeLoads) {
   auto t = Tracker::Create(TrackerConfig{});
   ASSERT_TRUE(t.ok());
   EXPECT_TRUE(t.value()->warning().empty()) << t.value()->warning();
+}
+
+TEST(TrackerTest, KnotsSeededOnTheFaceAreFlagged) {
+  // Megamind.avi's frame 10 has a face: about face_share of the knots are
+  // seeded on it (the detector's box a little enlarged) and flagged, the
+  // rest are not, and the flags stay with the knots as they are tracked.
+  // Without a face nothing is flagged.
+  const std::string clip = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  if (!std::ifstream(DefaultFaceCascadePath()).good() || !std::ifstream(clip).good())
+    GTEST_SKIP() << "opencv-data or opencv-doc is not installed";
+  auto video = demo::VideoSource::Open(clip);
+  ASSERT_TRUE(video.ok()) << video.status().message();
+  cv::Mat frame;
+  for (int i = 0; i <= 10; ++i) ASSERT_TRUE(video.value()->Read(&frame));  // past the opening cut
+  TrackerConfig config;
+  config.max_knots = 64;
+  auto t = Tracker::Create(config);
+  ASSERT_TRUE(t.ok());
+  Tracker& tracker = *t.value();
+  auto s = tracker.Reseed(ViewOf(frame));
+  ASSERT_TRUE(s.ok()) << s.status().message();
+  const FaceBox face = tracker.face();
+  ASSERT_GT(face.width, 0) << "no face found in Megamind.avi's frame 10";
+  ASSERT_EQ(s->on_face.size(), s->knots.size());
+  size_t flagged = 0;
+  for (size_t i = 0; i < s->knots.size(); ++i) {
+    const Knot& k = s->knots[i];
+    const bool inside = k.x >= face.x - face.width / 4.0 && k.x <= face.x + face.width * 1.25 &&
+                        k.y >= face.y - face.height / 4.0 && k.y <= face.y + face.height * 1.25;
+    if (s->on_face[i]) {
+      ++flagged;
+      EXPECT_TRUE(inside) << "knot " << i << " at " << k.x << "," << k.y << " is flagged off the face";
+    }
+  }
+  EXPECT_GE(flagged, size_t(0.4 * s->knots.size()));
+  EXPECT_LE(flagged, size_t(0.7 * s->knots.size()));
+  EXPECT_LT(flagged, s->knots.size());
+  ASSERT_TRUE(video.value()->Read(&frame));
+  auto next = tracker.Track(ViewOf(frame));
+  ASSERT_TRUE(next.ok());
+  EXPECT_EQ(next->generation, s->generation);
+  EXPECT_EQ(next->on_face, s->on_face);
+
+  TrackerConfig no_face;
+  no_face.detect_face = false;
+  auto plain = Tracker::Create(no_face);
+  ASSERT_TRUE(plain.ok());
+  auto p = plain.value()->Reseed(ViewOf(frame));
+  ASSERT_TRUE(p.ok());
+  EXPECT_EQ(p->on_face, std::vector<uint8_t>(p->knots.size(), 0));
 }
 
 TEST(TrackerTest, BadConfigAndFramesAreErrors) {

@@ -209,6 +209,7 @@ class EncoderImpl final : public Encoder {
     update_interval_s_ = c.min_update_interval_s / ample;
     keyframe_budget_s_ = c.min_keyframe_interval_s / ample;
     slot_shown_.assign(receiver_.view_memory(), 0);
+    view_face_.assign(receiver_.view_memory(), {});
     // The container header is paid for before the first frame.
     bits_spent_ = 8.0 * (4 + FramedPacketSize(EncodeStreamHeader(st).size()));
   }
@@ -318,6 +319,10 @@ class EncoderImpl final : public Encoder {
   uint32_t frame_index_ = 0;
   uint32_t generation_ = 0;
   std::vector<size_t> order_;  // stream order of tracked knots -> index in the KnotSet
+  // Which of a view's tracked knots (stream order) were seeded on a face, per
+  // slot (empty: not known), and those of the keyframe being made.
+  std::vector<std::vector<uint8_t>> view_face_;
+  std::vector<uint8_t> keyframe_face_;
   cv::Mat prev_small_;
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
@@ -461,6 +466,9 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
                    [&](size_t a, size_t b) { return q[a].y != q[b].y ? q[a].y < q[b].y : q[a].x < q[b].x; });
   std::vector<IntPoint> sorted(q.size());
   for (size_t i = 0; i < q.size(); ++i) sorted[i] = q[order_[i]];
+  keyframe_face_.clear();
+  if (set.on_face.size() == q.size())
+    for (size_t i = 0; i < q.size(); ++i) keyframe_face_.push_back(set.on_face[order_[i]] != 0);
 
   const Image picture = ImageOf(frame);
 
@@ -937,6 +945,9 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   const int grid = std::max(1, std::min(target.width, target.height) / kGateSamplesAcross);
   // The weight of a bit in the units of this picture's sampled sums.
   const double lambda = knot_lambda_ / RdErrorScale(target.width, target.height, grid);
+  // A face knot's error counts face_weight times: its bits weigh that much less.
+  const std::vector<uint8_t>& face = view_face_[receiver_.view_id()];
+  const bool weigh_face = lambda > 0 && config_.face_weight != 1.0 && face.size() == n;
   const int passes = lambda > 0 ? config_.knot_search_passes : 1;  // 1.. by Create's check
   // The knots to visit: all at first, then those whose triangles changed.
   std::vector<char> dirty(n, 1);
@@ -988,7 +999,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
         double best = 0;
         bool judged = false;
         for (int j = 0; j < distinct_count; ++j) {
-          const double bits = lambda * StepBits(distinct[j]);
+          const double bits = (weigh_face && face[i] ? lambda / config_.face_weight : lambda) * StepBits(distinct[j]);
           if (judged && bits >= best) continue;
           const uint64_t limit = judged ? static_cast<uint64_t>(best - bits) : UINT64_MAX;
           moved[k] = place(i, distinct[j]);
@@ -1026,7 +1037,11 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
 
 Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reason, const FrameView& frame,
                           std::vector<EncodedFrame>* out, bool view_update) {
+  const std::optional<uint32_t> shown = receiver_.has_view() ? std::optional<uint32_t>(receiver_.view_id()) : std::nullopt;
   KNOTCAST_RETURN_IF_ERROR(receiver_.Apply(packet.data(), packet.size()));
+  // A keyframe's view has its own knots; an update's, the view it replaces'.
+  if (reason != KeyframeReason::kNone) view_face_[receiver_.view_id()] = keyframe_face_;
+  if (view_update) view_face_[receiver_.view_id()] = shown ? view_face_[*shown] : std::vector<uint8_t>();
   const double bits = 8.0 * framing_.Add(packet);
   bits_spent_ += bits;
   if (reason == KeyframeReason::kNone && !view_update) {
@@ -1378,6 +1393,7 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (!(config.knot_rd_lambda >= 0 && config.knot_rd_lambda <= 1e6)) return InvalidArgument("knot_rd_lambda must be 0..1e6");
   if (!(config.knot_bits_per_frame >= 0 && config.knot_bits_per_frame <= kMaxKnotBitsPerFrame))
     return InvalidArgument("knot_bits_per_frame must be 0..1e6");
+  if (!(config.face_weight >= 1 && config.face_weight <= 16)) return InvalidArgument("face_weight must be 1..16");
   if (config.knot_search_passes < 1 || config.knot_search_passes > kMaxKnotSearchPasses)
     return InvalidArgument("knot_search_passes must be 1.." + std::to_string(kMaxKnotSearchPasses));
   if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");

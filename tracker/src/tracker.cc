@@ -90,6 +90,7 @@ class TrackerImpl final : public Tracker {
   std::vector<cv::Point2f> seed_points_;
   std::vector<cv::Point2f> points_;
   std::vector<uint8_t> repaired_;
+  std::vector<uint8_t> on_face_;  // per knot, from the seeding; empty after a relocation
   uint32_t generation_ = 0;
   // RepairRbf's smoothing, chosen at smoothing_generation_, kept for smoothing_age_ more frames.
   double smoothing_ = 0;
@@ -122,6 +123,7 @@ KnotSet TrackerImpl::Report() const {
   for (const auto& p : points_) s.knots.push_back(Knot{(p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f});
   s.repaired = repaired_;
   s.generation = generation_;
+  s.on_face = on_face_;
   return s;
 }
 
@@ -159,6 +161,7 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
     if (n_face > 0 && box.area() > 0)
       cv::goodFeaturesToTrack(small, found, n_face, config_.quality_level, std::max(2.0, box.width / 12.0), face_mask);
   }
+  const size_t on_face = found.size();  // the face's knots come first
   std::vector<cv::Point2f> rest;
   const int n_rest = total - static_cast<int>(found.size());
   const double spacing = std::max(3.0, std::hypot(sw, sh) / kSpacingDivisor);
@@ -177,6 +180,8 @@ void TrackerImpl::Seed(const cv::Mat& grey) {
   points_.clear();
   for (const auto& p : found) points_.emplace_back((p.x + 0.5f) * f - 0.5f, (p.y + 0.5f) * f - 0.5f);
   repaired_.assign(points_.size(), 0);
+  on_face_.assign(points_.size(), 0);
+  std::fill(on_face_.begin(), on_face_.begin() + std::min(on_face, on_face_.size()), uint8_t{1});
   pyramid_ = Pyramid(grey);
   seed_pyramid_ = pyramid_;
   seed_points_ = points_;
@@ -204,6 +209,7 @@ Result<KnotSet> TrackerImpl::Relocate(const FrameView& view, const std::vector<K
   for (const Knot& k : knots) from.emplace_back((k.x + 0.5f) / f - 0.5f, (k.y + 0.5f) / f - 0.5f);
   points_ = from;
   repaired_.assign(from.size(), 0);
+  on_face_.clear();  // the encoder has the view's from its keyframe
   if (!from.empty()) {
     std::vector<cv::Point2f> next;
     const std::vector<uint8_t> lost = FollowBothWays(view_pyramid, pyramid, from, grey.size(), &next);

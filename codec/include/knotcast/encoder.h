@@ -18,6 +18,8 @@ struct KnotSet {
   std::vector<Knot> knots;
   std::vector<uint8_t> repaired;  // 1 where a knot was lost and re-predicted from its neighbours
   uint32_t generation = 0;        // changes whenever the set of knots is replaced
+  std::vector<uint8_t> on_face;   // 1 where a knot was seeded on a detected face; empty: not known
+                                  // (EncoderConfig::face_weight)
 };
 
 // Where knots come from: knotcast::Tracker (tracker/) follows them in video;
@@ -97,6 +99,11 @@ struct EncoderConfig {
   // so that an overrun is paid back. 0: no ceiling. For streams that are
   // mostly knots (an avatar driven by them) or must keep them under a budget.
   double knot_bits_per_frame = 0;
+  // With knot_rd_lambda > 0, the knot search counts the error of the knots
+  // seeded on a face (KnotSet::on_face, from the view's keyframe) this many
+  // times, 1..16: a viewer looks at the face, and under a tight knot budget
+  // (knot_bits_per_frame) its knots then get the bits. 1: every knot alike.
+  double face_weight = 1.0;
   int knot_search_passes = 4;            // with knot_rd_lambda > 0, passes over the knots, 1..8: after the
                                          // first, a knot whose triangles changed tries a step further or
                                          // back on each axis (a local search of all knots together; 1: each
