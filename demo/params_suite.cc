@@ -160,6 +160,7 @@ Result<ParamsResult> RunParams(const ParamsConfig& c) {
     // The simple coder: the tracker's knots from the frame before, no ceiling.
     o.rd_lambda = 0;
     o.knot_bits = 0;
+    o.face_weight = 1;
     o.history = false;
     auto s = Measure(c, o, &out.roi);
     if (!s.ok()) return s.status();
