@@ -31,7 +31,10 @@ namespace knotcast::demo {
 // halves their bits; at 8 kbit/s the default puts them to better use.
 int CompactKnotStep(int width, int height);
 constexpr double kCompactRdLambda = 300;
-constexpr double kCompactKnotBits = 48;
+// The ceiling's controller overshoots by up to about 5 % (on clips with
+// many cuts and large faces, 50.6 bits a frame under a ceiling of 48), so it
+// sits 8 % under the 50 bits the compact point is meant to keep to.
+constexpr double kCompactKnotBits = 46;
 constexpr double kCompactPacketRate = 6;
 constexpr double kCompactFaceWeight = 2;
 

@@ -381,7 +381,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   ASSERT_EQ(Knotcast({"decode", "a.kc", "-o", "a.y4m"}).code, 0);
   EXPECT_NEAR(JsonNumber(r.out, "ssim"), PlainFfmpegSsim(P("a.y4m"), P("clip.y4m")), 1e-4);
   // Two precisions without --step: the default step (6 at 240x176) and the
-  // compact point (14, lambda 300, a ceiling of 48 knot bits a frame, 6
+  // compact point (14, lambda 300, a ceiling of 46 knot bits a frame, 6
   // packets a second, the face's knots' error counted twice), each with the
   // simple coder at that step.
   const size_t at = r.out.find("\"precisions\"");
@@ -392,7 +392,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_EQ(JsonNumber(precisions, "step"), 6);
   const std::string compact = precisions.substr(compact_at);
   EXPECT_EQ(JsonNumber(compact, "rd_lambda"), 300);
-  EXPECT_EQ(JsonNumber(compact, "knot_bits"), 48);
+  EXPECT_EQ(JsonNumber(compact, "knot_bits"), 46);
   EXPECT_EQ(JsonNumber(compact, "packet_rate"), 6);
   EXPECT_EQ(JsonNumber(compact, "face_weight"), 2);
   EXPECT_EQ(JsonNumber(precisions, "face_weight"), 1);  // the default step's: the options'
