@@ -12,9 +12,14 @@
 #   vtest240.y4m      vtest.avi (a static camera, people walking), first 30 s, 240x176
 #   *_30.y4m          the four face clips at 30 fps (FFmpeg's minterpolate, blend mode),
 #                     for the knot bits a frame at 30 fps
+#   megamind720_30.y4m  Megamind.avi itself made 30 fps the same way (720x528)
+#   megamind360_30.y4m  that, scaled to 360x264
+#   crop320_30.y4m    its centre 480x352 scaled to 320x240 (closer faces)
 #
 # Face regions used with them (x,y,w,h): megamind240 60,40,80,80;
-# megacrop240 40,20,120,120; womanpp240 62,40,60,72; manpp240 70,10,120,110.
+# megacrop240 40,20,120,120; womanpp240 62,40,60,72; manpp240 70,10,120,110;
+# megamind720_30 414,18,164,164; megamind360_30 207,9,82,82; crop320_30
+# 65,81,88,88 (the faces the tracker finds in their first shots).
 set -euo pipefail
 out=${1:?usage: make_dev_clips.sh DIR}
 data=/usr/share/doc/opencv-doc/examples/data
@@ -32,4 +37,7 @@ ff -i "$data/vtest.avi" -t 30 -vf "scale=240:180:flags=area,crop=240:176" -pix_f
 for clip in megamind240 megacrop240 womanpp240 manpp240; do
   ff -i "$out/$clip.y4m" -vf "minterpolate=fps=30:mi_mode=blend" -pix_fmt yuv420p "$out/${clip}_30.y4m"
 done
+ff -i "$data/Megamind.avi" -vf "minterpolate=fps=30:mi_mode=blend" -pix_fmt yuv420p "$out/megamind720_30.y4m"
+ff -i "$out/megamind720_30.y4m" -vf scale=360:264:flags=area -pix_fmt yuv420p "$out/megamind360_30.y4m"
+ff -i "$out/megamind720_30.y4m" -vf "crop=480:352:120:60,scale=320:240:flags=area" -pix_fmt yuv420p "$out/crop320_30.y4m"
 ls -l "$out"
