@@ -996,10 +996,11 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
         // Rate-distortion: the error summed over the knot's triangles plus
         // lambda per (estimated) bit. A candidate's measurement stops once
         // its error alone costs more than the best so far: it cannot win.
+        const double knot_lambda = weigh_face && face[i] ? lambda / config_.face_weight : lambda;
         double best = 0;
         bool judged = false;
         for (int j = 0; j < distinct_count; ++j) {
-          const double bits = (weigh_face && face[i] ? lambda / config_.face_weight : lambda) * StepBits(distinct[j]);
+          const double bits = knot_lambda * StepBits(distinct[j]);
           if (judged && bits >= best) continue;
           const uint64_t limit = judged ? static_cast<uint64_t>(best - bits) : UINT64_MAX;
           moved[k] = place(i, distinct[j]);
