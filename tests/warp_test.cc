@@ -522,6 +522,72 @@ TEST(WarpTest, MeasuredErrorIsTheErrorOfTheRender) {
   }
 }
 
+TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
+  // The knot search's memo against measuring every time, in a search-like
+  // walk: one knot at a time tries a few places (some it tried before,
+  // some new), under limits that stop some measurements, and keeps one.
+  std::mt19937 rng(21);
+  size_t remembered_whole = 0, stopped = 0;
+  for (int grid : {1, 3, 5}) {
+    for (int trial = 0; trial < 6; ++trial) {
+      const int w = trial % 2 ? 97 : 64, h = trial % 2 ? 61 : 48;
+      const Image src = RandomPicture(rng, w, h, trial % 3 != 0);
+      const Image target_image = RandomPicture(rng, w, h, true);
+      const FrameView target{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
+      const Mesh m = RandomMesh(rng, w, h, 8 + trial);
+      std::vector<std::vector<Triangle>> incident(m.knots.size());
+      std::vector<std::vector<uint32_t>> ids(m.knots.size());
+      for (size_t id = 0; id < m.tris.size(); ++id)
+        for (uint16_t v : {m.tris[id].a, m.tris[id].b, m.tris[id].c})
+          incident[v].push_back(m.tris[id]), ids[v].push_back(uint32_t(id));
+      MeshErrorMemo memo;
+      memo.Reset(m.tris.size());
+      std::vector<Knot> dst = Displace(rng, m, w, h, 2.0, true);
+      std::uniform_int_distribution<size_t> pick(4, m.knots.size() - 1);  // not the corners
+      // Places a knot tries: where it is and half a pixel along either axis,
+      // so that places come back, under other limits.
+      const Knot along[4] = {{0.5f, 0}, {-0.5f, 0}, {0, 0.5f}, {0, -0.5f}};
+      std::uniform_int_distribution<int> side(0, 3), loose(0, 2);
+      for (int visit = 0; visit < 60; ++visit) {
+        const size_t k = pick(rng);
+        const Knot home = dst[k];
+        Knot best_place = home;
+        uint64_t best = UINT64_MAX;
+        for (int j = 0; j < 4; ++j) {
+          const Knot& d = along[side(rng)];
+          dst[k] = j == 0 ? home : Knot{home.x + d.x, home.y + d.y};
+          const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], target, grid);
+          const uint64_t limit = j == 0 ? UINT64_MAX : best / 2 + loose(rng) * (best / 2);  // a half, once or 1.5 times the best
+          const WarpError e = memo.Measure(src, m.knots, dst, incident[k], ids[k], target, grid, limit);
+          if (whole.sum <= limit) {
+            ASSERT_EQ(e.sum, whole.sum) << "grid " << grid << " trial " << trial << " visit " << visit;
+            ASSERT_EQ(e.samples, whole.samples);
+            ++remembered_whole;
+          } else {
+            ASSERT_GT(e.sum, limit);
+            ASSERT_LE(e.sum, whole.sum);
+            ++stopped;
+          }
+          if (e.sum < best) best = e.sum, best_place = dst[k];
+        }
+        dst[k] = best_place;
+      }
+      // A new target: nothing measured before holds.
+      const Image other_image = RandomPicture(rng, w, h, true);
+      const FrameView other{other_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
+      memo.Reset(m.tris.size());
+      for (size_t k = 4; k < m.knots.size(); ++k) {
+        const WarpError e = memo.Measure(src, m.knots, dst, incident[k], ids[k], other, grid);
+        const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], other, grid);
+        ASSERT_EQ(e.sum, whole.sum);
+        ASSERT_EQ(e.samples, whole.samples);
+      }
+    }
+  }
+  EXPECT_GT(remembered_whole, 500u);
+  EXPECT_GT(stopped, 50u);
+}
+
 TEST(WarpTest, BadInputsLeaveDestinationAlone) {
   std::mt19937 rng(10);
   const Image src = RandomPicture(rng, 32, 24, true);

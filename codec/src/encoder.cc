@@ -345,6 +345,8 @@ class EncoderImpl final : public Encoder {
   std::optional<std::vector<uint32_t>> acked_views_;  // the last receiver report, per slot
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
+  std::vector<std::vector<uint32_t>> incident_ids_;  // and their places in the view's mesh
+  MeshErrorMemo search_errors_;  // the knot search's measurements, for one target
   MotionReference reference_;  // what the knot packet being made predicts from
   std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
   uint32_t shown_view_ = 0;    // the view the receiver shows before the packet being made
@@ -926,9 +928,13 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   if (n == 0 || cur.size() != border + n) return false;
   if (incident_.empty()) {  // a new view: which triangles touch each knot
     incident_.assign(cur.size(), {});
-    for (const Triangle& t : view.mesh)
-      for (uint16_t v : {t.a, t.b, t.c}) incident_[v].push_back(t);
+    incident_ids_.assign(cur.size(), {});
+    for (size_t id = 0; id < view.mesh.size(); ++id) {
+      const Triangle& t = view.mesh[id];
+      for (uint16_t v : {t.a, t.b, t.c}) incident_[v].push_back(t), incident_ids_[v].push_back(uint32_t(id));
+    }
   }
+  search_errors_.Reset(view.mesh.size());  // measurements hold for this target only
   const IntPoint centre = receiver_.centre();
   const int step = quant_step_;
   std::vector<Knot> moved(cur.size());
@@ -955,6 +961,11 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
     for (const Triangle& t : incident_[k])
       for (uint16_t v : {t.a, t.b, t.c})
         if (v >= border) dirty[v - border] = 1;
+  };
+  // Knot k's triangles' error with the knots at `moved`. A knot visited
+  // again finds most of its triangles as they were measured.
+  auto measure = [&](size_t k, uint64_t limit) {
+    return search_errors_.Measure(view.image, view.knots_px, moved, incident_[k], incident_ids_[k], target, grid, limit);
   };
   bool changed = false;
   for (int pass = 0; pass < passes; ++pass) {
@@ -1004,7 +1015,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
           if (judged && bits >= best) continue;
           const uint64_t limit = judged ? static_cast<uint64_t>(best - bits) : UINT64_MAX;
           moved[k] = place(i, distinct[j]);
-          const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid, limit);
+          const WarpError e = measure(k, limit);
           if (e.samples == 0) {
             if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
             continue;
@@ -1019,7 +1030,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
         int tried = 0;
         for (int j = 0; j < 2; ++j) {
           moved[k] = place(i, distinct[j]);
-          const WarpError e = MeasureWarpError(view.image, view.knots_px, moved, incident_[k], target, grid);
+          const WarpError e = measure(k, UINT64_MAX);
           if (e.samples == 0) break;
           error[tried++] = e.mean();
         }

@@ -427,11 +427,12 @@ struct ErrorSink {
 // and y are multiples of `grid`.
 template <typename Sink>
 void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-                const std::vector<Triangle>& tris, int grid, Sink& sink) {
+                const Triangle* tris, size_t count, int grid, Sink& sink) {
   const int w = src.width, h = src.height;
   const GridRounder round_up(grid);
   TriangleSetup t;
-  for (const Triangle& tri : tris) {
+  for (size_t i = 0; i < count; ++i) {
+    const Triangle& tri = tris[i];
     if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
     // A triangle none of whose knots moved shows the view as it is: copied,
     // not sampled (the background of a call, most of the time).
@@ -469,17 +470,63 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
               const std::vector<Triangle>& tris, Image* dst, int grid) {
   if (src.width < 2 || src.height < 2 || dst->width != src.width || dst->height != src.height || grid < 1) return;
   ImageSink sink{dst, grid, {}};
-  RasterMesh(src, src_knots, dst_knots, tris, grid, sink);
+  RasterMesh(src, src_knots, dst_knots, tris.data(), tris.size(), grid, sink);
 }
 
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const std::vector<Triangle>& tris, const FrameView& target, int grid,
                            uint64_t give_up_above) {
+  return MeasureWarpError(src, src_knots, dst_knots, tris.data(), tris.size(), target, grid, give_up_above);
+}
+
+WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                           const Triangle* tris, size_t count, const FrameView& target, int grid,
+                           uint64_t give_up_above) {
   WarpError e;
   if (src.width < 2 || src.height < 2 || target.width != src.width || target.height != src.height || grid < 1) return e;
   ErrorSink sink{&target, grid, &e, give_up_above, {}};
-  RasterMesh(src, src_knots, dst_knots, tris, grid, sink);
+  RasterMesh(src, src_knots, dst_knots, tris, count, grid, sink);
   return e;
+}
+
+void MeshErrorMemo::Reset(size_t triangles) { slots_.assign(triangles, Slot{}); }
+
+WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_knots,
+                                 const std::vector<Knot>& dst_knots, const std::vector<Triangle>& tris,
+                                 const std::vector<uint32_t>& ids, const FrameView& target, int grid,
+                                 uint64_t give_up_above) {
+  WarpError total;
+  const size_t n = dst_knots.size();
+  for (size_t t = 0; t < tris.size() && t < ids.size(); ++t) {
+    const Triangle& tri = tris[t];
+    if (ids[t] >= slots_.size() || tri.a >= n || tri.b >= n || tri.c >= n) {
+      const WarpError e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid);  // not remembered
+      total.sum += e.sum, total.samples += e.samples;
+    } else {
+      Slot& slot = slots_[ids[t]];
+      const Knot &a = dst_knots[tri.a], &b = dst_knots[tri.b], &c = dst_knots[tri.c];
+      const Entry* hit = nullptr;
+      for (int i = 0; i < slot.count && !hit; ++i)
+        if (slot.entry[i].a == a && slot.entry[i].b == b && slot.entry[i].c == c) hit = &slot.entry[i];
+      WarpError e;
+      if (hit) {
+        e = hit->error;
+      } else {
+        // What is left of the limit: a measurement that stops is above it,
+        // and so is the total.
+        const uint64_t left = total.sum > give_up_above ? 0 : give_up_above - total.sum;
+        e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, left);
+        if (e.sum <= left) {  // it did not stop: whole
+          slot.entry[slot.next] = Entry{a, b, c, e};
+          slot.next = (slot.next + 1) % kEntries;
+          slot.count = std::min(slot.count + 1, kEntries);
+        }
+      }
+      total.sum += e.sum, total.samples += e.samples;
+    }
+    if (total.sum > give_up_above) break;
+  }
+  return total;
 }
 
 namespace {

@@ -37,6 +37,40 @@ struct WarpError {
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const std::vector<Triangle>& tris, const FrameView& target, int grid,
                            uint64_t give_up_above = UINT64_MAX);
+// The same over `count` triangles from `tris`: the sum over a mesh is the sum
+// of its triangles' (the knot search measures them one at a time).
+WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                           const Triangle* tris, size_t count, const FrameView& target, int grid,
+                           uint64_t give_up_above = UINT64_MAX);
+
+// MeasureWarpError for the knot search, which measures the same triangle
+// at the same corners again and again: when a knot is visited again after a
+// neighbour moved (its other triangles are as they were) and when it starts
+// from its own place (its neighbours measured that). Each triangle of a mesh
+// keeps its last few whole measurements by where its corners were.
+class MeshErrorMemo {
+ public:
+  // Forgets everything: a new target, or a mesh of `triangles` triangles.
+  void Reset(size_t triangles);
+  // MeasureWarpError over `tris`, which are triangles `ids` of the mesh
+  // (each id below Reset's count), with the same give_up_above: the whole
+  // sum when it is at most that, else some sum above it.
+  WarpError Measure(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
+                    const std::vector<Triangle>& tris, const std::vector<uint32_t>& ids, const FrameView& target,
+                    int grid, uint64_t give_up_above = UINT64_MAX);
+
+ private:
+  static constexpr int kEntries = 8;
+  struct Entry {
+    Knot a, b, c;  // the corners' places
+    WarpError error;
+  };
+  struct Slot {
+    Entry entry[kEntries];
+    int count = 0, next = 0;  // entries held; the one replaced next
+  };
+  std::vector<Slot> slots_;
+};
 
 // The same picture computed the obvious way: for every pixel, the last
 // triangle that contains it, its affine map in double precision and a
