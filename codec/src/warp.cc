@@ -489,7 +489,10 @@ WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots,
   return e;
 }
 
-void MeshErrorMemo::Reset(size_t triangles) { slots_.assign(triangles, Slot{}); }
+void MeshErrorMemo::Reset(size_t triangles) {
+  slots_.resize(triangles);
+  for (Slot& s : slots_) s.count = s.next = 0;  // the entries are left: only counted ones are read
+}
 
 WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_knots,
                                  const std::vector<Knot>& dst_knots, const std::vector<Triangle>& tris,

@@ -60,7 +60,7 @@ class MeshErrorMemo {
                     int grid, uint64_t give_up_above = UINT64_MAX);
 
  private:
-  static constexpr int kEntries = 8;
+  static constexpr int kEntries = 16;
   struct Entry {
     Knot a, b, c;  // the corners' places
     WarpError error;
