@@ -461,6 +461,21 @@ TEST(WarpTest, GridRenderEqualsFullRenderOnItsPixels) {
   }
 }
 
+// A case for measuring errors: a picture (smooth in two trials of three),
+// a smooth target and a random mesh of `knots` knots, at one of two sizes.
+struct ErrorCase {
+  int w, h;
+  Image src, target_image;
+  Mesh m;
+  ErrorCase(std::mt19937& rng, int trial, int knots)
+      : w(trial % 2 ? 97 : 64),
+        h(trial % 2 ? 61 : 48),
+        src(RandomPicture(rng, w, h, trial % 3 != 0)),
+        target_image(RandomPicture(rng, w, h, true)),
+        m(RandomMesh(rng, w, h, knots)) {}
+  FrameView target() const { return FrameView{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3}; }
+};
+
 TEST(WarpTest, MeasuredErrorIsTheErrorOfTheRender) {
   // The encoder's knot search measures its triangles' error row by row
   // (edges found by a multiplication, spans by the fused sample-and-compare)
@@ -471,11 +486,12 @@ TEST(WarpTest, MeasuredErrorIsTheErrorOfTheRender) {
   std::mt19937 rng(12);
   for (int grid : {1, 2, 5}) {
     for (int trial = 0; trial < 20; ++trial) {
-      const int w = trial % 2 ? 97 : 64, h = trial % 2 ? 61 : 48;
-      const Image src = RandomPicture(rng, w, h, trial % 3 != 0);
-      const Image target_image = RandomPicture(rng, w, h, true);
-      const FrameView target{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
-      const Mesh m = RandomMesh(rng, w, h, 3 + trial);
+      const ErrorCase ec(rng, trial, 3 + trial);
+      const int w = ec.w, h = ec.h;
+      const Image& src = ec.src;
+      const Image& target_image = ec.target_image;
+      const FrameView target = ec.target();
+      const Mesh& m = ec.m;
       const std::vector<Knot> dst = Displace(rng, m, w, h, trial % 4 == 0 ? 15.0 : 2.0, trial % 4 != 0);
       uint64_t total = 0;
       for (const Triangle& t : m.tris) {
@@ -530,11 +546,11 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
   size_t remembered_whole = 0, stopped = 0;
   for (int grid : {1, 3, 5}) {
     for (int trial = 0; trial < 6; ++trial) {
-      const int w = trial % 2 ? 97 : 64, h = trial % 2 ? 61 : 48;
-      const Image src = RandomPicture(rng, w, h, trial % 3 != 0);
-      const Image target_image = RandomPicture(rng, w, h, true);
-      const FrameView target{target_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
-      const Mesh m = RandomMesh(rng, w, h, 8 + trial);
+      const ErrorCase ec(rng, trial, 8 + trial);
+      const int w = ec.w, h = ec.h;
+      const Image& src = ec.src;
+      const FrameView target = ec.target();
+      const Mesh& m = ec.m;
       std::vector<std::vector<Triangle>> incident(m.knots.size());
       std::vector<std::vector<uint32_t>> ids(m.knots.size());
       for (size_t id = 0; id < m.tris.size(); ++id)
