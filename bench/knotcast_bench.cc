@@ -9,7 +9,9 @@
 //   (100 knots, the face's moving, the background's still);
 //   BM_MeshWarpAllMoving/WxH: every knot moving.
 // - BM_KnotSearchError/WxH: the error of each tracked knot's triangles
-//   against the next frame, as the encoder's knot search measures it.
+//   against the next frame, as the encoder's knot search measures it;
+//   BM_KnotSearchErrorMemoNew / Remembered/WxH: the same through the
+//   search's memo, empty at the start of the pass / holding every triangle.
 // - BM_TpsWarp/WxH: the thin-plate-spline warp of the same picture, the
 //   spline's fit and field included.
 // - BM_RbfFit/N: an exact thin-plate-spline fit through N 2-D examples.
@@ -314,6 +316,41 @@ void BM_KnotSearchError(benchmark::State& state, int w, int h) {
   state.counters["mean_error"] = samples ? double(sum) / double(samples) : 0.0;
 }
 
+// The same measurements through the knot search's memo (MeshErrorMemo): with
+// `remembered`, every triangle was measured at these corners before (a knot
+// visited again whose neighbours did not move); else the memo starts empty
+// each pass, so each triangle is measured for the first of its three knots
+// and found for the other two. One item is one tracked knot's measurement.
+void BM_KnotSearchErrorMemo(benchmark::State& state, int w, int h, bool remembered) {
+  const WarpScene& s = GetWarpScene(w, h);
+  cv::Mat next;
+  cv::resize(GetClip().frames[1], next, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+  const FrameView target = ViewOf(next);
+  const int grid = std::max(1, std::min(w, h) / 100);
+  std::vector<std::vector<Triangle>> incident(s.src_knots.size());
+  std::vector<std::vector<uint32_t>> ids(s.src_knots.size());
+  for (size_t id = 0; id < s.mesh.size(); ++id)
+    for (uint16_t v : {s.mesh[id].a, s.mesh[id].b, s.mesh[id].c})
+      incident[v].push_back(s.mesh[id]), ids[v].push_back(uint32_t(id));
+  const size_t border = BorderKnots(w, h, kBorderPerEdge).size();
+  std::vector<Knot> moved = s.dst_knots;
+  for (size_t k = border; k < moved.size(); ++k) moved[k].x += 1.0f;  // all candidates: none copied
+  MeshErrorMemo memo;
+  memo.Reset(s.mesh.size());
+  auto pass = [&] {
+    uint64_t sum = 0;
+    for (size_t k = border; k < s.src_knots.size(); ++k)
+      sum += memo.Measure(s.src, s.src_knots, moved, incident[k], ids[k], target, grid).sum;
+    return sum;
+  };
+  if (remembered) pass();
+  for (auto _ : state) {
+    if (!remembered) memo.Reset(s.mesh.size());
+    benchmark::DoNotOptimize(pass());
+  }
+  state.SetItemsProcessed(state.iterations() * int64_t(s.src_knots.size() - border));
+}
+
 // The thin-plate-spline warp of the same view through the same knots,
 // everything included: the spline's fit, its field on the lattice, the warp.
 void BM_TpsWarp(benchmark::State& state, int w, int h) {
@@ -364,6 +401,11 @@ const bool kWarpBenchmarksRegistered = [] {
         ->Unit(benchmark::kMicrosecond);
     benchmark::RegisterBenchmark(("BM_TpsWarp/" + size).c_str(), BM_TpsWarp, w, h)->Unit(benchmark::kMicrosecond);
     benchmark::RegisterBenchmark(("BM_KnotSearchError/" + size).c_str(), BM_KnotSearchError, w, h)
+        ->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_KnotSearchErrorMemoNew/" + size).c_str(), BM_KnotSearchErrorMemo, w, h, false)
+        ->Unit(benchmark::kMicrosecond);
+    benchmark::RegisterBenchmark(("BM_KnotSearchErrorMemoRemembered/" + size).c_str(), BM_KnotSearchErrorMemo, w, h,
+                                 true)
         ->Unit(benchmark::kMicrosecond);
   }
   return true;
