@@ -489,6 +489,24 @@ WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots,
   return e;
 }
 
+namespace {
+
+// FNV-1a over the six coordinates' bits. Equal places give equal keys
+// (corners that compare equal with other bits, +0 and -0, are only measured
+// again).
+uint32_t CornersKey(const Knot& a, const Knot& b, const Knot& c) {
+  const float v[6] = {a.x, a.y, b.x, b.y, c.x, c.y};
+  uint32_t h = 2166136261u;
+  for (float f : v) {
+    uint32_t bits;
+    std::memcpy(&bits, &f, sizeof bits);
+    h = (h ^ bits) * 16777619u;
+  }
+  return h;
+}
+
+}  // namespace
+
 void MeshErrorMemo::Reset(size_t triangles) {
   slots_.resize(triangles);
   for (Slot& s : slots_) s.count = s.next = 0;  // the entries are left: only counted ones are read
@@ -508,9 +526,12 @@ WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_
     } else {
       Slot& slot = slots_[ids[t]];
       const Knot &a = dst_knots[tri.a], &b = dst_knots[tri.b], &c = dst_knots[tri.c];
+      const uint32_t key = CornersKey(a, b, c);
       const Entry* hit = nullptr;
-      for (int i = 0; i < slot.count && !hit; ++i)
-        if (slot.entry[i].a == a && slot.entry[i].b == b && slot.entry[i].c == c) hit = &slot.entry[i];
+      for (int i = 0; i < slot.count && !hit; ++i) {
+        const Entry& en = slot.entry[i];
+        if (slot.key[i] == key && en.a == a && en.b == b && en.c == c) hit = &en;
+      }
       WarpError e;
       if (hit) {
         e = hit->error;
@@ -520,6 +541,7 @@ WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_
         const uint64_t left = total.sum > give_up_above ? 0 : give_up_above - total.sum;
         e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, left);
         if (e.sum <= left) {  // it did not stop: whole
+          slot.key[slot.next] = key;
           slot.entry[slot.next] = Entry{a, b, c, e};
           slot.next = (slot.next + 1) % kEntries;
           slot.count = std::min(slot.count + 1, kEntries);

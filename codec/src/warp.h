@@ -66,6 +66,7 @@ class MeshErrorMemo {
     WarpError error;
   };
   struct Slot {
+    uint32_t key[kEntries];  // hashes of the entries' corners, scanned first (one cache line)
     Entry entry[kEntries];
     int count = 0, next = 0;  // entries held; the one replaced next
   };
