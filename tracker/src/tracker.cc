@@ -249,11 +249,11 @@ Result<KnotSet> TrackerImpl::Track(const FrameView& frame) {
   if (config_.anchor_to_seed && !seed_pyramid_.empty()) {
     std::vector<cv::Point2f> anchored = next;
     std::vector<uint8_t> ok_anchor;
-    std::vector<float> err;
     // The guess is within a pixel or two (no more is kept): the finest level and a few iterations do.
+    // (No error output: OpenCV then skips a window's pass a point.)
     const cv::TermCriteria refine(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
-    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, err, Window(), 0, refine,
-                             cv::OPTFLOW_USE_INITIAL_FLOW);
+    cv::calcOpticalFlowPyrLK(seed_pyramid_, pyramid, seed_points_, anchored, ok_anchor, cv::noArray(), Window(), 0,
+                             refine, cv::OPTFLOW_USE_INITIAL_FLOW);
     for (size_t i = 0; i < n; ++i) {
       const cv::Point2f& a = anchored[i];
       const bool inside = a.x >= 0 && a.y >= 0 && a.x <= grey.cols - 1 && a.y <= grey.rows - 1;
@@ -282,14 +282,17 @@ std::vector<uint8_t> TrackerImpl::FollowBothWays(const std::vector<cv::Mat>& a, 
   // again: 20 iterations to 0.03 cost less than 30 to 0.01 and track as well.
   const cv::TermCriteria crit(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 20, 0.03);
   std::vector<uint8_t> ok_fwd, ok_back;
-  std::vector<float> err;
-  cv::calcOpticalFlowPyrLK(a, b, from, *next, ok_fwd, err, Window(), Levels(), crit);
+  // No error output: OpenCV then skips a window's pass a point at the last
+  // level. (It also clears the status of a point that ends more than a window
+  // off the picture, which is lost here anyway: outside the picture, or back
+  // far from where it started.)
+  cv::calcOpticalFlowPyrLK(a, b, from, *next, ok_fwd, cv::noArray(), Window(), Levels(), crit);
   // The way back starts from the forward start: where a knot was followed
   // well the answer is within a pixel of it, so the finest level and a few
   // iterations tell (one that needs more did not come back).
   std::vector<cv::Point2f> back = from;
   const cv::TermCriteria check(cv::TermCriteria::COUNT | cv::TermCriteria::EPS, 10, 0.02);
-  cv::calcOpticalFlowPyrLK(b, a, *next, back, ok_back, err, Window(), 0, check, cv::OPTFLOW_USE_INITIAL_FLOW);
+  cv::calcOpticalFlowPyrLK(b, a, *next, back, ok_back, cv::noArray(), Window(), 0, check, cv::OPTFLOW_USE_INITIAL_FLOW);
   std::vector<uint8_t> lost(from.size(), 0);
   for (size_t i = 0; i < from.size(); ++i) {
     const cv::Point2f& p = (*next)[i];
