@@ -242,6 +242,40 @@ std::vector<double> RbfModel::Evaluate(const std::vector<double>& points) const 
   return out;
 }
 
+namespace {
+
+// The first `count` diagonal entries of A^-1 from A's factors P A = L U,
+// without the rest of the inverse: (A^-1)_ii is row i of U^-1 times column
+// i of L^-1 P, and both are zero above their own index, so the triangular
+// solves start there (about a sixth of the inverse's work each).
+std::vector<double> InverseDiagonal(const Eigen::PartialPivLU<MatrixXd>& lu, size_t count) {
+  const MatrixXd& f = lu.matrixLU();  // L below the diagonal (unit), U on and above
+  const Eigen::Index n = f.rows();
+  const auto& to = lu.permutationP().indices();  // P e_i = e_to(i)
+  std::vector<double> diagonal(count);
+  Eigen::VectorXd x(n), r(n);
+  for (size_t ii = 0; ii < count; ++ii) {
+    const Eigen::Index i = Eigen::Index(ii), k = to(i);
+    // x = L^-1 e_k: zero above k, column by column.
+    x.setZero();
+    x(k) = 1;
+    for (Eigen::Index c = k; c + 1 < n; ++c)
+      if (x(c) != 0) x.segment(c + 1, n - c - 1) -= x(c) * f.col(c).segment(c + 1, n - c - 1);
+    // r = e_i^T U^-1, that is U^T r = e_i: zero above i.
+    const Eigen::Index lo = std::max(i, k);
+    double sum = 0;
+    for (Eigen::Index j = i; j < n; ++j) {
+      const double rhs = j == i ? 1.0 : -f.col(j).segment(i, j - i).dot(r.segment(i, j - i));
+      r(j) = rhs / f(j, j);
+      if (j >= lo) sum += r(j) * x(j);
+    }
+    diagonal[ii] = sum;
+  }
+  return diagonal;
+}
+
+}  // namespace
+
 Result<std::vector<double>> RbfLeaveOneOutResiduals(const RbfSamples& samples, const RbfSettings& settings) {
   auto prepared = Prepare(samples, settings);
   if (!prepared.ok()) return prepared.status();
@@ -250,11 +284,11 @@ Result<std::vector<double>> RbfLeaveOneOutResiduals(const RbfSamples& samples, c
   const int m = samples.outputs;
   Eigen::PartialPivLU<MatrixXd> lu(SaddleMatrix(p.sys, settings.lambda));
   if (!(lu.rcond() >= kMinRcond)) return InvalidArgument("rbf: the system is singular or too ill-conditioned to solve");
-  const MatrixXd inverse = lu.inverse();
   const MatrixXd sol = lu.solve(p.rhs);
+  const std::vector<double> diagonal = InverseDiagonal(lu, n);
   std::vector<double> e(n * m);
   for (size_t i = 0; i < n; ++i) {
-    const double dii = inverse(i, i);
+    const double dii = diagonal[i];
     if (!(std::abs(dii) > 0)) return InvalidArgument("rbf: leave-one-out is undefined (a polynomial term needs every example)");
     for (int o = 0; o < m; ++o) e[i * m + o] = sol(i, o) / dii;
   }
