@@ -287,16 +287,38 @@ void BM_MeshWarp(benchmark::State& state, int w, int h, bool all_moving) {
 // triangles against the frame, sampled on the grid
 // it uses at this size (every min(w, h) / 100-th pixel). One item is one
 // tracked knot's measurement.
-void BM_KnotSearchError(benchmark::State& state, int w, int h) {
-  const WarpScene& s = GetWarpScene(w, h);
+// The knot search's set-up for the scene of w x h: the next frame as its
+// target, the grid it samples at that size, each knot's triangles and
+// their places in the mesh, and how many border knots come first.
+struct KnotSearchCase {
+  const WarpScene& s;
   cv::Mat next;
-  cv::resize(GetClip().frames[1], next, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
-  const FrameView target = ViewOf(next);
-  const int grid = std::max(1, std::min(w, h) / 100);
-  std::vector<std::vector<Triangle>> incident(s.src_knots.size());
-  for (const Triangle& t : s.mesh)
-    for (uint16_t v : {t.a, t.b, t.c}) incident[v].push_back(t);
-  const size_t border = BorderKnots(w, h, kBorderPerEdge).size();
+  FrameView target;
+  int grid;
+  std::vector<std::vector<Triangle>> incident;
+  std::vector<std::vector<uint32_t>> ids;
+  size_t border;
+  KnotSearchCase(int w, int h)
+      : s(GetWarpScene(w, h)),
+        grid(std::max(1, std::min(w, h) / 100)),
+        incident(s.src_knots.size()),
+        ids(s.src_knots.size()),
+        border(BorderKnots(w, h, kBorderPerEdge).size()) {
+    cv::resize(GetClip().frames[1], next, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
+    target = ViewOf(next);
+    for (size_t id = 0; id < s.mesh.size(); ++id)
+      for (uint16_t v : {s.mesh[id].a, s.mesh[id].b, s.mesh[id].c})
+        incident[v].push_back(s.mesh[id]), ids[v].push_back(uint32_t(id));
+  }
+};
+
+void BM_KnotSearchError(benchmark::State& state, int w, int h) {
+  const KnotSearchCase c(w, h);
+  const WarpScene& s = c.s;
+  const auto& incident = c.incident;
+  const FrameView& target = c.target;
+  const int grid = c.grid;
+  const size_t border = c.border;
   // Each knot a pixel to the right of where the scene has it: a candidate,
   // so that all its triangles are sampled, none copied.
   std::vector<Knot> moved = s.dst_knots;
@@ -322,17 +344,11 @@ void BM_KnotSearchError(benchmark::State& state, int w, int h) {
 // each pass, so each triangle is measured for the first of its three knots
 // and found for the other two. One item is one tracked knot's measurement.
 void BM_KnotSearchErrorMemo(benchmark::State& state, int w, int h, bool remembered) {
-  const WarpScene& s = GetWarpScene(w, h);
-  cv::Mat next;
-  cv::resize(GetClip().frames[1], next, cv::Size(w, h), 0, 0, cv::INTER_LINEAR);
-  const FrameView target = ViewOf(next);
-  const int grid = std::max(1, std::min(w, h) / 100);
-  std::vector<std::vector<Triangle>> incident(s.src_knots.size());
-  std::vector<std::vector<uint32_t>> ids(s.src_knots.size());
-  for (size_t id = 0; id < s.mesh.size(); ++id)
-    for (uint16_t v : {s.mesh[id].a, s.mesh[id].b, s.mesh[id].c})
-      incident[v].push_back(s.mesh[id]), ids[v].push_back(uint32_t(id));
-  const size_t border = BorderKnots(w, h, kBorderPerEdge).size();
+  const KnotSearchCase c(w, h);
+  const WarpScene& s = c.s;
+  const FrameView& target = c.target;
+  const int grid = c.grid;
+  const size_t border = c.border;
   std::vector<Knot> moved = s.dst_knots;
   for (size_t k = border; k < moved.size(); ++k) moved[k].x += 1.0f;  // all candidates: none copied
   MeshErrorMemo memo;
@@ -340,7 +356,7 @@ void BM_KnotSearchErrorMemo(benchmark::State& state, int w, int h, bool remember
   auto pass = [&] {
     uint64_t sum = 0;
     for (size_t k = border; k < s.src_knots.size(); ++k)
-      sum += memo.Measure(s.src, s.src_knots, moved, incident[k], ids[k], target, grid).sum;
+      sum += memo.Measure(s.src, s.src_knots, moved, c.incident[k], c.ids[k], target, grid).sum;
     return sum;
   };
   if (remembered) pass();
