@@ -119,7 +119,11 @@ Result<SpeedResult> RunSpeed(const SpeedConfig& c) {
     r.benchmark_note = "knotcast_bench not found beside the program (build with KNOTCAST_BUILD_BENCH)";
   } else {
     say("knotcast_bench (Google Benchmark)");
-    auto out = Capture(ShellQuote(c.benchmark_program) + " --benchmark_format=json 2>/dev/null");
+    // Run from its own folder, so that the context it reports names the
+    // program and not where this machine keeps it.
+    const std::filesystem::path program(c.benchmark_program);
+    auto out = Capture("cd " + ShellQuote(program.parent_path().string()) + " && ./" +
+                       ShellQuote(program.filename().string()) + " --benchmark_format=json 2>/dev/null");
     if (out.ok()) r.benchmark_json = out.value();
     else r.benchmark_note = out.status().message();
     while (!r.benchmark_json.empty() && std::isspace(static_cast<unsigned char>(r.benchmark_json.back())))
