@@ -356,7 +356,7 @@ void BM_KnotSearchErrorMemo(benchmark::State& state, int w, int h, bool remember
   auto pass = [&] {
     uint64_t sum = 0;
     for (size_t k = border; k < s.src_knots.size(); ++k)
-      sum += memo.Measure(s.src, s.src_knots, moved, c.incident[k], c.ids[k], target, grid).sum;
+      sum += memo.Measure(s.src, s.src_knots, moved, s.mesh, c.ids[k], target, grid).sum;
     return sum;
   };
   if (remembered) pass();

@@ -574,7 +574,7 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
           dst[k] = j == 0 ? home : Knot{home.x + d.x, home.y + d.y};
           const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], target, grid);
           const uint64_t limit = j == 0 ? UINT64_MAX : best / 2 + loose(rng) * (best / 2);  // a half, once or 1.5 times the best
-          const WarpError e = memo.Measure(src, m.knots, dst, incident[k], ids[k], target, grid, limit);
+          const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], target, grid, limit);
           if (whole.sum <= limit) {
             ASSERT_EQ(e.sum, whole.sum) << "grid " << grid << " trial " << trial << " visit " << visit;
             ASSERT_EQ(e.samples, whole.samples);
@@ -593,7 +593,7 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
       const FrameView other{other_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
       memo.Reset(m.tris.size());
       for (size_t k = 4; k < m.knots.size(); ++k) {
-        const WarpError e = memo.Measure(src, m.knots, dst, incident[k], ids[k], other, grid);
+        const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], other, grid);
         const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], other, grid);
         ASSERT_EQ(e.sum, whole.sum);
         ASSERT_EQ(e.samples, whole.samples);

@@ -344,8 +344,7 @@ class EncoderImpl final : public Encoder {
   bool keyframe_requested_ = false;
   std::optional<std::vector<uint32_t>> acked_views_;  // the last receiver report, per slot
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
-  std::vector<std::vector<Triangle>> incident_;  // per knot of the view, the triangles that touch it
-  std::vector<std::vector<uint32_t>> incident_ids_;  // and their places in the view's mesh
+  std::vector<std::vector<uint32_t>> incident_;  // per knot of the view, the mesh's triangles that touch it
   MeshErrorMemo search_errors_;  // the knot search's measurements, for one target
   MotionReference reference_;  // what the knot packet being made predicts from
   std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
@@ -928,10 +927,9 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   if (n == 0 || cur.size() != border + n) return false;
   if (incident_.empty()) {  // a new view: which triangles touch each knot
     incident_.assign(cur.size(), {});
-    incident_ids_.assign(cur.size(), {});
     for (size_t id = 0; id < view.mesh.size(); ++id) {
       const Triangle& t = view.mesh[id];
-      for (uint16_t v : {t.a, t.b, t.c}) incident_[v].push_back(t), incident_ids_[v].push_back(uint32_t(id));
+      for (uint16_t v : {t.a, t.b, t.c}) incident_[v].push_back(uint32_t(id));
     }
   }
   search_errors_.Reset(view.mesh.size());  // measurements hold for this target only
@@ -958,14 +956,16 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   // The knots to visit: all at first, then those whose triangles changed.
   std::vector<char> dirty(n, 1);
   auto moved_knot = [&](size_t k) {
-    for (const Triangle& t : incident_[k])
+    for (const uint32_t id : incident_[k]) {
+      const Triangle& t = view.mesh[id];
       for (uint16_t v : {t.a, t.b, t.c})
         if (v >= border) dirty[v - border] = 1;
+    }
   };
   // Knot k's triangles' error with the knots at `moved`. A knot visited
   // again finds most of its triangles as they were measured.
   auto measure = [&](size_t k, uint64_t limit) {
-    return search_errors_.Measure(view.image, view.knots_px, moved, incident_[k], incident_ids_[k], target, grid, limit);
+    return search_errors_.Measure(view.image, view.knots_px, moved, view.mesh, incident_[k], target, grid, limit);
   };
   bool changed = false;
   for (int pass = 0; pass < passes; ++pass) {

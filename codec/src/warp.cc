@@ -513,18 +513,19 @@ void MeshErrorMemo::Reset(size_t triangles) {
 }
 
 WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_knots,
-                                 const std::vector<Knot>& dst_knots, const std::vector<Triangle>& tris,
+                                 const std::vector<Knot>& dst_knots, const std::vector<Triangle>& mesh,
                                  const std::vector<uint32_t>& ids, const FrameView& target, int grid,
                                  uint64_t give_up_above) {
   WarpError total;
   const size_t n = dst_knots.size();
-  for (size_t t = 0; t < tris.size() && t < ids.size(); ++t) {
-    const Triangle& tri = tris[t];
-    if (ids[t] >= slots_.size() || tri.a >= n || tri.b >= n || tri.c >= n) {
+  for (const uint32_t id : ids) {
+    if (id >= mesh.size()) continue;  // no such triangle: nothing drawn
+    const Triangle& tri = mesh[id];
+    if (id >= slots_.size() || tri.a >= n || tri.b >= n || tri.c >= n) {
       const WarpError e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid);  // not remembered
       total.sum += e.sum, total.samples += e.samples;
     } else {
-      Slot& slot = slots_[ids[t]];
+      Slot& slot = slots_[id];
       const Knot &a = dst_knots[tri.a], &b = dst_knots[tri.b], &c = dst_knots[tri.c];
       const uint32_t key = CornersKey(a, b, c);
       const Entry* hit = nullptr;
@@ -536,9 +537,9 @@ WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_
       if (hit) {
         e = hit->error;
       } else {
-        // What is left of the limit: a measurement that stops is above it,
-        // and so is the total.
-        const uint64_t left = total.sum > give_up_above ? 0 : give_up_above - total.sum;
+        // What is left of the limit (the total is at most it, else the loop
+        // ended): a measurement that stops is above it, and so is the total.
+        const uint64_t left = give_up_above - total.sum;
         e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, left);
         if (e.sum <= left) {  // it did not stop: whole
           slot.key[slot.next] = key;

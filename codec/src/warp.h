@@ -52,11 +52,11 @@ class MeshErrorMemo {
  public:
   // Forgets everything: a new target, or a mesh of `triangles` triangles.
   void Reset(size_t triangles);
-  // MeasureWarpError over `tris`, which are triangles `ids` of the mesh
-  // (each id below Reset's count), with the same give_up_above: the whole
-  // sum when it is at most that, else some sum above it.
+  // MeasureWarpError over the triangles `ids` of `mesh` (the mesh Reset
+  // was told of), with the same give_up_above: the whole sum when it is at
+  // most that, else some sum above it.
   WarpError Measure(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
-                    const std::vector<Triangle>& tris, const std::vector<uint32_t>& ids, const FrameView& target,
+                    const std::vector<Triangle>& mesh, const std::vector<uint32_t>& ids, const FrameView& target,
                     int grid, uint64_t give_up_above = UINT64_MAX);
 
  private:
