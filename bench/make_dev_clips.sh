@@ -15,11 +15,18 @@
 #   megamind720_30.y4m  Megamind.avi itself made 30 fps the same way (720x528)
 #   megamind360_30.y4m  that, scaled to 360x264
 #   crop320_30.y4m    its centre 480x352 scaled to 320x240 (closer faces)
+#   megamind480_30.y4m       megamind720_30 scaled to 480x352
+#   megamindright360_30.y4m  its right 360x264 (x 300) at full size
+#   womanzoom240_30.y4m      womanpp240_30's centre 160x120 scaled to 240x176
+#                     (these three check the params suite's compact point
+#                     on clips it was not chosen on)
 #
 # Face regions used with them (x,y,w,h): megamind240 60,40,80,80;
 # megacrop240 40,20,120,120; womanpp240 62,40,60,72; manpp240 70,10,120,110;
 # megamind720_30 414,18,164,164; megamind360_30 207,9,82,82; crop320_30
-# 65,81,88,88 (the faces the tracker finds in their first shots).
+# 65,81,88,88; megamind480_30 276,12,109,109; megamindright360_30
+# 114,18,164,164; womanzoom240_30 33,30,90,108 (the faces the tracker finds
+# in their first shots).
 set -euo pipefail
 out=${1:?usage: make_dev_clips.sh DIR}
 data=/usr/share/doc/opencv-doc/examples/data
@@ -40,4 +47,7 @@ done
 ff -i "$data/Megamind.avi" -vf "minterpolate=fps=30:mi_mode=blend" -pix_fmt yuv420p "$out/megamind720_30.y4m"
 ff -i "$out/megamind720_30.y4m" -vf scale=360:264:flags=area -pix_fmt yuv420p "$out/megamind360_30.y4m"
 ff -i "$out/megamind720_30.y4m" -vf "crop=480:352:120:60,scale=320:240:flags=area" -pix_fmt yuv420p "$out/crop320_30.y4m"
+ff -i "$out/megamind720_30.y4m" -vf scale=480:352:flags=area -pix_fmt yuv420p "$out/megamind480_30.y4m"
+ff -i "$out/megamind720_30.y4m" -vf "crop=360:264:300:0" -pix_fmt yuv420p "$out/megamindright360_30.y4m"
+ff -i "$out/womanpp240_30.y4m" -vf "crop=160:120:40:20,scale=240:176:flags=area" -pix_fmt yuv420p "$out/womanzoom240_30.y4m"
 ls -l "$out"

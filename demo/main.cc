@@ -129,7 +129,7 @@ const char* kBenchHelp =
     "a second, the bitrate and SSIM (frame and face). Then, at fixed knot steps, knotcast's coder\n"
     "against the simple one at the same step (--rd-lambda 0 --no-history): bits and SSIM of both, and\n"
     "whether knotcast loses any SSIM. The steps: --step with --rd-lambda when given, else the default\n"
-    "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 46, 6 knot packets a\n"
+    "step (6 at 240x176) and the compact point (7/3 of it, lambda 300, --knot-bits 46, 5 knot packets a\n"
     "second, --face-weight 2). Only temporary files are written.\n"
     "  --knots N         tracked knots (default 64)\n"
     "  --step S          knot step in 1/8 pixel, 1..64 (default: rate control from the frame size)\n"

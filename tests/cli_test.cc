@@ -381,7 +381,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   ASSERT_EQ(Knotcast({"decode", "a.kc", "-o", "a.y4m"}).code, 0);
   EXPECT_NEAR(JsonNumber(r.out, "ssim"), PlainFfmpegSsim(P("a.y4m"), P("clip.y4m")), 1e-4);
   // Two precisions without --step: the default step (6 at 240x176) and the
-  // compact point (14, lambda 300, a ceiling of 46 knot bits a frame, 6
+  // compact point (14, lambda 300, a ceiling of 46 knot bits a frame, 5
   // packets a second, the face's knots' error counted twice), each with the
   // simple coder at that step.
   const size_t at = r.out.find("\"precisions\"");
@@ -393,7 +393,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   const std::string compact = precisions.substr(compact_at);
   EXPECT_EQ(JsonNumber(compact, "rd_lambda"), 300);
   EXPECT_EQ(JsonNumber(compact, "knot_bits"), 46);
-  EXPECT_EQ(JsonNumber(compact, "packet_rate"), 6);
+  EXPECT_EQ(JsonNumber(compact, "packet_rate"), 5);
   EXPECT_EQ(JsonNumber(compact, "face_weight"), 2);
   EXPECT_EQ(JsonNumber(precisions, "face_weight"), 1);  // the default step's: the options'
   const size_t simple_at = compact.find("\"simple\"");
@@ -406,7 +406,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_TRUE(verdict == 0 || verdict == 1) << compact;
   // The compact rows are those encodes as the encoder makes them by hand.
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "c.kc", "--knots", "40", "--step", "14", "--rd-lambda", "300",
-                      "--knot-bits", "48", "--packet-rate", "6", "--stats", "c.json"})
+                      "--knot-bits", "46", "--packet-rate", "5", "--face-weight", "2", "--stats", "c.json"})
                 .code,
             0);
   const size_t knotcast_at = compact.find("\"knotcast\"");
@@ -414,7 +414,7 @@ TEST_F(CliTest, BenchParamsReportsWhatTheKnotsCost) {
   EXPECT_NEAR(JsonNumber(compact.substr(knotcast_at), "param_bits_per_frame"),
               JsonNumber(ReadText(P("c.json")), "param_bits_per_frame"), 1e-3);
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "s.kc", "--knots", "40", "--step", "14", "--rd-lambda", "0",
-                      "--no-history", "--packet-rate", "6", "--stats", "ss.json"})
+                      "--no-history", "--packet-rate", "5", "--stats", "ss.json"})
                 .code,
             0);
   EXPECT_NEAR(JsonNumber(simple, "param_bits_per_frame"), JsonNumber(ReadText(P("ss.json")), "param_bits_per_frame"), 1e-3);
