@@ -317,6 +317,39 @@ TEST_F(CliTest, EncodeDecodeKeepsFrameCountSizeAndRate) {
   EXPECT_EQ(JsonNumber(d, "frames"), 60) << d;
 }
 
+TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
+  // Megamind.avi's right 360x264: a head rises into the picture from below
+  // (frames 60-100) and the tracker loses half its knots twice within a
+  // second. Keyframes for lost tracking come no sooner than the 2 seconds
+  // of budget a keyframe takes after the one before (cuts alone may); in
+  // between the view is kept, and the stream stays within 10 % of its rate.
+  // (Before this rule: keyframes at frames 73 and 94, and 9.09 kbit/s.)
+  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data + " -vf crop=360:264:300:0 -pix_fmt yuv420p " +
+                         P("right.y4m").string())
+                            .c_str()),
+            0);
+  const RunResult enc = Knotcast({"encode", "right.y4m", "-o", "r.kc", "--kbps", "8", "--stats", "r.json"}, 120);
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  const std::string s = ReadText(P("r.json"));
+  const double fps = JsonNumber(s, "fps_num") / JsonNumber(s, "fps_den");
+  const std::regex record(R"re(\{"frame": (\d+), "bytes": \d+, "keyframe": "([a-z-]+)")re");
+  int last_picture = -1, lost = 0;
+  for (auto it = std::sregex_iterator(s.begin(), s.end(), record); it != std::sregex_iterator(); ++it) {
+    const int frame = std::stoi((*it)[1].str());
+    const std::string reason = (*it)[2].str();
+    if (reason == "none") continue;
+    if (reason == "tracking-lost") {
+      ++lost;
+      EXPECT_GE(frame - last_picture, 2.0 * fps) << "a keyframe for lost tracking at frame " << frame
+                                                   << ", one at frame " << last_picture;
+    }
+    last_picture = frame;
+  }
+  EXPECT_GE(lost, 1) << "the head's entry should lose the tracking";
+  EXPECT_NEAR(JsonNumber(s, "kbps") / 8, 1.0, 0.10) << s.substr(0, 400);
+}
+
 TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {
   WriteClip("clip.y4m", 30);
   const RunResult enc = Knotcast({"encode", "clip.y4m", "-o", "tps.kc", "--warp", "tps"});

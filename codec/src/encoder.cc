@@ -250,6 +250,15 @@ class EncoderImpl final : public Encoder {
   // view is sent instead of a keyframe. Whether it was; `relocated` when the
   // source's knots were moved although it was not.
   Result<bool> ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated);
+  // No keyframe storms: tracking lost sooner than keyframe_budget_s_ after
+  // the last keyframe keeps the view shown (a keyframe that soon would
+  // spend budget the stream does not have), its knots where the tracker's
+  // repairs put them or, when the tracker started a new set, found again in
+  // the frame from the view's picture. Refreshes go on as the budget
+  // allows. False when a keyframe is due after all: knots were refused, the
+  // floor has passed, or the view's knots cannot be found (`relocated` then
+  // says the source's knots were moved).
+  bool KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
@@ -326,6 +335,7 @@ class EncoderImpl final : public Encoder {
   cv::Mat prev_small_;
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
+  uint32_t last_picture_ = 0;  // the last keyframe's frame (a new picture; not an update or a reuse)
   uint32_t views_ = 0;  // keyframes and view updates so far
   size_t last_keyframe_bytes_ = 0;
   size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
@@ -1166,6 +1176,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   if (set->knots.size() > size_t(kMaxKnots)) return InvalidArgument("knot source returned too many knots");
 
   KeyframeReason reason = KeyframeReason::kNone;
+  bool relocated = false;  // the source's knots were moved by a reuse that did not happen
   const size_t repaired = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
   const double since_key = (frame_index_ - last_keyframe_) / fps_;
   const bool new_set = set->generation != generation_ || set->knots.size() != order_.size();  // the tracker reseeded
@@ -1173,7 +1184,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     reason = KeyframeReason::kFirst;
   } else if (cut) {
     reason = KeyframeReason::kSceneCut;
-  } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
+  } else if ((new_set || 2 * repaired > set->knots.size() || force_keyframe_) &&
+             !KeepViewThroughLoss(frame, new_set, &set.value(), &relocated)) {
     reason = KeyframeReason::kTrackingLost;
   } else if (keyframe_requested_ ||
              (refresh_requested_ && updates_since_key_ > 0 && (!acked_views_ || !ReceiverHolds(receiver_.view_id())))) {
@@ -1240,7 +1252,6 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
   if (reason != KeyframeReason::kNone) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
-    bool relocated = false;  // the source's knots were moved by a reuse that did not happen
     if (reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) {
       auto reused = ReuseView(frame, &out, &relocated);
       if (!reused.ok()) return reused.status();
@@ -1262,7 +1273,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     keyframe_requested_ = false;
     switch_tried_ = false;
     incident_.clear();
-    last_keyframe_ = frame_index_;
+    last_keyframe_ = last_picture_ = frame_index_;
     last_knot_refresh_ = frame_index_;
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
@@ -1285,6 +1296,24 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
   ++frame_index_;
   return out;
+}
+
+bool EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated) {
+  if (force_keyframe_ || !receiver_.has_view() || (frame_index_ - last_picture_) / fps_ >= keyframe_budget_s_)
+    return false;
+  if (!new_set) return true;  // the tracker's repairs stand in for the knots it lost
+  const View& view = receiver_.view();
+  const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
+  auto found = source_->Relocate(view.image.view(), view_knots, frame);
+  if (!found.ok()) return false;
+  *relocated = true;
+  if (found->knots.size() != view_knots.size()) return false;
+  *set = std::move(found.value());
+  generation_ = set->generation;
+  order_.resize(view_knots.size());  // the view's own order
+  std::iota(order_.begin(), order_.end(), size_t{0});
+  incident_.clear();
+  return true;
 }
 
 Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {

@@ -73,7 +73,9 @@ struct EncoderConfig {
   // the first takes (min_keyframe_interval_s) shrink with the rate, to half
   // at twice that, for more and smaller refreshes.
   double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override.
-                                         // Also the seconds of budget a keyframe after the first may take
+                                         // Also the seconds of budget a keyframe after the first may take,
+                                         // and how soon after one lost tracking may bring another: before
+                                         // that the view is kept (no keyframe storms); cuts alone override
   double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
                                          // levels, above which a refresh is wanted when the budget allows
