@@ -255,7 +255,9 @@ class EncoderImpl final : public Encoder {
   // spend budget the stream does not have), its knots where the tracker's
   // repairs put them or, when the tracker started a new set, found again in
   // the frame from the view's picture. Refreshes go on as the budget
-  // allows. False when a keyframe is due after all: knots were refused, the
+  // allows, and the keyframe skipped may become an update in debt once the
+  // error has grown by refresh_error and the updates' spacing has passed
+  // (keyframe_skipped_). False when a keyframe is due after all: knots were refused, the
   // floor has passed, or the view's knots cannot be found (`relocated` then
   // says the source's knots were moved).
   bool KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated);
@@ -336,6 +338,7 @@ class EncoderImpl final : public Encoder {
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
   uint32_t last_picture_ = 0;  // the last keyframe's frame (a new picture; not an update or a reuse)
+  bool keyframe_skipped_ = false;  // a keyframe for lost tracking was skipped since the last picture
   uint32_t views_ = 0;  // keyframes and view updates so far
   size_t last_keyframe_bytes_ = 0;
   size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
@@ -1215,8 +1218,12 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     // smaller growth still (nothing else would spend the bits): none at
     // 10 % unspent.
     wanted *= std::clamp(1.0 - 20.0 * (Unspent(now) - 0.05), 0.0, 1.0);
+    // A view kept through lost tracking instead of a keyframe is refreshed
+    // once the error has grown as much as a refresh is ever wanted for, in
+    // debt or not: an update, at most, where the keyframe would have been.
     if (config_.target_kbps <= 0 ? last_error_ - keyframe_error_ > config_.refresh_error
-                                 : avail >= affordable && last_error_ - keyframe_error_ > wanted)
+                                 : (avail >= affordable && last_error_ - keyframe_error_ > wanted) ||
+                                       (keyframe_skipped_ && last_error_ - keyframe_error_ > config_.refresh_error))
       reason = KeyframeReason::kRefresh;
   }
 
@@ -1239,6 +1246,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     if (!update->empty()) {
       switch_tried_ = false;
       last_keyframe_ = frame_index_;
+      keyframe_skipped_ = false;  // the update is the picture it stood for
       last_update_bytes_ = update->size();
       ++views_;
       ++updates_since_key_;
@@ -1274,6 +1282,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     switch_tried_ = false;
     incident_.clear();
     last_keyframe_ = last_picture_ = frame_index_;
+    keyframe_skipped_ = false;
     last_knot_refresh_ = frame_index_;
     refresh_requested_ = false;
     last_keyframe_bytes_ = packet->size();
@@ -1301,7 +1310,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
 bool EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated) {
   if (force_keyframe_ || !receiver_.has_view() || (frame_index_ - last_picture_) / fps_ >= keyframe_budget_s_)
     return false;
-  if (!new_set) return true;  // the tracker's repairs stand in for the knots it lost
+  if (!new_set) return keyframe_skipped_ = true;  // the tracker's repairs stand in for the knots it lost
   const View& view = receiver_.view();
   const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
   auto found = source_->Relocate(view.image.view(), view_knots, frame);
@@ -1313,7 +1322,7 @@ bool EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, Knot
   order_.resize(view_knots.size());  // the view's own order
   std::iota(order_.begin(), order_.end(), size_t{0});
   incident_.clear();
-  return true;
+  return keyframe_skipped_ = true;
 }
 
 Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {
@@ -1375,6 +1384,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   choice_examples_.clear();
   keyframe_error_ = out->back().error;
   last_keyframe_ = last_knot_refresh_ = frame_index_;
+  keyframe_skipped_ = false;
   refresh_requested_ = force_keyframe_ = switch_tried_ = false;
   updates_since_key_ = 0;
   return true;
