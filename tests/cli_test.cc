@@ -350,6 +350,36 @@ TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
   EXPECT_NEAR(JsonNumber(s, "kbps") / 8, 1.0, 0.10) << s.substr(0, 400);
 }
 
+TEST_F(CliTest, GlitchedFramesCostOneKeyframeEach) {
+  // OpenCV's Megamind_bugy.avi: Megamind.avi with four single frames
+  // glitched (a white box at frame 40, a black band at 75 and 95, a green
+  // box at 100). Each glitch is a cut and a keyframe; the frame after it
+  // cuts back to the scene before, which is shown again from memory with a
+  // knot refresh, not a second keyframe. (Before: keyframes at 41, 76 and
+  // 96 as well; 14.4 kbit/s against 11.7.)
+  const RunResult enc = Knotcast({"encode", "/usr/share/doc/opencv-doc/examples/data/Megamind_bugy.avi", "-o", "b.kc",
+                                  "--stats", "b.json"},
+                                 120);
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  const std::string s = ReadText(P("b.json"));
+  for (const int glitch : {40, 75, 95, 100}) {
+    const std::string cut = "{\"frame\": " + std::to_string(glitch) + ", ";
+    const size_t at = s.find(cut);
+    ASSERT_NE(at, std::string::npos) << glitch;
+    EXPECT_NE(s.find("\"keyframe\": \"scene-cut\"", at), std::string::npos);
+    const std::string back = "{\"frame\": " + std::to_string(glitch + 1) + ", ";
+    const size_t next = s.find(back);
+    ASSERT_NE(next, std::string::npos) << glitch + 1;
+    const std::string record = s.substr(next, s.find('}', next) - next);
+    EXPECT_NE(record.find("\"keyframe\": \"none\""), std::string::npos) << record;
+    EXPECT_NE(record.find("\"view_switch\": 1"), std::string::npos) << record;
+  }
+  EXPECT_EQ(JsonNumber(s, "keyframes"), 9);  // the first two frames, 4 glitches, 3 cuts
+  // It decodes whole.
+  ASSERT_EQ(Knotcast({"decode", "b.kc", "-o", "b.y4m"}).code, 0);
+  EXPECT_EQ(ParseY4m(P("b.y4m")).frames, 270);
+}
+
 TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {
   WriteClip("clip.y4m", 30);
   const RunResult enc = Knotcast({"encode", "clip.y4m", "-o", "tps.kc", "--warp", "tps"});

@@ -250,6 +250,20 @@ class EncoderImpl final : public Encoder {
   // view is sent instead of a keyframe. Whether it was; `relocated` when the
   // source's knots were moved although it was not.
   Result<bool> ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated);
+  // At a cut: what was shown before it, for ReturnBeforeCut.
+  void RememberBeforeCut();
+  // A cut soon (keyframe_budget_s_) after another, back to the scene before
+  // that one: its view is shown again, its knots found in the frame from
+  // the picture the receiver showed before the cut, with a knot refresh
+  // instead of a keyframe. A one-frame glitch or flash then costs one
+  // keyframe, not two. Whether it was; `relocated` as for ReuseView.
+  Result<bool> ReturnBeforeCut(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated);
+  // Shows stored view `slot` at the knots `set` (its tracked knots, in its
+  // order) with a knot refresh, when at most 1/lost_share of them were not
+  // found and it warps to `frame` with an analysis error of at most `limit`.
+  // Whether it did.
+  Result<bool> ShowStoredView(uint32_t slot, const KnotSet& set, const FrameView& frame, double limit, int lost_share,
+                              std::vector<EncodedFrame>* out);
   // No keyframe storms: tracking lost sooner than keyframe_budget_s_ after
   // the last keyframe keeps the view shown (a keyframe that soon would
   // spend budget the stream does not have), its knots where the tracker's
@@ -335,6 +349,19 @@ class EncoderImpl final : public Encoder {
   std::vector<std::vector<uint8_t>> view_face_;
   std::vector<uint8_t> keyframe_face_;
   cv::Mat prev_small_;
+  cv::Mat prev_small_before_;  // the frame before's
+  // The scene shown before the last cut, for a cut back to it soon after
+  // (a flash, a glitched frame, a hand across the lens).
+  struct BeforeCut {
+    int slot = -1;           // the view shown, or -1: none
+    uint32_t stored_at = 0;  // receiver_.stored_at() of that slot then (the same view still)
+    uint32_t frame = 0;      // the cut
+    double error = 0;        // the analysis error then
+    cv::Mat small;           // the last frame before the cut, SmallGrey
+    Image picture;           // what the receiver showed then
+    std::vector<Knot> knots; // the view's tracked knots in that picture, pixels
+  };
+  BeforeCut before_cut_;
   double bits_spent_ = 0;
   uint32_t last_keyframe_ = 0;
   uint32_t last_picture_ = 0;  // the last keyframe's frame (a new picture; not an update or a reuse)
@@ -464,6 +491,7 @@ double WarpErrorAt(const View& view, const std::vector<Knot>& knots, const Frame
 bool EncoderImpl::SceneCut(const FrameView& frame) {
   cv::Mat grey = SmallGrey(frame);
   const bool cut = !prev_small_.empty() && SceneChange(grey, prev_small_) > config_.scene_cut_threshold;
+  prev_small_before_ = std::move(prev_small_);
   prev_small_ = std::move(grey);
   return cut;
 }
@@ -1260,6 +1288,16 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   }
   if (reason != KeyframeReason::kNone) {
     KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before the new view end their span early
+    if (reason == KeyframeReason::kSceneCut) {
+      auto back = ReturnBeforeCut(frame, &out, &relocated);
+      if (!back.ok()) return back.status();
+      if (back.value()) {
+        before_cut_ = BeforeCut{};
+        ++frame_index_;
+        return out;
+      }
+      RememberBeforeCut();
+    }
     if (reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) {
       auto reused = ReuseView(frame, &out, &relocated);
       if (!reused.ok()) return reused.status();
@@ -1345,16 +1383,60 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   auto set = source_->Relocate(view.image.view(), view_knots, frame);
   if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
   *relocated = true;
-  if (set->knots.size() != view_knots.size()) return false;
-  const size_t lost = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
-  if (4 * lost > view_knots.size()) return false;
   // Good enough when it warps about as well as a new keyframe would look.
+  return ShowStoredView(slot, set.value(), frame, keyframe_error_ + 0.5 * config_.refresh_error, 4, out);
+}
+
+void EncoderImpl::RememberBeforeCut() {
+  before_cut_ = BeforeCut{};
+  if (!receiver_.has_view() || prev_small_before_.empty()) return;
+  const uint32_t slot = receiver_.view_id();
+  if (slot >= receiver_.stored_at().size() || receiver_.stored_at()[slot] == 0) return;
+  before_cut_.slot = static_cast<int>(slot);
+  before_cut_.stored_at = receiver_.stored_at()[slot];
+  before_cut_.frame = frame_index_;
+  before_cut_.error = last_error_;
+  before_cut_.small = prev_small_before_;
+  before_cut_.picture = receiver_.picture();
+  const std::vector<IntPoint>& q = receiver_.knots();
+  for (size_t i = static_cast<size_t>(receiver_.border_count()); i < q.size(); ++i)
+    before_cut_.knots.push_back(Knot{q[i].x / float(kSubpixel), q[i].y / float(kSubpixel)});
+}
+
+Result<bool> EncoderImpl::ReturnBeforeCut(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {
+  const BeforeCut& b = before_cut_;
+  if (b.slot < 0 || config_.view_candidates <= 0 || (frame_index_ - b.frame) / fps_ > keyframe_budget_s_) return false;
+  const uint32_t slot = static_cast<uint32_t>(b.slot);
+  const View* view = receiver_.stored_view(slot);
+  // The same view still in its slot, held by the receiver, and the frame the scene it left.
+  if (!view || receiver_.stored_at()[slot] != b.stored_at || !ReceiverHolds(slot) ||
+      view->knots.size() != b.knots.size() + size_t(view->border) ||
+      !(SceneChange(prev_small_, b.small) < config_.scene_cut_threshold / 2))
+    return false;
+  auto set = source_->Relocate(b.picture.view(), b.knots, frame);
+  if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
+  *relocated = true;
+  // Good enough when it warps about as well as it did before the cut. (The
+  // picture shown then is blurrier than the frame: fewer knots pass the
+  // check both ways than from a view's own picture; the tracker counts
+  // tracking lost from half.)
+  return ShowStoredView(slot, set.value(), frame, std::max(keyframe_error_, b.error) + 0.5 * config_.refresh_error,
+                        2, out);
+}
+
+Result<bool> EncoderImpl::ShowStoredView(uint32_t slot, const KnotSet& set, const FrameView& frame, double limit,
+                                         int lost_share, std::vector<EncodedFrame>* out) {
+  const View& view = *receiver_.stored_view(slot);
+  const size_t tracked = view.knots_px.size() - size_t(view.border);
+  if (set.knots.size() != tracked) return false;
+  const size_t lost = std::count(set.repaired.begin(), set.repaired.end(), uint8_t{1});
+  if (size_t(lost_share) * lost > tracked) return false;
   const StreamInfo& st = config_.stream;
   const int32_t lx = (st.width - 1) * kSubpixel, ly = (st.height - 1) * kSubpixel;
   std::vector<Knot> knots(view.knots_px.begin(), view.knots_px.begin() + view.border);
-  for (const Knot& k : set->knots)
+  for (const Knot& k : set.knots)
     knots.push_back(Knot{QuantiseCoordinate(k.x, lx) / float(kSubpixel), QuantiseCoordinate(k.y, ly) / float(kSubpixel)});
-  if (!(WarpErrorAt(view, knots, frame) <= keyframe_error_ + 0.5 * config_.refresh_error)) return false;
+  if (!(WarpErrorAt(view, knots, frame) <= limit)) return false;
 
   // The receiver shows the view first (as a decoder does on reading the
   // refresh), then the refresh moves its own knots to the frame's.
@@ -1367,12 +1449,12 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
       receiver_.ShowAcross(slot);
     }
   }
-  order_.resize(view_knots.size());
+  order_.resize(tracked);
   std::iota(order_.begin(), order_.end(), size_t{0});
   incident_.clear();
   pending_tone_.reset();
   Motion motion;
-  std::vector<uint8_t> packet = MakeMotion(set.value(), 1, true, &motion);
+  std::vector<uint8_t> packet = MakeMotion(set, 1, true, &motion);
   if (ChooseSteps(frame, true, &motion)) packet = MotionRecord(motion, true);
   if (!Emit(packet, KeyframeReason::kNone, frame, out).ok()) {
     receiver_ = std::move(before);  // refused: a keyframe instead
@@ -1380,7 +1462,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
     return false;
   }
   out->back().view_switch = true;
-  generation_ = set->generation;
+  generation_ = set.generation;
   choice_examples_.clear();
   keyframe_error_ = out->back().error;
   last_keyframe_ = last_knot_refresh_ = frame_index_;
