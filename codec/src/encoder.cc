@@ -271,9 +271,10 @@ class EncoderImpl final : public Encoder {
   // the frame from the view's picture. Refreshes go on as the budget
   // allows, and the keyframe skipped may become an update in debt once the
   // error has grown by refresh_error and the updates' spacing has passed
-  // (keyframe_skipped_). False when a keyframe is due after all: knots were refused, the
-  // floor has passed, or the view's knots cannot be found (`relocated` then
-  // says the source's knots were moved).
+  // (keyframe_skipped_). Knots the receiver refused are found again from the
+  // view's picture too. False when a keyframe is due after all: the floor has
+  // passed, or the view's knots cannot be found (`relocated` then says the
+  // source's knots were moved).
   bool KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
@@ -1346,15 +1347,18 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
 }
 
 bool EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated) {
-  if (force_keyframe_ || !receiver_.has_view() || (frame_index_ - last_picture_) / fps_ >= keyframe_budget_s_)
-    return false;
-  if (!new_set) return keyframe_skipped_ = true;  // the tracker's repairs stand in for the knots it lost
+  if (!receiver_.has_view() || (frame_index_ - last_picture_) / fps_ >= keyframe_budget_s_) return false;
+  // The tracker's repairs stand in for the knots it lost, unless the
+  // receiver refused them (a folded mesh): then, as for a new set, the
+  // view's own knots are found again.
+  if (!new_set && !force_keyframe_) return keyframe_skipped_ = true;
   const View& view = receiver_.view();
   const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
   auto found = source_->Relocate(view.image.view(), view_knots, frame);
   if (!found.ok()) return false;
   *relocated = true;
   if (found->knots.size() != view_knots.size()) return false;
+  force_keyframe_ = false;
   *set = std::move(found.value());
   generation_ = set->generation;
   order_.resize(view_knots.size());  // the view's own order
