@@ -356,7 +356,7 @@ TEST_F(CliTest, GlitchedFramesCostOneKeyframeEach) {
   // box at 100). Each glitch is a cut and a keyframe; the frame after it
   // cuts back to the scene before, which is shown again from memory with a
   // knot refresh, not a second keyframe. (Before: keyframes at 41, 76 and
-  // 96 as well; 14.4 kbit/s against 11.7.)
+  // 96 as well, and 14.4 kbit/s.)
   const RunResult enc = Knotcast({"encode", "/usr/share/doc/opencv-doc/examples/data/Megamind_bugy.avi", "-o", "b.kc",
                                   "--stats", "b.json"},
                                  120);

@@ -542,6 +542,11 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
 
+// PictureBudget's floor shrinks past this many seconds of budget in debt,
+// to kMinFloorShare of itself at twice that.
+constexpr double kDebtFloorFromS = 2.0;
+constexpr double kMinFloorShare = 0.25;
+
 size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   // The picture may take what the budget holds one refresh interval ahead
   // (the first one borrows a few seconds), less what the knots will need.
@@ -561,8 +566,14 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   // However overspent the stream is, a new view gets at least a fair share
   // of one interval's budget (of what is left, near the end): the frames
   // after it repay the debt, because refreshes wait until the budget is
-  // positive again.
-  const double floor_bits = 0.5 * Budget(std::min(interval, std::max(left, 0.5)));
+  // positive again. Only cuts come faster than they can repay (a glitched
+  // frame is two cuts): past kDebtFloorFromS seconds of budget in debt the
+  // share shrinks, to kMinFloorShare at twice that (Megamind_bugy.avi at 8
+  // kbit/s: 11.65 -> 9.56 kbit/s; no dev clip's keyframe comes over 1.9 s in
+  // debt).
+  const double debt_s = (bits_spent_ - Budget(now)) / std::max(Budget(1.0), 1.0);
+  const double share = std::clamp(1.0 - (debt_s - kDebtFloorFromS) / kDebtFloorFromS, kMinFloorShare, 1.0);
+  const double floor_bits = 0.5 * share * Budget(std::min(interval, std::max(left, 0.5)));
   return static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
 }
 
