@@ -350,34 +350,52 @@ TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
   EXPECT_NEAR(JsonNumber(s, "kbps") / 8, 1.0, 0.10) << s.substr(0, 400);
 }
 
-TEST_F(CliTest, GlitchedFramesCostOneKeyframeEach) {
+TEST_F(CliTest, GlitchedFramesCostNoKeyframe) {
   // OpenCV's Megamind_bugy.avi: Megamind.avi with four single frames
   // glitched (a white box at frame 40, a black band at 75 and 95, a green
-  // box at 100). Each glitch is a cut and a keyframe; the frame after it
-  // cuts back to the scene before, which is shown again from memory with a
-  // knot refresh, not a second keyframe. (Before: keyframes at 41, 76 and
-  // 96 as well, and 14.4 kbit/s.)
-  const RunResult enc = Knotcast({"encode", "/usr/share/doc/opencv-doc/examples/data/Megamind_bugy.avi", "-o", "b.kc",
-                                  "--stats", "b.json"},
-                                 120);
-  ASSERT_EQ(enc.code, 0) << Describe(enc);
-  const std::string s = ReadText(P("b.json"));
+  // box at 100). With knots every few frames a cut frame's record waits a
+  // frame: each glitch is seen to be unlike both neighbours, and the
+  // receiver holds the picture through it. Knots every frame have no such
+  // wait: each glitch is a cut and a keyframe, and the frame after it cuts
+  // back to the scene before, shown again from memory with a knot refresh.
+  // (Before both: keyframes at 40, 41, 75, 76, 95, 96 and 100, and 14.4
+  // kbit/s at 8.)
+  const std::string clip = "/usr/share/doc/opencv-doc/examples/data/Megamind_bugy.avi";
+  // The record of frame `n` in stats `s`.
+  const auto record = [](const std::string& s, int n) {
+    const size_t at = s.find("{\"frame\": " + std::to_string(n) + ", ");
+    return at == std::string::npos ? std::string() : s.substr(at, s.find('}', at) - at);
+  };
+  const RunResult held = Knotcast({"encode", clip, "-o", "h.kc", "--stats", "h.json"}, 120);
+  ASSERT_EQ(held.code, 0) << Describe(held);
+  const std::string h = ReadText(P("h.json"));
   for (const int glitch : {40, 75, 95, 100}) {
-    const std::string cut = "{\"frame\": " + std::to_string(glitch) + ", ";
-    const size_t at = s.find(cut);
-    ASSERT_NE(at, std::string::npos) << glitch;
-    EXPECT_NE(s.find("\"keyframe\": \"scene-cut\"", at), std::string::npos);
-    const std::string back = "{\"frame\": " + std::to_string(glitch + 1) + ", ";
-    const size_t next = s.find(back);
-    ASSERT_NE(next, std::string::npos) << glitch + 1;
-    const std::string record = s.substr(next, s.find('}', next) - next);
-    EXPECT_NE(record.find("\"keyframe\": \"none\""), std::string::npos) << record;
-    EXPECT_NE(record.find("\"view_switch\": 1"), std::string::npos) << record;
+    for (const int n : {glitch, glitch + 1}) {
+      const std::string r = record(h, n);
+      EXPECT_NE(r.find("\"keyframe\": \"none\""), std::string::npos) << r;
+      EXPECT_EQ(r.find("view_switch"), std::string::npos) << r;
+    }
+    EXPECT_LE(JsonNumber(record(h, glitch), "bytes"), 1) << "the glitch is held, not coded";
   }
-  EXPECT_EQ(JsonNumber(s, "keyframes"), 9);  // the first two frames, 4 glitches, 3 cuts
-  // It decodes whole.
-  ASSERT_EQ(Knotcast({"decode", "b.kc", "-o", "b.y4m"}).code, 0);
-  EXPECT_EQ(ParseY4m(P("b.y4m")).frames, 270);
+  EXPECT_EQ(JsonNumber(h, "keyframes"), 5);  // the first two frames, 3 cuts
+  EXPECT_NEAR(JsonNumber(h, "kbps") / 8, 1.0, 0.10);
+
+  const RunResult every = Knotcast({"encode", clip, "-o", "e.kc", "--packet-interval", "1", "--stats", "e.json"}, 120);
+  ASSERT_EQ(every.code, 0) << Describe(every);
+  const std::string e = ReadText(P("e.json"));
+  // (After the fourth, two frames after a cut, the view before fails its
+  // warp check and a keyframe comes.)
+  for (const int glitch : {40, 75, 95}) {
+    EXPECT_NE(record(e, glitch).find("\"keyframe\": \"scene-cut\""), std::string::npos) << record(e, glitch);
+    const std::string back = record(e, glitch + 1);
+    EXPECT_NE(back.find("\"keyframe\": \"none\""), std::string::npos) << back;
+    EXPECT_NE(back.find("\"view_switch\": 1"), std::string::npos) << back;
+  }
+  EXPECT_LE(JsonNumber(e, "keyframes"), 10);  // 12 before
+  for (const char* kc : {"h.kc", "e.kc"}) {
+    ASSERT_EQ(Knotcast({"decode", kc, "-o", "d.y4m"}).code, 0) << kc;
+    EXPECT_EQ(ParseY4m(P("d.y4m")).frames, 270) << kc;
+  }
 }
 
 TEST_F(CliTest, ThinPlateSplineWarpIsRecordedAndDecoded) {

@@ -229,7 +229,10 @@ class EncoderImpl final : public Encoder {
   }
 
  private:
-  bool SceneCut(const FrameView& frame);
+  // Whether the frame whose SmallGrey is `grey` cuts from the one before; it becomes the one before.
+  bool SceneCut(cv::Mat grey);
+  // Encode() of a frame whose cut it has decided.
+  Result<std::vector<EncodedFrame>> EncodeFrame(const FrameView& frame, bool cut);
   Result<std::vector<uint8_t>> MakeKeyframe(const FrameView& frame, const KnotSet& knots, bool first);
   // Bytes a new picture may take now: what the budget holds one interval
   // ahead, less what the knots will need and `other_bytes`.
@@ -351,6 +354,12 @@ class EncoderImpl final : public Encoder {
   std::vector<uint8_t> keyframe_face_;
   cv::Mat prev_small_;
   cv::Mat prev_small_before_;  // the frame before's
+  // A cut frame waiting for the next (packet intervals of 2 and more): a
+  // cut, or a frame unlike both neighbours.
+  bool cut_pending_ = false;
+  Image pending_frame_;
+  cv::Mat pending_before_small_;  // SmallGrey of the frame before it
+  uint32_t transients_ = 0;       // frames held through so far
   // The scene shown before the last cut, for a cut back to it soon after
   // (a flash, a glitched frame, a hand across the lens).
   struct BeforeCut {
@@ -489,8 +498,7 @@ double WarpErrorAt(const View& view, const std::vector<Knot>& knots, const Frame
 
 }  // namespace
 
-bool EncoderImpl::SceneCut(const FrameView& frame) {
-  cv::Mat grey = SmallGrey(frame);
+bool EncoderImpl::SceneCut(cv::Mat grey) {
   const bool cut = !prev_small_.empty() && SceneChange(grey, prev_small_) > config_.scene_cut_threshold;
   prev_small_before_ = std::move(prev_small_);
   prev_small_ = std::move(grey);
@@ -1211,8 +1219,46 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
   const StreamInfo& st = config_.stream;
   if (!frame.data || frame.width != st.width || frame.height != st.height || frame.stride < 3 * frame.width)
     return InvalidArgument("frame does not match the stream's size");
+  std::vector<EncodedFrame> out;
+  cv::Mat small = SmallGrey(frame);
+  if (cut_pending_) {
+    cut_pending_ = false;
+    if (SceneChange(small, pending_before_small_) < config_.scene_cut_threshold / 2) {
+      // One frame unlike the frames either side of it (a glitch, a flash):
+      // the receiver holds the picture through it, and the frame after
+      // follows on from the one before; the tracker never saw it.
+      const double error = last_error_;  // the frame's own error is no growth of the warp's
+      KNOTCAST_RETURN_IF_ERROR(Emit({}, KeyframeReason::kNone, pending_frame_.view(), &out));
+      last_error_ = error;
+      ++frame_index_;
+      prev_small_ = pending_before_small_;
+      ++transients_;
+    } else {
+      auto cut = EncodeFrame(pending_frame_.view(), true);  // prev_small_ is still the cut frame's
+      if (!cut.ok()) return cut.status();
+      out = std::move(cut.value());
+    }
+  }
+  const bool cut = SceneCut(std::move(small));
+  if (cut && packet_interval_ >= 2 && receiver_.has_view()) {
+    // Its record waits a frame (less than a span's frames wait): the
+    // frame after tells a cut from a one-frame transient.
+    KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));  // the frames before end their span early
+    if (pending_frame_.width != frame.width || pending_frame_.height != frame.height)
+      pending_frame_ = Image(frame.width, frame.height);
+    CopyFrame(frame, &pending_frame_);
+    pending_before_small_ = prev_small_before_.clone();
+    cut_pending_ = true;
+    return out;
+  }
+  auto rest = EncodeFrame(frame, cut);
+  if (!rest.ok()) return rest.status();
+  out.insert(out.end(), std::make_move_iterator(rest->begin()), std::make_move_iterator(rest->end()));
+  return out;
+}
+
+Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& frame, bool cut) {
   const bool first = frame_index_ == 0;
-  const bool cut = SceneCut(frame);
 
   Result<KnotSet> set = first ? source_->Reseed(frame) : source_->Track(frame);
   if (!set.ok()) return set.status();
@@ -1502,6 +1548,12 @@ void EncoderImpl::HoldFrame(const FrameView& frame, KnotSet knots) {
 
 Result<std::vector<EncodedFrame>> EncoderImpl::Flush() {
   std::vector<EncodedFrame> out;
+  if (cut_pending_) {  // the last frame cut: no frame after it to tell otherwise
+    cut_pending_ = false;
+    auto cut = EncodeFrame(pending_frame_.view(), true);
+    if (!cut.ok()) return cut.status();
+    out = std::move(cut.value());
+  }
   KNOTCAST_RETURN_IF_ERROR(EmitSpan(&out));
   return out;
 }
