@@ -176,8 +176,10 @@ class Encoder {
 
   // Takes the next frame in display order and returns the records now ready,
   // one per frame, in order: with packet_interval N the encoder holds up to
-  // N-1 frames back until their span is complete. A record may be empty (an
-  // in-between or unchanged frame): it must still be stored or sent.
+  // N-1 frames back until their span is complete, and with N >= 2 a frame
+  // that cuts waits for the next one (which tells a cut from a glitch or a
+  // flash). A record may be empty (an in-between or unchanged frame): it
+  // must still be stored or sent.
   virtual Result<std::vector<EncodedFrame>> Encode(const FrameView& frame) = 0;
   // The records of the frames still held back; call at the end of the stream.
   virtual Result<std::vector<EncodedFrame>> Flush() = 0;
