@@ -241,6 +241,18 @@ double JsonNumber(const std::string& json, const std::string& key) {
   return std::stod(m[1]);
 }
 
+// The value of "key": "TEXT" in a flat JSON object; empty when missing.
+std::string JsonText(const std::string& json, const std::string& key) {
+  std::smatch m;
+  return std::regex_search(json, m, std::regex("\"" + key + "\": *\"([^\"]*)\"")) ? m[1].str() : std::string();
+}
+
+// Frame `n`'s record in the per-frame list of `--stats`; empty when missing.
+std::string FrameStats(const std::string& stats, int n) {
+  const size_t at = stats.find("{\"frame\": " + std::to_string(n) + ", ");
+  return at == std::string::npos ? std::string() : stats.substr(at, stats.find('}', at) - at);
+}
+
 struct Probe {
   int width = 0, height = 0, frames = 0;
   std::string rate;
@@ -333,11 +345,12 @@ TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
   ASSERT_EQ(enc.code, 0) << Describe(enc);
   const std::string s = ReadText(P("r.json"));
   const double fps = JsonNumber(s, "fps_num") / JsonNumber(s, "fps_den");
-  const std::regex record(R"re(\{"frame": (\d+), "bytes": \d+, "keyframe": "([a-z-]+)")re");
+  const int frames = static_cast<int>(JsonNumber(s, "frames"));
+  ASSERT_GT(frames, 0) << s.substr(0, 400);
   int last_picture = -1, lost = 0;
-  for (auto it = std::sregex_iterator(s.begin(), s.end(), record); it != std::sregex_iterator(); ++it) {
-    const int frame = std::stoi((*it)[1].str());
-    const std::string reason = (*it)[2].str();
+  for (int frame = 0; frame < frames; ++frame) {
+    const std::string reason = JsonText(FrameStats(s, frame), "keyframe");
+    ASSERT_FALSE(reason.empty()) << "frame " << frame << " has no record";
     if (reason == "none") continue;
     if (reason == "tracking-lost") {
       ++lost;
@@ -361,21 +374,16 @@ TEST_F(CliTest, GlitchedFramesCostNoKeyframe) {
   // (Before both: keyframes at 40, 41, 75, 76, 95, 96 and 100, and 14.4
   // kbit/s at 8.)
   const std::string clip = "/usr/share/doc/opencv-doc/examples/data/Megamind_bugy.avi";
-  // The record of frame `n` in stats `s`.
-  const auto record = [](const std::string& s, int n) {
-    const size_t at = s.find("{\"frame\": " + std::to_string(n) + ", ");
-    return at == std::string::npos ? std::string() : s.substr(at, s.find('}', at) - at);
-  };
   const RunResult held = Knotcast({"encode", clip, "-o", "h.kc", "--stats", "h.json"}, 120);
   ASSERT_EQ(held.code, 0) << Describe(held);
   const std::string h = ReadText(P("h.json"));
   for (const int glitch : {40, 75, 95, 100}) {
     for (const int n : {glitch, glitch + 1}) {
-      const std::string r = record(h, n);
-      EXPECT_NE(r.find("\"keyframe\": \"none\""), std::string::npos) << r;
+      const std::string r = FrameStats(h, n);
+      EXPECT_EQ(JsonText(r, "keyframe"), "none") << r;
       EXPECT_EQ(r.find("view_switch"), std::string::npos) << r;
     }
-    EXPECT_LE(JsonNumber(record(h, glitch), "bytes"), 1) << "the glitch is held, not coded";
+    EXPECT_LE(JsonNumber(FrameStats(h, glitch), "bytes"), 1) << "the glitch is held, not coded";
   }
   EXPECT_EQ(JsonNumber(h, "keyframes"), 5);  // the first two frames, 3 cuts
   EXPECT_NEAR(JsonNumber(h, "kbps") / 8, 1.0, 0.10);
@@ -386,9 +394,9 @@ TEST_F(CliTest, GlitchedFramesCostNoKeyframe) {
   // (After the fourth, two frames after a cut, the view before fails its
   // warp check and a keyframe comes.)
   for (const int glitch : {40, 75, 95}) {
-    EXPECT_NE(record(e, glitch).find("\"keyframe\": \"scene-cut\""), std::string::npos) << record(e, glitch);
-    const std::string back = record(e, glitch + 1);
-    EXPECT_NE(back.find("\"keyframe\": \"none\""), std::string::npos) << back;
+    EXPECT_EQ(JsonText(FrameStats(e, glitch), "keyframe"), "scene-cut") << FrameStats(e, glitch);
+    const std::string back = FrameStats(e, glitch + 1);
+    EXPECT_EQ(JsonText(back, "keyframe"), "none") << back;
     EXPECT_NE(back.find("\"view_switch\": 1"), std::string::npos) << back;
   }
   EXPECT_LE(JsonNumber(e, "keyframes"), 10);  // 12 before

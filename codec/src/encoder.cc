@@ -359,7 +359,6 @@ class EncoderImpl final : public Encoder {
   bool cut_pending_ = false;
   Image pending_frame_;
   cv::Mat pending_before_small_;  // SmallGrey of the frame before it
-  uint32_t transients_ = 0;       // frames held through so far
   // The scene shown before the last cut, for a cut back to it soon after
   // (a flash, a glitched frame, a hand across the lens).
   struct BeforeCut {
@@ -1232,7 +1231,6 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
       last_error_ = error;
       ++frame_index_;
       prev_small_ = pending_before_small_;
-      ++transients_;
     } else {
       auto cut = EncodeFrame(pending_frame_.view(), true);  // prev_small_ is still the cut frame's
       if (!cut.ok()) return cut.status();
@@ -1247,7 +1245,7 @@ Result<std::vector<EncodedFrame>> EncoderImpl::Encode(const FrameView& frame) {
     if (pending_frame_.width != frame.width || pending_frame_.height != frame.height)
       pending_frame_ = Image(frame.width, frame.height);
     CopyFrame(frame, &pending_frame_);
-    pending_before_small_ = prev_small_before_.clone();
+    pending_before_small_ = prev_small_before_;  // SceneCut makes a new picture each frame: shared, never written
     cut_pending_ = true;
     return out;
   }
