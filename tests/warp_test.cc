@@ -538,6 +538,54 @@ TEST(WarpTest, MeasuredErrorIsTheErrorOfTheRender) {
   }
 }
 
+// Whether the displacement turned triangle t over, in doubles.
+bool TurnedOver(const std::vector<Knot>& from, const std::vector<Knot>& to, const Triangle& t) {
+  auto orient = [&](const std::vector<Knot>& k) {
+    return (double(k[t.b].x) - k[t.a].x) * (double(k[t.c].y) - k[t.a].y) -
+           (double(k[t.b].y) - k[t.a].y) * (double(k[t.c].x) - k[t.a].x);
+  };
+  return orient(from) * orient(to) < 0;
+}
+
+TEST(WarpTest, TurnedTrianglesHiddenAreLeftOutAndTheRestCoverThePicture) {
+  // The knot search leaves out triangles the knots turned over (the
+  // receiver draws them under the rest): the sum is the other triangles'
+  // sum, and with the hull fixed those still cover every pixel.
+  std::mt19937 rng(33);
+  size_t turned_seen = 0;
+  for (int trial = 0; trial < 24; ++trial) {
+    const ErrorCase ec(rng, trial, 10 + trial);
+    const int w = ec.w, h = ec.h;
+    const FrameView target = ec.target();
+    const Mesh& m = ec.m;
+    const std::vector<Knot> dst = Displace(rng, m, w, h, trial % 2 ? 15.0 : 6.0, true);
+    uint64_t kept_sum = 0, kept_samples = 0;
+    std::vector<Triangle> kept;
+    for (const Triangle& t : m.tris) {
+      if (TurnedOver(m.knots, dst, t)) {
+        ++turned_seen;
+        const WarpError e = MeasureWarpError(ec.src, m.knots, dst, {t}, target, 1, UINT64_MAX, TurnedTriangles::kHidden);
+        EXPECT_EQ(e.samples, 0u);
+        continue;
+      }
+      kept.push_back(t);
+      const WarpError e = MeasureWarpError(ec.src, m.knots, dst, {t}, target, 1);
+      kept_sum += e.sum, kept_samples += e.samples;
+    }
+    const WarpError hidden = MeasureWarpError(ec.src, m.knots, dst, m.tris, target, 1, UINT64_MAX, TurnedTriangles::kHidden);
+    EXPECT_EQ(hidden.sum, kept_sum) << "trial " << trial;
+    EXPECT_EQ(hidden.samples, kept_samples) << "trial " << trial;
+    Image zero = Filled(w, h, 0), full = Filled(w, h, 255);
+    WarpMesh(ec.src, m.knots, dst, kept, &zero);
+    WarpMesh(ec.src, m.knots, dst, kept, &full);
+    size_t missed = 0;
+    for (size_t i = 0; i < zero.pixels.size(); i += 3) missed += zero.pixels[i] != full.pixels[i];
+    // Only pixels whose centres lie on an edge with a turned triangle may be missed.
+    EXPECT_LE(missed, size_t(w + h)) << "trial " << trial;
+  }
+  EXPECT_GT(turned_seen, 20u);
+}
+
 TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
   // The knot search's memo against measuring every time, in a search-like
   // walk: one knot at a time tries a few places (some it tried before,
@@ -546,6 +594,7 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
   size_t remembered_whole = 0, stopped = 0;
   for (int grid : {1, 3, 5}) {
     for (int trial = 0; trial < 6; ++trial) {
+      const TurnedTriangles turned = trial % 2 ? TurnedTriangles::kHidden : TurnedTriangles::kCounted;
       const ErrorCase ec(rng, trial, 8 + trial);
       const int w = ec.w, h = ec.h;
       const Image& src = ec.src;
@@ -558,7 +607,7 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
           incident[v].push_back(m.tris[id]), ids[v].push_back(uint32_t(id));
       MeshErrorMemo memo;
       memo.Reset(m.tris.size());
-      std::vector<Knot> dst = Displace(rng, m, w, h, 2.0, true);
+      std::vector<Knot> dst = Displace(rng, m, w, h, trial % 2 ? 6.0 : 2.0, true);
       std::uniform_int_distribution<size_t> pick(4, m.knots.size() - 1);  // not the corners
       // Places a knot tries: where it is and half a pixel along either axis,
       // so that places come back, under other limits.
@@ -572,9 +621,9 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
         for (int j = 0; j < 4; ++j) {
           const Knot& d = along[side(rng)];
           dst[k] = j == 0 ? home : Knot{home.x + d.x, home.y + d.y};
-          const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], target, grid);
+          const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], target, grid, UINT64_MAX, turned);
           const uint64_t limit = j == 0 ? UINT64_MAX : best / 2 + loose(rng) * (best / 2);  // a half, once or 1.5 times the best
-          const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], target, grid, limit);
+          const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], target, grid, limit, turned);
           if (whole.sum <= limit) {
             ASSERT_EQ(e.sum, whole.sum) << "grid " << grid << " trial " << trial << " visit " << visit;
             ASSERT_EQ(e.samples, whole.samples);
@@ -593,8 +642,8 @@ TEST(WarpTest, RememberedErrorsAreTheMeasuredErrors) {
       const FrameView other{other_image.pixels.data(), w, h, static_cast<std::ptrdiff_t>(w) * 3};
       memo.Reset(m.tris.size());
       for (size_t k = 4; k < m.knots.size(); ++k) {
-        const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], other, grid);
-        const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], other, grid);
+        const WarpError e = memo.Measure(src, m.knots, dst, m.tris, ids[k], other, grid, UINT64_MAX, turned);
+        const WarpError whole = MeasureWarpError(src, m.knots, dst, incident[k], other, grid, UINT64_MAX, turned);
         ASSERT_EQ(e.sum, whole.sum);
         ASSERT_EQ(e.samples, whole.samples);
       }

@@ -395,6 +395,7 @@ class EncoderImpl final : public Encoder {
   uint32_t last_knot_refresh_ = 0;  // frame of the last keyframe or knot refresh
   std::vector<std::vector<uint32_t>> incident_;  // per knot of the view, the mesh's triangles that touch it
   MeshErrorMemo search_errors_;  // the knot search's measurements, for one target
+  Image toned_view_;             // the view shown in the tone of the packet searched for
   MotionReference reference_;  // what the knot packet being made predicts from
   std::optional<Tone> pending_tone_;  // the next knot packet sets this tone
   uint32_t shown_view_ = 0;    // the view the receiver shows before the packet being made
@@ -980,6 +981,16 @@ double StepBits(IntPoint s) {
 // coding where the receiver has it now.
 bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) {
   const View& view = receiver_.view();
+  // The receiver shows the warped view in the tone this packet leaves it
+  // with: the search measures that picture, not the view's own colours,
+  // or it bends the knots to fake a change of brightness the tone corrects.
+  const Tone tone = ToneAfter(*m, receiver_.tone());
+  const Image* source = &view.image;
+  if (!tone.identity()) {
+    toned_view_ = view.image;
+    ApplyToneTo(tone, &toned_view_);
+    source = &toned_view_;
+  }
   const std::vector<IntPoint>& cur = receiver_.knots();
   const std::vector<IntPoint>& from = refresh ? view.knots : cur;
   const size_t border = static_cast<size_t>(receiver_.border_count());
@@ -1025,7 +1036,8 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
   // Knot k's triangles' error with the knots at `moved`. A knot visited
   // again finds most of its triangles as they were measured.
   auto measure = [&](size_t k, uint64_t limit) {
-    return search_errors_.Measure(view.image, view.knots_px, moved, view.mesh, incident_[k], target, grid, limit);
+    return search_errors_.Measure(*source, view.knots_px, moved, view.mesh, incident_[k], target, grid, limit,
+                                  TurnedTriangles::kHidden);
   };
   bool changed = false;
   for (int pass = 0; pass < passes; ++pass) {
@@ -1076,10 +1088,7 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
           const uint64_t limit = judged ? static_cast<uint64_t>(best - bits) : UINT64_MAX;
           moved[k] = place(i, distinct[j]);
           const WarpError e = measure(k, limit);
-          if (e.samples == 0) {
-            if (j == 0) break;  // the knot's triangles are off the picture: nothing to judge by
-            continue;
-          }
+          if (e.samples == 0) continue;  // off the picture or all turned over: nothing to judge by
           if (judged && e.sum > limit) continue;
           const double cost = double(e.sum) + bits;
           if (!judged || cost < best) best = cost, choice = distinct[j];

@@ -116,14 +116,35 @@ void ReceiverState::SwitchTo(uint32_t id) {
   Invalidate();
 }
 
-void ReceiverState::SetTone(const Tone& tone) {
-  tone_ = tone;
+namespace {
+
+void FillToneTable(const Tone& tone, uint8_t table[3][256]) {
   for (int c = 0; c < 3; ++c)
     for (int v = 0; v < 256; ++v) {
       // Integers only: (v (128 + gain) + 64) / 128 + offset, clamped.
       const int32_t out = (v * (128 + tone.gain[c]) + 64) / 128 + tone.offset[c];
-      tone_table_[c][v] = static_cast<uint8_t>(std::clamp(out, 0, 255));
+      table[c][v] = static_cast<uint8_t>(std::clamp(out, 0, 255));
     }
+}
+
+}  // namespace
+
+Tone ToneAfter(const Motion& m, const Tone& found) { return m.tone ? ToneOf(m) : found; }
+
+void ApplyToneTo(const Tone& tone, Image* image) {
+  if (tone.identity()) return;
+  uint8_t table[3][256];
+  FillToneTable(tone, table);
+  for (int y = 0; y < image->height; ++y) {
+    uint8_t* row = image->row(y);
+    for (int x = 0; x < image->width; ++x)
+      for (int c = 0; c < 3; ++c) row[3 * x + c] = table[c][row[3 * x + c]];
+  }
+}
+
+void ReceiverState::SetTone(const Tone& tone) {
+  tone_ = tone;
+  FillToneTable(tone, tone_table_);
 }
 
 void ReceiverState::ApplyTone(Image* out, int grid) const {

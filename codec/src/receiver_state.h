@@ -40,6 +40,12 @@ struct Tone {
   bool operator!=(const Tone& o) const { return !(*this == o); }
 };
 
+// The tone a knot packet leaves the receiver with: its own when it sets
+// one, else the one it found.
+Tone ToneAfter(const Motion& m, const Tone& found);
+// `image` in the tone, every pixel through the receiver's integer table.
+void ApplyToneTo(const Tone& tone, Image* image);
+
 // A switch between two stored views cross-dissolves over this many frames
 // after the switching one (bitstream version 5 on).
 constexpr uint32_t kDissolveFrames = 3;

@@ -381,6 +381,7 @@ struct ImageSink {
   int grid;
   std::vector<uint8_t> scratch;
   bool Stop() const { return false; }
+  bool Skips(const std::vector<Knot>&, const std::vector<Knot>&, const Triangle&) const { return false; }
   // A span inside the picture, sampled and taken at once; false: use Target and Done.
   bool Span(const Image&, int, int, int, int64_t, int64_t, int64_t, int64_t) { return false; }
   uint8_t* Target(int y, int first, int n) {
@@ -395,6 +396,17 @@ struct ImageSink {
   }
 };
 
+// Whether the knots turned triangle t over: its corners' orientation at
+// dst_knots is the opposite of theirs at src_knots (a flat one is not turned).
+bool Turned(const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, const Triangle& t) {
+  auto orient = [&](const std::vector<Knot>& k) {
+    const Knot &a = k[t.a], &b = k[t.b], &c = k[t.c];
+    return (double(b.x) - a.x) * (double(c.y) - a.y) - (double(b.y) - a.y) * (double(c.x) - a.x);
+  };
+  const double before = orient(src_knots), now = orient(dst_knots);
+  return (before > 0 && now < 0) || (before < 0 && now > 0);
+}
+
 // Comparing with a target frame.
 struct ErrorSink {
   static constexpr bool kExactEdges = false;  // an error: a pixel on an edge may count twice or not at all
@@ -402,8 +414,12 @@ struct ErrorSink {
   int grid;
   WarpError* e;
   uint64_t give_up_above;
+  TurnedTriangles turned;
   std::vector<uint8_t> scratch;
   bool Stop() const { return e->sum > give_up_above; }
+  bool Skips(const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots, const Triangle& t) const {
+    return turned == TurnedTriangles::kHidden && Turned(src_knots, dst_knots, t);
+  }
   bool Span(const Image& src, int y, int first, int n, int64_t sx, int64_t sy, int64_t gsx, int64_t gsy) {
     uint64_t sum;
     if (!SpanErrorSimd(src, n, sx, sy, gsx, gsy, target->data + y * target->stride + first * 3, 3 * grid, &sum))
@@ -433,7 +449,7 @@ void RasterMesh(const Image& src, const std::vector<Knot>& src_knots, const std:
   TriangleSetup t;
   for (size_t i = 0; i < count; ++i) {
     const Triangle& tri = tris[i];
-    if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t)) continue;
+    if (!SetupTriangle(src_knots, dst_knots, tri, w, h, &t) || sink.Skips(src_knots, dst_knots, tri)) continue;
     // A triangle none of whose knots moved shows the view as it is: copied,
     // not sampled (the background of a call, most of the time).
     const bool still = src_knots[tri.a] == dst_knots[tri.a] && src_knots[tri.b] == dst_knots[tri.b] &&
@@ -475,16 +491,16 @@ void WarpMesh(const Image& src, const std::vector<Knot>& src_knots, const std::v
 
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const std::vector<Triangle>& tris, const FrameView& target, int grid,
-                           uint64_t give_up_above) {
-  return MeasureWarpError(src, src_knots, dst_knots, tris.data(), tris.size(), target, grid, give_up_above);
+                           uint64_t give_up_above, TurnedTriangles turned) {
+  return MeasureWarpError(src, src_knots, dst_knots, tris.data(), tris.size(), target, grid, give_up_above, turned);
 }
 
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const Triangle* tris, size_t count, const FrameView& target, int grid,
-                           uint64_t give_up_above) {
+                           uint64_t give_up_above, TurnedTriangles turned) {
   WarpError e;
   if (src.width < 2 || src.height < 2 || target.width != src.width || target.height != src.height || grid < 1) return e;
-  ErrorSink sink{&target, grid, &e, give_up_above, {}};
+  ErrorSink sink{&target, grid, &e, give_up_above, turned, {}};
   RasterMesh(src, src_knots, dst_knots, tris, count, grid, sink);
   return e;
 }
@@ -515,14 +531,14 @@ void MeshErrorMemo::Reset(size_t triangles) {
 WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_knots,
                                  const std::vector<Knot>& dst_knots, const std::vector<Triangle>& mesh,
                                  const std::vector<uint32_t>& ids, const FrameView& target, int grid,
-                                 uint64_t give_up_above) {
+                                 uint64_t give_up_above, TurnedTriangles turned) {
   WarpError total;
   const size_t n = dst_knots.size();
   for (const uint32_t id : ids) {
     if (id >= mesh.size()) continue;  // no such triangle: nothing drawn
     const Triangle& tri = mesh[id];
     if (id >= slots_.size() || tri.a >= n || tri.b >= n || tri.c >= n) {
-      const WarpError e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid);  // not remembered
+      const WarpError e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, UINT64_MAX, turned);  // not remembered
       total.sum += e.sum, total.samples += e.samples;
     } else {
       Slot& slot = slots_[id];
@@ -540,7 +556,7 @@ WarpError MeshErrorMemo::Measure(const Image& src, const std::vector<Knot>& src_
         // What is left of the limit (the total is at most it, else the loop
         // ended): a measurement that stops is above it, and so is the total.
         const uint64_t left = give_up_above - total.sum;
-        e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, left);
+        e = MeasureWarpError(src, src_knots, dst_knots, &tri, 1, target, grid, left, turned);
         if (e.sum <= left) {  // it did not stop: whole
           slot.key[slot.next] = key;
           slot.entry[slot.next] = Entry{a, b, c, e};

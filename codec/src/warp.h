@@ -31,17 +31,23 @@ struct WarpError {
   uint64_t samples = 0;  // pixel channels visited
   double mean() const { return samples ? double(sum) / samples : 0.0; }
 };
+// Whether a triangle the knots turned over (its corners in the other order
+// than in the view) is measured. A receiver draws such triangles first
+// (ReceiverState::DepthOrder), under the triangles folded over them: with
+// the border knots fixed, every pixel a turned triangle covers is also
+// covered by one that is not, so kHidden still measures every pixel drawn.
+enum class TurnedTriangles { kCounted, kHidden };
 // With `give_up_above`, the measurement may stop as soon as the sum passes
 // it (a candidate that cannot win): the sum returned is then above it, and
 // neither it nor the samples are the whole triangles'.
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const std::vector<Triangle>& tris, const FrameView& target, int grid,
-                           uint64_t give_up_above = UINT64_MAX);
+                           uint64_t give_up_above = UINT64_MAX, TurnedTriangles turned = TurnedTriangles::kCounted);
 // The same over `count` triangles from `tris`: the sum over a mesh is the sum
 // of its triangles' (the knot search measures them one at a time).
 WarpError MeasureWarpError(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                            const Triangle* tris, size_t count, const FrameView& target, int grid,
-                           uint64_t give_up_above = UINT64_MAX);
+                           uint64_t give_up_above = UINT64_MAX, TurnedTriangles turned = TurnedTriangles::kCounted);
 
 // MeasureWarpError for the knot search, which measures the same triangle
 // at the same corners again and again: when a knot is visited again after a
@@ -57,7 +63,7 @@ class MeshErrorMemo {
   // most that, else some sum above it.
   WarpError Measure(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                     const std::vector<Triangle>& mesh, const std::vector<uint32_t>& ids, const FrameView& target,
-                    int grid, uint64_t give_up_above = UINT64_MAX);
+                    int grid, uint64_t give_up_above = UINT64_MAX, TurnedTriangles turned = TurnedTriangles::kCounted);
 
  private:
   static constexpr int kEntries = 16;
