@@ -277,8 +277,8 @@ class EncoderImpl final : public Encoder {
   // (keyframe_skipped_). Knots the receiver refused are found again from the
   // view's picture too. False when a keyframe is due after all: the floor has
   // passed, or the view's knots cannot be found (`relocated` then says the
-  // source's knots were moved).
-  bool KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated);
+  // source's knots were moved); an error when the source fails otherwise.
+  Result<bool> KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated);
   bool ChooseSteps(const FrameView& target, bool refresh, Motion* motion);
   std::vector<uint8_t> MotionRecord(const Motion& m, bool refresh) const;
   static std::vector<uint8_t> MotionRecord(const std::vector<uint8_t>& coded, bool refresh);
@@ -851,6 +851,11 @@ uint32_t EncoderImpl::NewSlot(bool new_knots) const {
 
 namespace {
 
+// A view's tracked knots (not its border knots), in pixels.
+std::vector<Knot> TrackedKnots(const View& view) {
+  return std::vector<Knot>(view.knots_px.begin() + view.border, view.knots_px.end());
+}
+
 // How far apart two configurations of the same tracked knots are in the
 // paper's barycentric coordinates: each centred on its centroid and scaled
 // to unit RMS radius, the RMS distance between corresponding knots.
@@ -1280,9 +1285,13 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
     reason = KeyframeReason::kFirst;
   } else if (cut) {
     reason = KeyframeReason::kSceneCut;
-  } else if ((new_set || 2 * repaired > set->knots.size() || force_keyframe_) &&
-             !KeepViewThroughLoss(frame, new_set, &set.value(), &relocated)) {
-    reason = KeyframeReason::kTrackingLost;
+  } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
+    auto kept = KeepViewThroughLoss(frame, new_set, &set.value(), &relocated);
+    if (!kept.ok()) return kept.status();
+    if (!kept.value()) reason = KeyframeReason::kTrackingLost;
+  }
+  if (reason != KeyframeReason::kNone) {
+    // decided above
   } else if (keyframe_requested_ ||
              (refresh_requested_ && updates_since_key_ > 0 && (!acked_views_ || !ReceiverHolds(receiver_.view_id())))) {
     // (A knot refresh cannot restore a lost update; a receiver that reports
@@ -1410,16 +1419,16 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
   return out;
 }
 
-bool EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated) {
+Result<bool> EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_set, KnotSet* set, bool* relocated) {
   if (!receiver_.has_view() || (frame_index_ - last_picture_) / fps_ >= keyframe_budget_s_) return false;
   // The tracker's repairs stand in for the knots it lost, unless the
   // receiver refused them (a folded mesh): then, as for a new set, the
   // view's own knots are found again.
   if (!new_set && !force_keyframe_) return keyframe_skipped_ = true;
   const View& view = receiver_.view();
-  const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
+  const std::vector<Knot> view_knots = TrackedKnots(view);
   auto found = source_->Relocate(view.image.view(), view_knots, frame);
-  if (!found.ok()) return false;
+  if (!found.ok()) return found.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(found.status());
   *relocated = true;
   if (found->knots.size() != view_knots.size()) return false;
   force_keyframe_ = false;
@@ -1447,8 +1456,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   if (best < 0) return false;
   const uint32_t slot = static_cast<uint32_t>(best);
   const View& view = *receiver_.stored_view(slot);
-  const std::vector<Knot> view_knots(view.knots_px.begin() + view.border, view.knots_px.end());
-  auto set = source_->Relocate(view.image.view(), view_knots, frame);
+  auto set = source_->Relocate(view.image.view(), TrackedKnots(view), frame);
   if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
   *relocated = true;
   // Good enough when it warps about as well as a new keyframe would look.
