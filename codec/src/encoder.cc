@@ -1039,10 +1039,14 @@ bool EncoderImpl::ChooseSteps(const FrameView& target, bool refresh, Motion* m) 
     }
   };
   // Knot k's triangles' error with the knots at `moved`. A knot visited
-  // again finds most of its triangles as they were measured.
+  // again finds most of its triangles as they were measured. A receiver
+  // that draws the mesh draws the triangles the knots turned over under the
+  // rest, where they do not show: they count nothing. (A thin-plate spline
+  // has no triangles to hide: its picture folds where the mesh does.)
+  const TurnedTriangles turned =
+      config_.stream.warp == WarpKind::kMesh ? TurnedTriangles::kHidden : TurnedTriangles::kCounted;
   auto measure = [&](size_t k, uint64_t limit) {
-    return search_errors_.Measure(*source, view.knots_px, moved, view.mesh, incident_[k], target, grid, limit,
-                                  TurnedTriangles::kHidden);
+    return search_errors_.Measure(*source, view.knots_px, moved, view.mesh, incident_[k], target, grid, limit, turned);
   };
   bool changed = false;
   for (int pass = 0; pass < passes; ++pass) {
