@@ -363,6 +363,41 @@ TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
   EXPECT_NEAR(JsonNumber(s, "kbps") / 8, 1.0, 0.10) << s.substr(0, 400);
 }
 
+TEST_F(CliTest, KnotSearchDrawsAtLeastTheTrackersPictureWhereTheMeshFolds) {
+  // Megamind.avi's left 360x264 made 30 fps: a head turns away and its
+  // knots crowd until the mesh folds. The receiver draws the triangles
+  // turned over under the rest; a knot search that weighs its bits at
+  // almost nothing (lambda 1) must then draw a picture about as good as the
+  // tracker's own knots (lambda 0) or better, at every knot packet. (When
+  // it counted the hidden triangles' error it unfolded the mesh: 3.4 grey
+  // levels worse at frame 33.)
+  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
+                         " -vf crop=360:264:0:0,fps=30 -frames:v 45 -pix_fmt yuv420p " + P("left.y4m").string())
+                            .c_str()),
+            0);
+  std::string stats[2];
+  for (int lambda : {0, 1}) {
+    const std::string json = "l" + std::to_string(lambda) + ".json";
+    const RunResult enc = Knotcast({"encode", "left.y4m", "-o", "l.kc", "--kbps", "6", "--step", "21", "--packet-rate",
+                                    "5", "--knots", "64", "--rd-lambda", std::to_string(lambda), "--stats", json},
+                                   120);
+    ASSERT_EQ(enc.code, 0) << Describe(enc);
+    stats[lambda] = ReadText(P(json));
+  }
+  const int frames = static_cast<int>(JsonNumber(stats[0], "frames"));
+  ASSERT_EQ(frames, 45);
+  int packets = 0;
+  for (int frame = 0; frame < frames; ++frame) {
+    const std::string tracker = FrameStats(stats[0], frame), searched = FrameStats(stats[1], frame);
+    ASSERT_FALSE(tracker.empty() || searched.empty()) << "frame " << frame;
+    if (JsonText(tracker, "keyframe") != "none" || JsonNumber(tracker, "bytes") <= 1) continue;
+    ++packets;
+    EXPECT_LE(JsonNumber(searched, "error"), JsonNumber(tracker, "error") + 1.5) << "frame " << frame;
+  }
+  EXPECT_GE(packets, 5);
+}
+
 TEST_F(CliTest, GlitchedFramesCostNoKeyframe) {
   // OpenCV's Megamind_bugy.avi: Megamind.avi with four single frames
   // glitched (a white box at frame 40, a black band at 75 and 95, a green
