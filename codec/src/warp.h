@@ -60,7 +60,8 @@ class MeshErrorMemo {
   void Reset(size_t triangles);
   // MeasureWarpError over the triangles `ids` of `mesh` (the mesh Reset
   // was told of), with the same give_up_above: the whole sum when it is at
-  // most that, else some sum above it.
+  // most that, else some sum above it. `turned` must be the same for every
+  // call between two Resets (what is remembered was measured with it).
   WarpError Measure(const Image& src, const std::vector<Knot>& src_knots, const std::vector<Knot>& dst_knots,
                     const std::vector<Triangle>& mesh, const std::vector<uint32_t>& ids, const FrameView& target,
                     int grid, uint64_t give_up_above = UINT64_MAX, TurnedTriangles turned = TurnedTriangles::kCounted);
