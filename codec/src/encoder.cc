@@ -851,6 +851,12 @@ uint32_t EncoderImpl::NewSlot(bool new_knots) const {
 
 namespace {
 
+// A knot source's answer to Relocate that is not a set: no (false) when it
+// cannot relocate (kUnsupported), else its error.
+Result<bool> RelocateFailed(const Status& status) {
+  return status.code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(status);
+}
+
 // A view's tracked knots (not its border knots), in pixels.
 std::vector<Knot> TrackedKnots(const View& view) {
   return std::vector<Knot>(view.knots_px.begin() + view.border, view.knots_px.end());
@@ -1285,17 +1291,18 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
   const size_t repaired = std::count(set->repaired.begin(), set->repaired.end(), uint8_t{1});
   const double since_key = (frame_index_ - last_keyframe_) / fps_;
   const bool new_set = set->generation != generation_ || set->knots.size() != order_.size();  // the tracker reseeded
+  bool lost = false;  // tracking lost, and the view not kept through it
+  if (!first && !cut && (new_set || 2 * repaired > set->knots.size() || force_keyframe_)) {
+    auto kept = KeepViewThroughLoss(frame, new_set, &set.value(), &relocated);
+    if (!kept.ok()) return kept.status();
+    lost = !kept.value();
+  }
   if (first) {
     reason = KeyframeReason::kFirst;
   } else if (cut) {
     reason = KeyframeReason::kSceneCut;
-  } else if (new_set || 2 * repaired > set->knots.size() || force_keyframe_) {
-    auto kept = KeepViewThroughLoss(frame, new_set, &set.value(), &relocated);
-    if (!kept.ok()) return kept.status();
-    if (!kept.value()) reason = KeyframeReason::kTrackingLost;
-  }
-  if (reason != KeyframeReason::kNone) {
-    // decided above
+  } else if (lost) {
+    reason = KeyframeReason::kTrackingLost;
   } else if (keyframe_requested_ ||
              (refresh_requested_ && updates_since_key_ > 0 && (!acked_views_ || !ReceiverHolds(receiver_.view_id())))) {
     // (A knot refresh cannot restore a lost update; a receiver that reports
@@ -1432,7 +1439,7 @@ Result<bool> EncoderImpl::KeepViewThroughLoss(const FrameView& frame, bool new_s
   const View& view = receiver_.view();
   const std::vector<Knot> view_knots = TrackedKnots(view);
   auto found = source_->Relocate(view.image.view(), view_knots, frame);
-  if (!found.ok()) return found.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(found.status());
+  if (!found.ok()) return RelocateFailed(found.status());
   *relocated = true;
   if (found->knots.size() != view_knots.size()) return false;
   force_keyframe_ = false;
@@ -1461,7 +1468,7 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   const uint32_t slot = static_cast<uint32_t>(best);
   const View& view = *receiver_.stored_view(slot);
   auto set = source_->Relocate(view.image.view(), TrackedKnots(view), frame);
-  if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
+  if (!set.ok()) return RelocateFailed(set.status());
   *relocated = true;
   // Good enough when it warps about as well as a new keyframe would look.
   return ShowStoredView(slot, set.value(), frame, keyframe_error_ + 0.5 * config_.refresh_error, 4, out);
@@ -1494,7 +1501,7 @@ Result<bool> EncoderImpl::ReturnBeforeCut(const FrameView& frame, std::vector<En
       !(SceneChange(prev_small_, b.small) < config_.scene_cut_threshold / 2))
     return false;
   auto set = source_->Relocate(b.picture.view(), b.knots, frame);
-  if (!set.ok()) return set.status().code() == StatusCode::kUnsupported ? Result<bool>(false) : Result<bool>(set.status());
+  if (!set.ok()) return RelocateFailed(set.status());
   *relocated = true;
   // Good enough when it warps about as well as it did before the cut. (The
   // picture shown then is blurrier than the frame: fewer knots pass the

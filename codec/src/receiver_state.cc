@@ -127,6 +127,16 @@ void FillToneTable(const Tone& tone, uint8_t table[3][256]) {
     }
 }
 
+// Every grid-th pixel of every grid-th row of `out` through the table.
+void ApplyToneTable(const uint8_t table[3][256], int grid, Image* out) {
+  const int step = std::max(1, grid);
+  for (int y = 0; y < out->height; y += step) {
+    uint8_t* row = out->row(y);
+    for (int x = 0; x < out->width; x += step)
+      for (int c = 0; c < 3; ++c) row[3 * x + c] = table[c][row[3 * x + c]];
+  }
+}
+
 }  // namespace
 
 Tone ToneAfter(const Motion& m, const Tone& found) { return m.tone ? ToneOf(m) : found; }
@@ -135,11 +145,7 @@ void ApplyToneTo(const Tone& tone, Image* image) {
   if (tone.identity()) return;
   uint8_t table[3][256];
   FillToneTable(tone, table);
-  for (int y = 0; y < image->height; ++y) {
-    uint8_t* row = image->row(y);
-    for (int x = 0; x < image->width; ++x)
-      for (int c = 0; c < 3; ++c) row[3 * x + c] = table[c][row[3 * x + c]];
-  }
+  ApplyToneTable(table, 1, image);
 }
 
 void ReceiverState::SetTone(const Tone& tone) {
@@ -148,13 +154,7 @@ void ReceiverState::SetTone(const Tone& tone) {
 }
 
 void ReceiverState::ApplyTone(Image* out, int grid) const {
-  if (tone_.identity()) return;
-  const int step = std::max(1, grid);
-  for (int y = 0; y < out->height; y += step) {
-    uint8_t* row = out->row(y);
-    for (int x = 0; x < out->width; x += step)
-      for (int c = 0; c < 3; ++c) row[3 * x + c] = tone_table_[c][row[3 * x + c]];
-  }
+  if (!tone_.identity()) ApplyToneTable(tone_table_, grid, out);
 }
 
 Status ReceiverState::Apply(const uint8_t* data, size_t size) {
