@@ -101,6 +101,9 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
   EXPECT_TRUE(dec.ok()) << dec.status().message();
   if (!dec.ok()) return out;
   EXPECT_FALSE(dec.value()->has_view());
+  // What the decoder holds, to check that the knots it warps to in pixels
+  // are its 1/8-pixel knots on every frame (spans, updates, switches).
+  ReceiverState mirror(config.stream, DecoderConfig{});
   RecordFraming framing;
   auto take = [&](const Result<std::vector<EncodedFrame>>& batch) {
     EXPECT_TRUE(batch.ok()) << "after frame " << out.frames << ": " << batch.status().message();
@@ -122,6 +125,13 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       const Status st = dec.value()->Decode(e.packet.data(), e.packet.size());
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
+      EXPECT_TRUE(mirror.Apply(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
+      const auto& knots = mirror.knots();
+      const auto& knots_px = mirror.knots_px();
+      EXPECT_EQ(knots_px.size(), knots.size()) << "frame " << t;
+      for (size_t i = 0; i < knots.size() && i < knots_px.size(); ++i)
+        EXPECT_TRUE(knots_px[i].x == knots[i].x / 8.f && knots_px[i].y == knots[i].y / 8.f)
+            << "frame " << t << " knot " << i;
       const Image& pic = dec.value()->picture();
       EXPECT_EQ(pic.width, frames[t].cols);
       EXPECT_EQ(pic.height, frames[t].rows);
@@ -1236,9 +1246,14 @@ double InbetweenError(InbetweenKind how, double* sent_error) {
   auto take = [&](const std::vector<EncodedFrame>& batch) {
     for (const EncodedFrame& e : batch) {
       EXPECT_TRUE(rs.Apply(e.packet.data(), e.packet.size()).ok());
-      std::vector<Knot> now;
       const auto& k = rs.knots();
-      for (size_t i = rs.border_count(); i < k.size(); ++i) now.push_back(Knot{k[i].x / 8.f, k[i].y / 8.f});
+      // The receiver's knots in pixels (what it warps to) are its 1/8-pixel knots, on every frame.
+      EXPECT_EQ(rs.knots_px().size(), k.size());
+      for (size_t i = 0; i < k.size() && i < rs.knots_px().size(); ++i) {
+        EXPECT_EQ(rs.knots_px()[i].x, k[i].x / 8.f) << "frame " << t << " knot " << i;
+        EXPECT_EQ(rs.knots_px()[i].y, k[i].y / 8.f) << "frame " << t << " knot " << i;
+      }
+      const std::vector<Knot> now(rs.knots_px().begin() + rs.border_count(), rs.knots_px().end());
       auto tr = t == 0 ? oracle.Reseed(ViewOf(Frames()[t])) : oracle.Track(ViewOf(Frames()[t]));
       if (match.empty()) {
         for (const Knot& r : now) {

@@ -1485,9 +1485,8 @@ void EncoderImpl::RememberBeforeCut() {
   before_cut_.error = last_error_;
   before_cut_.small = prev_small_before_;
   before_cut_.picture = receiver_.picture();
-  const std::vector<IntPoint>& q = receiver_.knots();
-  for (size_t i = static_cast<size_t>(receiver_.border_count()); i < q.size(); ++i)
-    before_cut_.knots.push_back(Knot{q[i].x / float(kSubpixel), q[i].y / float(kSubpixel)});
+  const std::vector<Knot>& shown = receiver_.knots_px();
+  before_cut_.knots.assign(shown.begin() + receiver_.border_count(), shown.end());
 }
 
 Result<bool> EncoderImpl::ReturnBeforeCut(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated) {

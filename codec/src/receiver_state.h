@@ -117,6 +117,8 @@ class ReceiverState {
   void ShowAcross(uint32_t id);
   bool dissolving() const { return fading_ != nullptr; }  // a switch's cross-dissolve is under way
   const std::vector<IntPoint>& knots() const { return current_; }  // 1/8 pixel, like view().knots
+  // The same knots in pixels (each knots() / kSubpixel): what the picture is warped to.
+  const std::vector<Knot>& knots_px() const { return current_px_; }
   // Where the knots are at the end of the span under way (now, with none), in pixels.
   std::vector<Knot> SpanEndPx() const;
   bool span_pending() const { return span_done_ < span_total_; }
