@@ -314,7 +314,11 @@ TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
 // capture so far to the receiver again.
 class Relay {
  public:
-  Relay(int receiver_port, int replay_every) : replay_every_(replay_every) {
+  // `inject`, when given, makes one datagram of its own from the sender's
+  // first, sent to the receiver right after it (as from the sender).
+  using Inject = std::function<std::vector<uint8_t>(const std::vector<uint8_t>& first)>;
+  Relay(int receiver_port, int replay_every, Inject inject = nullptr)
+      : replay_every_(replay_every), inject_(std::move(inject)) {
     fd_ = socket(AF_INET, SOCK_DGRAM, 0);
     sockaddr_in a{};
     a.sin_family = AF_INET;
@@ -355,6 +359,10 @@ class Relay {
       sender = from, have_sender = true;
       capture_.emplace_back(buf.begin(), buf.begin() + got);
       sendto(fd_, buf.data(), size_t(got), 0, reinterpret_cast<const sockaddr*>(&receiver_), sizeof receiver_);
+      if (inject_ && capture_.size() == 1) {
+        const std::vector<uint8_t> extra = inject_(capture_.front());
+        sendto(fd_, extra.data(), extra.size(), 0, reinterpret_cast<const sockaddr*>(&receiver_), sizeof receiver_);
+      }
       if (replay_every_ > 0 && capture_.size() % size_t(replay_every_) == 0)
         for (const auto& c : capture_) {
           sendto(fd_, c.data(), c.size(), 0, reinterpret_cast<const sockaddr*>(&receiver_), sizeof receiver_);
@@ -363,6 +371,7 @@ class Relay {
     }
   }
   int fd_ = -1, port_ = 0, replay_every_ = 0;
+  Inject inject_;
   sockaddr_in receiver_{};
   std::thread thread_;
   std::atomic<bool> stop_{false};
@@ -496,6 +505,49 @@ TEST(NetRegressionTest, ASilentSenderPromisingMillionsOfFramesIsNotConcealedFore
   t.join();  // no Finish(): the sender just stops
   EXPECT_TRUE(st.ok()) << st.message();
   EXPECT_LE(frames, 5u + 300u) << "at most 10 s at 30 fps of the promised tail";
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
+}
+
+TEST(NetRegressionTest, AStreamEndPromisingMillionsOfFramesIsNotConcealedAtOnce) {
+  // Found in review: a stream's end datagram may name up to 10^8 frames, and
+  // the receiver concealed every frame up to it at once (hundreds of GB of
+  // output from one datagram of a live stream). Now at most 10 s beyond the
+  // frames heard of.
+  net::ReceiverConfig rc;
+  rc.idle_timeout_s = 1;
+  auto receiver = net::Receiver::Create(rc);
+  ASSERT_TRUE(receiver.ok());
+  uint64_t frames = 0;
+  Status st;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::thread t([&] {
+    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
+  });
+  Relay relay(receiver.value()->port(), 0, [](const std::vector<uint8_t>& first) {
+    wire::Datagram d;
+    EXPECT_TRUE(d.ParseFromArray(first.data(), int(first.size())));
+    wire::Datagram end;
+    end.set_net_version(d.net_version());
+    end.set_stream_id(d.stream_id());
+    end.mutable_end()->set_frames(100000000);
+    const std::string bytes = end.SerializeAsString();
+    return std::vector<uint8_t>(bytes.begin(), bytes.end());
+  });
+  StreamInfo s;
+  s.width = 64, s.height = 48, s.fps_num = 30, s.fps_den = 1;  // live: no frame count
+  net::SenderConfig sc;
+  sc.port = relay.port();
+  auto sender = net::Sender::Create(sc, s);
+  ASSERT_TRUE(sender.ok());
+  std::vector<uint8_t> record(100, 0x5a);
+  for (uint32_t f = 0; f < 5; ++f) {
+    ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &record, f == 0}}).ok());
+    ASSERT_TRUE(sender.value()->Service(0.02).ok());
+  }
+  t.join();
+  EXPECT_TRUE(st.ok()) << st.message();
+  EXPECT_GE(frames, 1u);
+  EXPECT_LE(frames, 1u + 300u) << "at most 10 s at 30 fps beyond the frames heard of";
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
 }
 

@@ -55,6 +55,11 @@ class ReceiverImpl final : public Receiver {
   // `reply_to`: sealed to echo that sender session instead of the locked one.
   void SendFeedbackTo(const asio::ip::udp::endpoint& to, uint32_t stream_id, const wire::Feedback& f,
                       const SealSalt* reply_to = nullptr);
+  // The most frames concealed beyond those heard of: kMaxConcealedTail_s of them.
+  uint32_t ConcealedTail() const {
+    const double fps = stream_ ? stream_->fps() : 30.0;
+    return uint32_t(std::clamp(fps * kMaxConcealedTail_s, 1.0, 1e6));
+  }
   uint32_t end_frame() const {  // frames in the stream, when known
     if (end_frames_) return *end_frames_;
     return stream_ && stream_->frame_count > 0 ? stream_->frame_count : UINT32_MAX;
@@ -177,7 +182,13 @@ void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
     Media(d.media());
     for (int i = 0; i < d.more_media_size() && i < 64; ++i) Media(d.more_media(i));
   } else if (d.has_end()) {
-    if (d.end().frames() <= kMaxFrameCount && d.end().frames() >= next_out_) end_frames_ = d.end().frames();
+    // The end may be told before the last frames arrive, but at most
+    // kMaxConcealedTail_s beyond the frames heard of: one datagram must not
+    // make the receiver conceal (and write) millions of frames.
+    if (d.end().frames() <= kMaxFrameCount && d.end().frames() >= next_out_) {
+      const uint64_t known = std::max(max_known_, next_out_);
+      end_frames_ = uint32_t(std::min<uint64_t>(d.end().frames(), known + ConcealedTail()));
+    }
   } else {
     ++stats_.dropped;
   }
@@ -430,9 +441,8 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
       // known length is concealed, up to kMaxConcealedTail_s of it: a header
       // may claim up to kMaxFrameCount frames that will never come.
       if (end_frame() != UINT32_MAX) {
-        const double fps = stream_ ? stream_->fps() : 30.0;
-        const uint32_t tail = uint32_t(std::clamp(fps * kMaxConcealedTail_s, 1.0, 1e6));
-        if (end_frame() > max_known_ && end_frame() - max_known_ > tail) end_frames_ = std::max(max_known_, next_out_);
+        if (end_frame() > max_known_ && end_frame() - max_known_ > ConcealedTail())
+          end_frames_ = std::max(max_known_, next_out_);
         KNOTCAST_RETURN_IF_ERROR(Output(sink, true));
       }
       return Status::Ok();
