@@ -13,6 +13,8 @@
 #include <cmath>
 #include <cstring>
 #include <random>
+#include <string>
+#include <tuple>
 
 namespace knotcast {
 namespace {
@@ -321,6 +323,36 @@ TEST(StillImageTest, InterPictureOfAnotherSizeOrBrokenIsRefused) {
     } else {
       EXPECT_EQ(r->width, 96);
     }
+  }
+}
+
+TEST(StillImageTest, UpdateWithALargerSequenceInItIsRefusedBeforeDecoding) {
+  // Found in review: an update's set-up may hold up to three frames, and the
+  // size was read from its first sequence header only; a second one of
+  // another size was decoded (a 4096x4096 picture from a few hundred bytes,
+  // 8192x8192 took a second and a gigabyte) before the wrong size was
+  // refused. The inter frame's own data was not looked at at all. Now every
+  // sequence header in either must be the set-up's first, before decoding.
+  const Image target = Picture(96, 64, 23);
+  auto coded = EncodeInter(Shifted(target, 2), target, 40);
+  ASSERT_TRUE(coded.ok());
+  ASSERT_TRUE(DecodeInter(coded->setup, coded->frame, target).ok()) << "the honest update decodes";
+  Image flat(2048, 2048);
+  std::fill(flat.pixels.begin(), flat.pixels.end(), uint8_t(100));
+  auto big = EncodeStill(flat, 1, StillCodec::kAv1);
+  ASSERT_TRUE(big.ok());
+  std::vector<uint8_t> setup = coded->setup;
+  setup.insert(setup.end(), big->begin(), big->end());
+  std::vector<uint8_t> frame = big.value();
+  frame.insert(frame.end(), coded->frame.begin(), coded->frame.end());
+  // Refused for the second sequence itself, which is found before decoding
+  // (the build before refused them too, but for the size, after decoding).
+  for (const auto& [s, f, where] : {std::tuple{setup, coded->frame, "in the set-up"},
+                                    std::tuple{coded->setup, big.value(), "as the frame"},
+                                    std::tuple{coded->setup, frame, "before the frame"}}) {
+    const Status st = DecodeInter(s, f, target).status();
+    EXPECT_EQ(st.code(), StatusCode::kCorrupt) << where;
+    EXPECT_NE(st.message().find("second AV1 sequence"), std::string::npos) << where << ": " << st.message();
   }
 }
 

@@ -160,14 +160,22 @@ Result<std::vector<uint8_t>> EncodeAv1(const Image& image, int quality) {
 }
 
 // The frames in `data` when it is a sequence of complete OBUs, each with its
-// size; -1 when it is not. A picture holds exactly one frame, never a clip
+// size; -1 when it is not, kOtherSequence when it holds a sequence header
+// other than *sequence_header (below). A picture holds exactly one frame, never a clip
 // (an update's set-up at most kMaxSetupFrames): libaom decodes every frame
 // it is given, so without this one packet could hold thousands of small
 // frames and cost seconds.
-int CountFrames(const std::vector<uint8_t>& data) {
+// Every sequence header must be the same bytes as *sequence_header (the
+// first one found sets it when it is empty): the picture size is checked on
+// the first before anything is decoded, and libaom would follow a second of
+// another size (found in review: an 8192x8192 frame from 766 bytes of a
+// view update's set-up, decoded before its size was refused).
+constexpr int kOtherSequence = -2;
+int CountFrames(const std::vector<uint8_t>& data, std::vector<uint8_t>* sequence_header) {
   size_t pos = 0;
   int frames = 0;
   while (pos < data.size()) {
+    const size_t start = pos;
     const uint8_t header = data[pos++];
     const int type = (header >> 3) & 15;
     const bool extension = header & 4, has_size = header & 2;
@@ -187,6 +195,11 @@ int CountFrames(const std::vector<uint8_t>& data) {
     }
     if (size > data.size() - pos) return -1;
     pos += size_t(size);
+    if (type == 1) {
+      const std::vector<uint8_t> obu(data.begin() + std::ptrdiff_t(start), data.begin() + std::ptrdiff_t(pos));
+      if (sequence_header->empty()) *sequence_header = obu;
+      else if (obu != *sequence_header) return kOtherSequence;
+    }
     switch (type) {
       case 1: case 2: case 4: case 5: case 15: break;  // sequence header, delimiter, tile group, metadata, padding
       case 3: case 6: ++frames; break;                 // frame header, frame
@@ -197,14 +210,19 @@ int CountFrames(const std::vector<uint8_t>& data) {
   return frames;
 }
 
-bool HoldsOneFrame(const std::vector<uint8_t>& data) { return CountFrames(data) == 1; }
 
 // A decoder that has decoded `data`, a sequence header and a frame of
 // width x height. The size is read from the sequence header first, so data
 // of the wrong size is refused before the decoder allocates anything for it.
+// *sequence_header: the sequence header the data holds (all of its must be
+// the same), when given.
 Result<AomCodec> Av1DecoderOf(const std::vector<uint8_t>& data, int width, int height, const std::string& what,
-                              int max_frames = 1) {
-  const int frames = CountFrames(data);
+                              int max_frames = 1, std::vector<uint8_t>* sequence_header = nullptr) {
+  std::vector<uint8_t> own;
+  std::vector<uint8_t>* header = sequence_header ? sequence_header : &own;
+  header->clear();
+  const int frames = CountFrames(data, header);
+  if (frames == kOtherSequence) return Corrupt(what + " holds a second AV1 sequence");
   if (frames < 1 || frames > max_frames) return Corrupt(what + (max_frames == 1 ? " is not one AV1 picture" : " holds too many AV1 frames"));
   aom_codec_stream_info_t info{};
   if (aom_codec_peek_stream_info(aom_codec_av1_dx(), data.data(), data.size(), &info) != AOM_CODEC_OK)
@@ -347,10 +365,15 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
   if (reference_picture.empty() || int64_t(reference_picture.width) * reference_picture.height > kMaxInterPixels)
     return Corrupt("update: picture too large");
   if (!CheckExtras(reference_picture, extra_references).ok()) return Corrupt("update: bad extra references");
-  if (!HoldsOneFrame(frame)) return Corrupt("update picture is not one AV1 frame");
   const Image reference = PadTo8(reference_picture);
-  auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up", kMaxSetupFrames);
+  std::vector<uint8_t> sequence_header;
+  auto decoder = Av1DecoderOf(setup, reference.width, reference.height, "update set-up", kMaxSetupFrames,
+                              &sequence_header);
   if (!decoder.ok()) return decoder.status();
+  // The frame may repeat the set-up's sequence header, never bring another.
+  const int frames = sequence_header.empty() ? -1 : CountFrames(frame, &sequence_header);
+  if (frames == kOtherSequence) return Corrupt("update picture holds a second AV1 sequence");
+  if (frames != 1) return Corrupt("update picture is not one AV1 frame");
   aom_codec_ctx_t* dec = decoder.value().get();
   {
     aom_codec_iter_t it = nullptr;
