@@ -487,6 +487,34 @@ TEST_F(ContainerTest, HugePacketLengthsAreRefused) {
   EXPECT_EQ(ContainerReader::Open(Path("hl.kc")).status().code(), StatusCode::kCorrupt);
 }
 
+TEST_F(ContainerTest, ALiveFileIsHeldToTheFrameLimit) {
+  // Found in review: with no frame count in the header, a whole record past
+  // kMaxFrameCount frames was read, and from then on the limit's checks
+  // wrapped and runs of empty records went on without end.
+  wire::StreamHeader h = GoodHeader();
+  h.set_version(3);
+  h.set_frame_count(0);
+  std::vector<uint8_t> file = FileWithHeader(h);
+  const uint32_t kRun = 31;  // the longest run of empty records, one byte each
+  for (uint32_t done = 0; done < kMaxFrameCount;) {
+    const uint32_t run = std::min(kRun, kMaxFrameCount - done);
+    PutVarint(&file, (uint64_t{run} << 2) | 3);
+    done += run;
+  }
+  PutVarint(&file, (uint64_t{1} << 2) | 0);  // one whole record of one byte
+  file.push_back(0x2a);
+  for (int i = 0; i < 100; ++i) PutVarint(&file, (uint64_t{kRun} << 2) | 3);
+  WriteAll(Path("live.kc"), file);
+  auto reader = ContainerReader::Open(Path("live.kc"));
+  ASSERT_TRUE(reader.ok()) << reader.status().message();
+  std::vector<uint8_t> packet;
+  uint64_t records = 0;
+  Result<bool> more = true;
+  while ((more = reader.value()->Next(&packet)).ok() && more.value()) ++records;
+  EXPECT_EQ(more.status().code(), StatusCode::kCorrupt);
+  EXPECT_EQ(records, uint64_t{kMaxFrameCount});
+}
+
 TEST_F(ContainerTest, MorePacketsThanTheHeaderSays) {
   wire::StreamHeader h = GoodHeader();
   h.set_frame_count(1);

@@ -316,6 +316,9 @@ Result<bool> ContainerReader::Next(std::vector<uint8_t>* packet) {
   }
   if (stream_.frame_count != 0 && packets_read_ >= stream_.frame_count)
     return Corrupt("file holds more packets than its header says");
+  // A live file (no frame count) is held to what any file may hold; past
+  // it, the checks below would wrap (found in review: endless runs).
+  if (packets_read_ >= kMaxFrameCount) return Corrupt("file holds more frames than a file may hold");
   uint32_t head;
   if (!GetVarint(data_, &pos_, &head)) return Corrupt("file is truncated inside a packet length");
   uint32_t kind = kWholePacket, len = head;
