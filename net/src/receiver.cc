@@ -80,6 +80,10 @@ class ReceiverImpl final : public Receiver {
   size_t buffered_ = 0;
   uint32_t next_out_ = 0;
   uint32_t max_known_ = 0;  // 1 + the highest frame told of
+  // Frames the fragments of the datagram being read may still mark empty:
+  // each fragment may name 2 * max_frames_ahead, and a datagram holds up to
+  // 65 of them (found in review: 0.62 ms of work a forged datagram).
+  uint64_t empties_left_ = 0;
   uint32_t highest_seq_ = 0;
   bool any_seq_ = false;
   SeqWindow seen_;
@@ -179,6 +183,7 @@ void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
   ++stats_.datagrams;
   stats_.bytes += in.bytes.size();
   if (d.has_media()) {
+    empties_left_ = 2 * config_.max_frames_ahead;
     Media(d.media());
     for (int i = 0; i < d.more_media_size() && i < 64; ++i) Media(d.more_media(i));
   } else if (d.has_end()) {
@@ -234,13 +239,16 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   }
   const auto now = Clock::now();
   auto tell_empty = [&](uint32_t f) {
-    if (f < next_out_ || f >= end_frame()) return;
+    if (f >= end_frame()) return;
     Slot& s = SlotOf(f);
     if (s.kind == Slot::kUnknown) s.kind = Slot::kEmpty, s.sent_us = m.sent_us();
   };
-  for (uint32_t k = 1; k <= m.empty_before() && k <= frame; ++k) tell_empty(frame - k);
-  for (uint32_t k = 1; k <= m.empty_after(); ++k) tell_empty(frame + k);
-  max_known_ = std::max(max_known_, std::min(end_frame(), frame + m.empty_after() + 1));
+  // Only frames still to come and within max_frames_ahead are marked.
+  const uint32_t before = std::min<uint32_t>(m.empty_before(), frame - next_out_);
+  const uint32_t after = std::min<uint32_t>(m.empty_after(), next_out_ + config_.max_frames_ahead - frame);
+  for (uint32_t k = 1; k <= before && empties_left_ > 0; ++k, --empties_left_) tell_empty(frame - k);
+  for (uint32_t k = 1; k <= after && empties_left_ > 0; ++k, --empties_left_) tell_empty(frame + k);
+  max_known_ = std::max(max_known_, std::min(end_frame(), frame + after + 1));
   Slot& s = SlotOf(frame);
   if (m.fragments() == 0) {
     if (s.kind == Slot::kUnknown) s.kind = Slot::kEmpty, s.sent_us = m.sent_us();
