@@ -333,6 +333,10 @@ Status ReceiverState::ApplyMotion(const uint8_t* data, size_t size, bool refresh
     k = IntPoint{int32_t(x), int32_t(y)};
   }
   KNOTCAST_RETURN_IF_ERROR(CheckFolding(view, current_, next));
+  // A dissolve draws the view it fades from at these knots too, through its
+  // own mesh: its cost is held to the same limit (found in review).
+  if (const View* fading = switching ? view_.get() : fading_.get(); fading && fading != &view)
+    KNOTCAST_RETURN_IF_ERROR(CheckFolding(*fading, current_, next));
   if (switching) SwitchTo(motion->view_id);
   span_from_.assign(current_.begin() + border_count_, current_.end());
   span_to_.assign(next.begin() + border_count_, next.end());
@@ -385,6 +389,8 @@ Status ReceiverState::ApplyViewUpdate(const void* update_ptr) {
     const uint32_t id = u.extra_reference() - 1;
     if (stream_.version < 5 || id == next.view_id_ || !next.CanSwitchTo(id))
       return Corrupt("view update predicts from a view the receiver does not hold for these knots");
+    // It is drawn at the knots shown, through its own mesh.
+    KNOTCAST_RETURN_IF_ERROR(next.CheckFolding(*next.memory_[id], next.current_, next.current_));
     extra.push_back(scale > 1 ? Shrink(next.DrawStored(id), scale) : next.DrawStored(id));
   }
   auto image = DecodeInter(setup, std::vector<uint8_t>(u.image().begin(), u.image().end()),
