@@ -475,37 +475,54 @@ TEST(NetRegressionTest, ASenderBehindItsFrameRateStillAnswersTheReceiver) {
   close(fd);
 }
 
+// A receiver with a 1 s idle timeout, and a sender of `stream` that sends
+// five frames of 100 bytes and stops without Finish(), straight or through
+// a relay that injects `inject` after its first datagram. The frames the
+// receiver gave out, and the seconds until it ended.
+struct FiveFrames {
+  uint64_t frames = 0;
+  double seconds = 0;
+};
+FiveFrames FiveFramesThenSilence(const StreamInfo& stream, Relay::Inject inject = nullptr) {
+  FiveFrames out;
+  net::ReceiverConfig rc;
+  rc.idle_timeout_s = 1;
+  auto receiver = net::Receiver::Create(rc);
+  EXPECT_TRUE(receiver.ok());
+  if (!receiver.ok()) return out;
+  Status st;
+  const auto t0 = std::chrono::steady_clock::now();
+  std::thread t([&] {
+    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++out.frames, Status::Ok(); });
+  });
+  std::optional<Relay> relay;
+  if (inject) relay.emplace(receiver.value()->port(), 0, std::move(inject));
+  net::SenderConfig sc;
+  sc.port = relay ? relay->port() : receiver.value()->port();
+  auto sender = net::Sender::Create(sc, stream);
+  EXPECT_TRUE(sender.ok());
+  std::vector<uint8_t> record(100, 0x5a);
+  for (uint32_t f = 0; f < 5 && sender.ok(); ++f) {
+    EXPECT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &record, f == 0}}).ok());
+    EXPECT_TRUE(sender.value()->Service(0.02).ok());
+  }
+  t.join();  // no Finish(): the sender just stops
+  EXPECT_TRUE(st.ok()) << st.message();
+  out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  return out;
+}
+
 TEST(NetRegressionTest, ASilentSenderPromisingMillionsOfFramesIsNotConcealedForever) {
   // Found by reading the receiver after fuzzing: a stream header may claim
   // up to 10^8 frames; when its sender went silent after a few, the receiver
   // concealed every promised frame (hours of output). Now at most 10 s of
   // the promised tail is concealed.
-  net::ReceiverConfig rc;
-  rc.idle_timeout_s = 1;
-  auto receiver = net::Receiver::Create(rc);
-  ASSERT_TRUE(receiver.ok());
-  uint64_t frames = 0;
-  Status st;
-  const auto t0 = std::chrono::steady_clock::now();
-  std::thread t([&] {
-    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
-  });
   StreamInfo s;
   s.width = 64, s.height = 48, s.fps_num = 30, s.fps_den = 1;
   s.frame_count = 10000000;
-  net::SenderConfig sc;
-  sc.port = receiver.value()->port();
-  auto sender = net::Sender::Create(sc, s);
-  ASSERT_TRUE(sender.ok());
-  std::vector<uint8_t> record(100, 0x5a);
-  for (uint32_t f = 0; f < 5; ++f) {
-    ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &record, f == 0}}).ok());
-    ASSERT_TRUE(sender.value()->Service(0.02).ok());
-  }
-  t.join();  // no Finish(): the sender just stops
-  EXPECT_TRUE(st.ok()) << st.message();
-  EXPECT_LE(frames, 5u + 300u) << "at most 10 s at 30 fps of the promised tail";
-  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
+  const FiveFrames r = FiveFramesThenSilence(s);
+  EXPECT_LE(r.frames, 5u + 300u) << "at most 10 s at 30 fps of the promised tail";
+  EXPECT_LT(r.seconds, 30.0);
 }
 
 TEST(NetRegressionTest, AStreamEndPromisingMillionsOfFramesIsNotConcealedAtOnce) {
@@ -513,17 +530,9 @@ TEST(NetRegressionTest, AStreamEndPromisingMillionsOfFramesIsNotConcealedAtOnce)
   // the receiver concealed every frame up to it at once (hundreds of GB of
   // output from one datagram of a live stream). Now at most 10 s beyond the
   // frames heard of.
-  net::ReceiverConfig rc;
-  rc.idle_timeout_s = 1;
-  auto receiver = net::Receiver::Create(rc);
-  ASSERT_TRUE(receiver.ok());
-  uint64_t frames = 0;
-  Status st;
-  const auto t0 = std::chrono::steady_clock::now();
-  std::thread t([&] {
-    st = receiver.value()->Run([&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); });
-  });
-  Relay relay(receiver.value()->port(), 0, [](const std::vector<uint8_t>& first) {
+  StreamInfo s;
+  s.width = 64, s.height = 48, s.fps_num = 30, s.fps_den = 1;  // live: no frame count
+  const FiveFrames r = FiveFramesThenSilence(s, [](const std::vector<uint8_t>& first) {
     wire::Datagram d;
     EXPECT_TRUE(d.ParseFromArray(first.data(), int(first.size())));
     wire::Datagram end;
@@ -533,22 +542,9 @@ TEST(NetRegressionTest, AStreamEndPromisingMillionsOfFramesIsNotConcealedAtOnce)
     const std::string bytes = end.SerializeAsString();
     return std::vector<uint8_t>(bytes.begin(), bytes.end());
   });
-  StreamInfo s;
-  s.width = 64, s.height = 48, s.fps_num = 30, s.fps_den = 1;  // live: no frame count
-  net::SenderConfig sc;
-  sc.port = relay.port();
-  auto sender = net::Sender::Create(sc, s);
-  ASSERT_TRUE(sender.ok());
-  std::vector<uint8_t> record(100, 0x5a);
-  for (uint32_t f = 0; f < 5; ++f) {
-    ASSERT_TRUE(sender.value()->Send({net::OutgoingRecord{f, &record, f == 0}}).ok());
-    ASSERT_TRUE(sender.value()->Service(0.02).ok());
-  }
-  t.join();
-  EXPECT_TRUE(st.ok()) << st.message();
-  EXPECT_GE(frames, 1u);
-  EXPECT_LE(frames, 1u + 300u) << "at most 10 s at 30 fps beyond the frames heard of";
-  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
+  EXPECT_GE(r.frames, 1u);
+  EXPECT_LE(r.frames, 1u + 300u) << "at most 10 s at 30 fps beyond the frames heard of";
+  EXPECT_LT(r.seconds, 30.0);
 }
 
 TEST(NetConfigTest, ImpairmentSpecsAreChecked) {
