@@ -47,7 +47,10 @@ class ReceiverImpl final : public Receiver {
   };
   void Handle(const UdpPort::Datagram& d);       // as received: opened first when sealed
   void HandlePlain(const UdpPort::Datagram& d);  // in the clear
-  void Media(const wire::MediaFragment& m);
+  // *empties_left: frames the rest of the fragment's datagram may still
+  // mark empty (each fragment may name 2 * max_frames_ahead, and a datagram
+  // holds up to 65 of them: found in review, 0.64 ms of work a forged one).
+  void Media(const wire::MediaFragment& m, uint64_t* empties_left);
   Slot& SlotOf(uint32_t frame) { return slots_[frame]; }
   Status Output(const FrameSink& sink, bool flush_all);
   Status Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost, uint64_t sent_us);
@@ -80,10 +83,6 @@ class ReceiverImpl final : public Receiver {
   size_t buffered_ = 0;
   uint32_t next_out_ = 0;
   uint32_t max_known_ = 0;  // 1 + the highest frame told of
-  // Frames the fragments of the datagram being read may still mark empty:
-  // each fragment may name 2 * max_frames_ahead, and a datagram holds up to
-  // 65 of them (found in review: 0.62 ms of work a forged datagram).
-  uint64_t empties_left_ = 0;
   uint32_t highest_seq_ = 0;
   bool any_seq_ = false;
   SeqWindow seen_;
@@ -183,9 +182,9 @@ void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
   ++stats_.datagrams;
   stats_.bytes += in.bytes.size();
   if (d.has_media()) {
-    empties_left_ = 2 * config_.max_frames_ahead;
-    Media(d.media());
-    for (int i = 0; i < d.more_media_size() && i < 64; ++i) Media(d.more_media(i));
+    uint64_t empties_left = 2 * uint64_t{config_.max_frames_ahead};
+    Media(d.media(), &empties_left);
+    for (int i = 0; i < d.more_media_size() && i < 64; ++i) Media(d.more_media(i), &empties_left);
   } else if (d.has_end()) {
     // The end may be told before the last frames arrive, but at most
     // kMaxConcealedTail_s beyond the frames heard of: one datagram must not
@@ -199,7 +198,7 @@ void ReceiverImpl::HandlePlain(const UdpPort::Datagram& in) {
   }
 }
 
-void ReceiverImpl::Media(const wire::MediaFragment& m) {
+void ReceiverImpl::Media(const wire::MediaFragment& m, uint64_t* empties_left) {
   const uint32_t frame = m.frame();
   if (!seen_.Accept(m.seq())) {
     ++stats_.duplicates;  // or older than anything still wanted
@@ -246,8 +245,8 @@ void ReceiverImpl::Media(const wire::MediaFragment& m) {
   // Only frames still to come and within max_frames_ahead are marked.
   const uint32_t before = std::min<uint32_t>(m.empty_before(), frame - next_out_);
   const uint32_t after = std::min<uint32_t>(m.empty_after(), next_out_ + config_.max_frames_ahead - frame);
-  for (uint32_t k = 1; k <= before && empties_left_ > 0; ++k, --empties_left_) tell_empty(frame - k);
-  for (uint32_t k = 1; k <= after && empties_left_ > 0; ++k, --empties_left_) tell_empty(frame + k);
+  for (uint32_t k = 1; k <= before && *empties_left > 0; ++k, --*empties_left) tell_empty(frame - k);
+  for (uint32_t k = 1; k <= after && *empties_left > 0; ++k, --*empties_left) tell_empty(frame + k);
   max_known_ = std::max(max_known_, std::min(end_frame(), frame + after + 1));
   Slot& s = SlotOf(frame);
   if (m.fragments() == 0) {
