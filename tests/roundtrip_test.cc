@@ -69,6 +69,16 @@ double Mse(const cv::Mat& a, const cv::Mat& b) {
   return n / (double(a.total()) * a.channels());
 }
 
+// The knots a receiver warps to, in pixels, are its 1/8-pixel knots over 8.
+void ExpectPixelKnotsAreEighths(const ReceiverState& rs, size_t frame) {
+  const auto& knots = rs.knots();
+  const auto& knots_px = rs.knots_px();
+  EXPECT_EQ(knots_px.size(), knots.size()) << "frame " << frame;
+  for (size_t i = 0; i < knots.size() && i < knots_px.size(); ++i)
+    EXPECT_TRUE(knots_px[i].x == knots[i].x / 8.f && knots_px[i].y == knots[i].y / 8.f)
+        << "frame " << frame << " knot " << i;
+}
+
 struct RunResult {
   size_t frames = 0, keyframes = 0, updates = 0, switches = 0;
   uint64_t bytes = 0, param_bytes = 0;  // all records; knot packets (not keyframes, not view updates)
@@ -126,12 +136,7 @@ RunResult EncodeAndDecode(const std::vector<cv::Mat>& frames, KnotSource* source
       EXPECT_TRUE(st.ok()) << "frame " << t << ": " << st.message();
       EXPECT_TRUE(dec.value()->has_view());
       EXPECT_TRUE(mirror.Apply(e.packet.data(), e.packet.size()).ok()) << "frame " << t;
-      const auto& knots = mirror.knots();
-      const auto& knots_px = mirror.knots_px();
-      EXPECT_EQ(knots_px.size(), knots.size()) << "frame " << t;
-      for (size_t i = 0; i < knots.size() && i < knots_px.size(); ++i)
-        EXPECT_TRUE(knots_px[i].x == knots[i].x / 8.f && knots_px[i].y == knots[i].y / 8.f)
-            << "frame " << t << " knot " << i;
+      ExpectPixelKnotsAreEighths(mirror, t);
       const Image& pic = dec.value()->picture();
       EXPECT_EQ(pic.width, frames[t].cols);
       EXPECT_EQ(pic.height, frames[t].rows);
@@ -1246,13 +1251,7 @@ double InbetweenError(InbetweenKind how, double* sent_error) {
   auto take = [&](const std::vector<EncodedFrame>& batch) {
     for (const EncodedFrame& e : batch) {
       EXPECT_TRUE(rs.Apply(e.packet.data(), e.packet.size()).ok());
-      const auto& k = rs.knots();
-      // The receiver's knots in pixels (what it warps to) are its 1/8-pixel knots, on every frame.
-      EXPECT_EQ(rs.knots_px().size(), k.size());
-      for (size_t i = 0; i < k.size() && i < rs.knots_px().size(); ++i) {
-        EXPECT_EQ(rs.knots_px()[i].x, k[i].x / 8.f) << "frame " << t << " knot " << i;
-        EXPECT_EQ(rs.knots_px()[i].y, k[i].y / 8.f) << "frame " << t << " knot " << i;
-      }
+      ExpectPixelKnotsAreEighths(rs, t);
       const std::vector<Knot> now(rs.knots_px().begin() + rs.border_count(), rs.knots_px().end());
       auto tr = t == 0 ? oracle.Reseed(ViewOf(Frames()[t])) : oracle.Track(ViewOf(Frames()[t]));
       if (match.empty()) {
