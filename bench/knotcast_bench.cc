@@ -41,10 +41,14 @@
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
 
+#include "datagram_feed.h"
 #include "knot_coding.h"
+#include "knotcast.pb.h"
+#include "knotcast/container.h"
 #include "knotcast/decoder.h"
 #include "knotcast/encoder.h"
 #include "knotcast/image.h"
+#include "knotcast/net.h"
 #include "knotcast/rbf.h"
 #include "knotcast/tracker.h"
 #include "mesh.h"
@@ -686,6 +690,84 @@ void BM_DecodeKeyframe(benchmark::State& state) {
   state.counters["packet_bytes"] = double(e.keyframe.size());
 }
 BENCHMARK(BM_DecodeKeyframe)->Unit(benchmark::kMillisecond);
+
+// What a forged datagram costs a receiver without a key (with one it does
+// not open): 65 media fragments, each telling of max_frames_ahead empty
+// frames before a frame at the edge of the window, the most marking one
+// datagram may ask for. The receiver has taken frame 0 and waits for frame
+// 1's second fragment, so nothing goes out and the window stays put.
+// (Found in review: 0.64 ms a datagram, 0.25 ms with the marking capped per
+// datagram, 0.02-0.03 ms with the window a ring instead of a map.)
+void BM_ReceiverForgedEmptyMarks(benchmark::State& state) {
+  const EncodedClip& e = GetEncodedClip();
+  if (!e.error.empty()) {
+    state.SkipWithError(e.error.c_str());
+    return;
+  }
+  net::ReceiverConfig rc;
+  rc.reorder_wait_s = rc.fragment_wait_s = 10;  // frame 1 is waited for through the run
+  auto feed = net::DatagramFeed::Create(rc);
+  if (!feed.ok()) {
+    state.SkipWithError(feed.status().message().c_str());
+    return;
+  }
+  uint64_t frames = 0;
+  const auto sink = [&](const StreamInfo&, const net::ReceivedFrame&) { return ++frames, Status::Ok(); };
+  constexpr uint16_t kFrom = 9;  // nothing listens there: the NACKs go nowhere
+  uint32_t seq = 0;
+  auto send = [&](const wire::Datagram& d) {
+    const std::string b = d.SerializeAsString();
+    return feed.value()->Feed(reinterpret_cast<const uint8_t*>(b.data()), b.size(), kFrom, sink, false);
+  };
+  wire::Datagram first;
+  first.set_net_version(net::kNetVersion);
+  first.set_stream_id(7);
+  {
+    StreamInfo live = e.stream;
+    live.frame_count = 0;
+    const std::vector<uint8_t> header = EncodeStreamHeader(live);
+    wire::MediaFragment* m = first.mutable_media();
+    m->set_seq(seq++), m->set_frame(0), m->set_fragments(1);
+    m->set_data(std::string(e.params[0].begin(), e.params[0].end()));  // any record: it need not decode
+    m->set_stream_header(std::string(header.begin(), header.end()));
+  }
+  wire::Datagram half;
+  half.set_net_version(net::kNetVersion);
+  half.set_stream_id(7);
+  half.mutable_media()->set_seq(seq++), half.mutable_media()->set_frame(1);
+  half.mutable_media()->set_fragments(2), half.mutable_media()->set_data("xx");
+  seq++;  // fragment 1 of frame 1 never comes
+  if (!send(first).ok() || !send(half).ok() || frames != 1) {
+    state.SkipWithError("the receiver did not take the stream");
+    return;
+  }
+  const uint32_t edge = 1 + rc.max_frames_ahead;
+  size_t bytes = 0;
+  for (auto _ : state) {
+    wire::Datagram d;
+    d.set_net_version(net::kNetVersion);
+    d.set_stream_id(7);
+    auto fill = [&](wire::MediaFragment* f) {
+      f->set_seq(seq++), f->set_frame(edge), f->set_fragments(0);
+      f->set_empty_before(rc.max_frames_ahead), f->set_empty_after(rc.max_frames_ahead);
+    };
+    fill(d.mutable_media());
+    for (int i = 0; i < 64; ++i) fill(d.add_more_media());
+    state.PauseTiming();
+    const std::string b = d.SerializeAsString();
+    state.ResumeTiming();
+    if (Status st = feed.value()->Feed(reinterpret_cast<const uint8_t*>(b.data()), b.size(), kFrom, sink, false);
+        !st.ok()) {
+      state.SkipWithError(st.message().c_str());
+      return;
+    }
+    bytes = b.size();
+  }
+  if (frames != 1) state.SkipWithError("frames went out: the window moved during the run");
+  state.SetItemsProcessed(state.iterations());
+  state.counters["datagram_bytes"] = double(bytes);
+}
+BENCHMARK(BM_ReceiverForgedEmptyMarks)->Unit(benchmark::kMicrosecond);
 
 }  // namespace
 }  // namespace knotcast

@@ -76,6 +76,7 @@ class NetTest : public ::testing::Test {
     rc.idle_timeout_s = 2;
     rc.first_timeout_s = 10;
     rc.key = receiver_key;
+    if (frames_ahead_ > 0) rc.max_frames_ahead = frames_ahead_;
     std::thread receiver([&] {
       received = demo::ReceiveToFile(rc, Path(tag + ".y4m"), false, &port);
       done = true;
@@ -142,6 +143,7 @@ class NetTest : public ::testing::Test {
 
   std::string dir_;
   std::unique_ptr<SyntheticClip> clip_;
+  uint32_t frames_ahead_ = 0;  // Stream()'s receiver: max_frames_ahead when not 0
 };
 
 TEST_F(NetTest, LoopbackWithoutImpairmentEqualsTheFileDecode) {
@@ -158,6 +160,22 @@ TEST_F(NetTest, LoopbackWithoutImpairmentEqualsTheFileDecode) {
   std::sort(lat.begin(), lat.end());
   std::printf("latency p50 %.2f ms, max %.2f ms; %.2f kbit/s on the wire for %.2f of payload\n",
               1000 * lat[lat.size() / 2], 1000 * lat.back(), r.sent.wire_kbps, r.sent.encode.kbps());
+}
+
+TEST_F(NetTest, TheFrameWindowWrapsWithoutMixingFrames) {
+  // The receiver keeps the frames it may still show in a ring of
+  // max_frames_ahead + 1 slots. At the smallest window the 90 frames go
+  // round it three times: a slot not freed when its frame went out would
+  // give a later frame another frame's record or emptiness.
+  frames_ahead_ = 30;
+  const Run clean = Stream("", "window");
+  const Run lossy = Stream("loss=0.1,reorder=0.1,dup=0.05,seed=3", "window_lossy");
+  ASSERT_FALSE(HasFailure());
+  EXPECT_EQ(clean.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(clean.agreement.equal, size_t(clip_->frames())) << "every frame equals the file decode";
+  EXPECT_EQ(lossy.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_GT(lossy.sent.net.impaired_lost, 0u);
+  EXPECT_GE(Ssim("window_lossy"), 0.95 * Ssim("window"));
 }
 
 TEST_F(NetTest, BundlingSharesDatagramsAndChangesNothing) {

@@ -30,7 +30,7 @@ double Seconds(Clock::duration d) { return std::chrono::duration<double>(d).coun
 class ReceiverImpl final : public Receiver {
  public:
   ReceiverImpl(const ReceiverConfig& c, std::unique_ptr<UdpPort> port, std::optional<DatagramSeal> seal)
-      : config_(c), port_(std::move(port)), seal_(std::move(seal)) {}
+      : config_(c), port_(std::move(port)), seal_(std::move(seal)), slots_(size_t(c.max_frames_ahead) + 1) {}
   int port() const override { return port_->local_port(); }
   Status Run(const FrameSink& on_frame, const std::atomic<bool>* stop) override;
   const ReceiverStats& stats() const override { return stats_; }
@@ -49,9 +49,13 @@ class ReceiverImpl final : public Receiver {
   void HandlePlain(const UdpPort::Datagram& d);  // in the clear
   // *empties_left: frames the rest of the fragment's datagram may still
   // mark empty (each fragment may name 2 * max_frames_ahead, and a datagram
-  // holds up to 65 of them: found in review, 0.64 ms of work a forged one).
+  // holds up to 65 of them: found in review, 0.64 ms of work a forged one;
+  // 26 us with this cap and the window a ring, BM_ReceiverForgedEmptyMarks).
   void Media(const wire::MediaFragment& m, uint64_t* empties_left);
-  Slot& SlotOf(uint32_t frame) { return slots_[frame]; }
+  // Frame `frame`'s slot, for next_out_ <= frame <= next_out_ + max_frames_ahead
+  // (the only frames Media takes): the window is a ring, so a forged
+  // datagram marking thousands of frames costs an index each, not a search.
+  Slot& SlotOf(uint32_t frame) { return slots_[frame % slots_.size()]; }
   Status Output(const FrameSink& sink, bool flush_all);
   Status Emit(const FrameSink& sink, uint32_t frame, const std::vector<uint8_t>* record, bool lost, uint64_t sent_us);
   void SendFeedback(uint32_t request, const std::vector<uint32_t>& nacks);  // to the stream's sender
@@ -79,7 +83,7 @@ class ReceiverImpl final : public Receiver {
   std::optional<StreamInfo> stream_;
   std::unique_ptr<Decoder> decoder_;
   std::deque<UdpPort::Datagram> early_;  // datagrams before the lock, replayed after it
-  std::map<uint32_t, Slot> slots_;
+  std::vector<Slot> slots_;  // the window from next_out_; a slot nothing was heard of is kUnknown
   size_t buffered_ = 0;
   uint32_t next_out_ = 0;
   uint32_t max_known_ = 0;  // 1 + the highest frame told of
@@ -361,15 +365,16 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
   const auto now = Clock::now();
   std::vector<uint32_t> nacks;
   while (next_out_ < end_frame()) {
-    auto it = slots_.find(next_out_);
-    Slot* s = it == slots_.end() ? nullptr : &it->second;
+    Slot* s = &SlotOf(next_out_);
+    if (s->kind == Slot::kUnknown) s = nullptr;
+    Status emitted = Status::Ok();
     bool lost = false;
     if (s && s->kind == Slot::kEmpty) {
-      KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, nullptr, false, s->sent_us));
+      emitted = Emit(sink, next_out_, nullptr, false, s->sent_us);
     } else if (s && s->kind == Slot::kRecord && s->have == s->fragments) {
       std::vector<uint8_t> record;
       for (const auto& p : s->parts) record.insert(record.end(), p.begin(), p.end());
-      KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, &record, false, s->sent_us));
+      emitted = Emit(sink, next_out_, &record, false, s->sent_us);
     } else if (s && s->kind == Slot::kRecord) {
       if (!flush_all && Seconds(now - s->first_seen) < RepairWait()) {
         // A fragment is missing once a later datagram came, or a while
@@ -388,15 +393,19 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       if (!flush_all && Seconds(now - *gap_since_) < wait) break;
       lost = true;
     }
-    if (lost) KNOTCAST_RETURN_IF_ERROR(Emit(sink, next_out_, nullptr, true, 0));
+    if (lost) emitted = Emit(sink, next_out_, nullptr, true, 0);
     // A run of lost frames is waited for once: the gap stays open while the
     // frames after it are unknown too.
     if (!lost) gap_since_.reset();
-    if (it != slots_.end()) {
-      for (const auto& p : it->second.parts) buffered_ -= std::min(buffered_, p.size());
-      buffered_ -= std::min(buffered_, size_t(it->second.fragments) * 64);
-      slots_.erase(it);
+    // The frame is out (Emit moved next_out_ on, whatever the sink said): its
+    // slot is free for the frame max_frames_ahead + 1 later, even when the
+    // sink's error ends this call.
+    if (s) {
+      for (const auto& p : s->parts) buffered_ -= std::min(buffered_, p.size());
+      buffered_ -= std::min(buffered_, size_t(s->fragments) * 64);
+      *s = Slot();
     }
+    KNOTCAST_RETURN_IF_ERROR(emitted);
   }
   if (gap_request_) {
     want_ = std::max(want_, 1u);
