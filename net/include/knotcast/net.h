@@ -128,7 +128,8 @@ struct ReceiverConfig {
   // Caps on what a stream can make the receiver hold; Receiver::Create
   // refuses values outside the ranges given.
   size_t max_buffered_bytes = size_t(64) << 20;  // of records being reassembled, 1 MB..1 GB
-  uint32_t max_frames_ahead = 3000;              // of the next frame out, tracked at most, 30..100000
+  uint32_t max_frames_ahead = 3000;              // of the next frame out, tracked at most, 30..100000 (each
+                                                 // costs a slot of about 80 bytes from the start: 8 MB at most)
   DecoderConfig decoder;                         // the stream's decoder: picture size, knots, views, packets
 };
 
