@@ -24,6 +24,8 @@ find_package(Protobuf REQUIRED)
 # libaom (AV1 keyframe pictures) ships a pkg-config file, no CMake package.
 find_package(PkgConfig REQUIRED)
 pkg_check_modules(AOM REQUIRED IMPORTED_TARGET aom>=3)
+# libwebp (WebP keyframe pictures, --keyframe-codec webp) likewise.
+pkg_check_modules(WEBP REQUIRED IMPORTED_TARGET libwebp)
 # libsodium seals streams (net/); its pkg-config file is all it ships.
 pkg_check_modules(SODIUM REQUIRED IMPORTED_TARGET libsodium)
 

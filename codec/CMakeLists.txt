@@ -21,7 +21,7 @@ target_include_directories(knotcast_codec
   PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 # Eigen is header-only and used inside the library only: nothing to export.
-target_link_libraries(knotcast_codec PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> knotcast_proto opencv_core opencv_imgproc opencv_imgcodecs PkgConfig::AOM)
+target_link_libraries(knotcast_codec PRIVATE $<BUILD_INTERFACE:Eigen3::Eigen> knotcast_proto opencv_core opencv_imgproc PkgConfig::AOM PkgConfig::WEBP)
 set_target_properties(knotcast_codec PROPERTIES OUTPUT_NAME knotcast_codec EXPORT_NAME codec)
 install(TARGETS knotcast_codec EXPORT knotcastTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR})

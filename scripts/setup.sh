@@ -22,7 +22,7 @@ readonly KNOTCAST_PACKAGES=(
   libopencv-dev opencv-data opencv-doc
   libeigen3-dev libasio-dev
   protobuf-compiler libprotobuf-dev
-  libaom-dev
+  libaom-dev libwebp-dev
   nlohmann-json3-dev
   libsodium-dev
   libgtest-dev libgmock-dev libbenchmark-dev

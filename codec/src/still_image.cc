@@ -9,8 +9,9 @@
 #include <aom/aomdx.h>
 #include <memory>
 #include <string>
-#include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <webp/decode.h>
+#include <webp/encode.h>
 
 namespace knotcast {
 namespace {
@@ -394,14 +395,20 @@ Result<Image> DecodeInter(const std::vector<uint8_t>& setup, const std::vector<u
 Result<std::vector<uint8_t>> EncodeStill(const Image& image, int quality, StillCodec codec) {
   if (image.empty()) return InvalidArgument("empty picture");
   if (codec == StillCodec::kAv1) return EncodeAv1(image, quality);
-  const cv::Mat mat(image.height, image.width, CV_8UC3, const_cast<uint8_t*>(image.pixels.data()));
-  std::vector<uint8_t> out;
-  try {
-    if (!cv::imencode(".webp", mat, out, {cv::IMWRITE_WEBP_QUALITY, std::clamp(quality, 1, 100)}))
-      return Status(StatusCode::kInternal, "WebP encoder failed");
-  } catch (const cv::Exception& e) {
-    return Status(StatusCode::kInternal, std::string("WebP encoder failed: ") + e.what());
+  // libwebp's lossy BGR encoder: the call OpenCV's imencode(".webp") makes
+  // for such a picture, so the bytes are those of the builds that went
+  // through OpenCV, without OpenCV's image-file module and all it loads.
+  if (image.width > WEBP_MAX_DIMENSION || image.height > WEBP_MAX_DIMENSION)
+    return InvalidArgument("picture too large for WebP");
+  uint8_t* coded = nullptr;
+  const size_t size = WebPEncodeBGR(image.pixels.data(), image.width, image.height, image.width * 3,
+                                    static_cast<float>(std::clamp(quality, 1, 100)), &coded);
+  if (size == 0 || coded == nullptr) {
+    WebPFree(coded);
+    return Status(StatusCode::kInternal, "WebP encoder failed");
   }
+  std::vector<uint8_t> out(coded, coded + size);
+  WebPFree(coded);
   return out;
 }
 
@@ -481,17 +488,14 @@ Result<Image> DecodeStill(const std::vector<uint8_t>& data, uint32_t codec, int 
   int declared_w = 0, declared_h = 0;
   if (!WebPSize(data, &declared_w, &declared_h)) return Corrupt("keyframe picture is not WebP");
   if (declared_w != width || declared_h != height) return Corrupt("keyframe picture has the wrong size");
-  cv::Mat mat;
-  try {
-    mat = cv::imdecode(data, cv::IMREAD_COLOR);
-  } catch (const cv::Exception&) {
+  // libwebp reads the whole header again; an animation is not a picture.
+  WebPBitstreamFeatures features;
+  if (WebPGetFeatures(data.data(), data.size(), &features) != VP8_STATUS_OK || features.has_animation)
     return Corrupt("keyframe picture does not decode");
-  }
-  if (mat.empty()) return Corrupt("keyframe picture does not decode");
-  if (mat.cols != width || mat.rows != height || mat.type() != CV_8UC3)
-    return Corrupt("keyframe picture has the wrong size");
+  if (features.width != width || features.height != height) return Corrupt("keyframe picture has the wrong size");
   Image img(width, height);
-  for (int y = 0; y < height; ++y) std::memcpy(img.row(y), mat.ptr(y), static_cast<size_t>(width) * 3);
+  if (!WebPDecodeBGRInto(data.data(), data.size(), img.pixels.data(), img.pixels.size(), width * 3))
+    return Corrupt("keyframe picture does not decode");
   return img;
 }
 
