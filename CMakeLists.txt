@@ -59,5 +59,9 @@ write_basic_package_version_file(${CMAKE_BINARY_DIR}/knotcastConfigVersion.cmake
   COMPATIBILITY SameMinorVersion)
 install(FILES ${CMAKE_BINARY_DIR}/knotcastConfig.cmake ${CMAKE_BINARY_DIR}/knotcastConfigVersion.cmake
   DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/knotcast)
-configure_file(cmake/knotcast.pc.in ${CMAKE_BINARY_DIR}/knotcast.pc @ONLY)
+# pkg-config's opencv4 is all of OpenCV in one module: the .pc names the
+# four OpenCV libraries the installed ones use instead, where this build
+# found them (file(GENERATE) resolves the targets' directory).
+configure_file(cmake/knotcast.pc.in ${CMAKE_BINARY_DIR}/knotcast.pc.in.configured @ONLY)
+file(GENERATE OUTPUT ${CMAKE_BINARY_DIR}/knotcast.pc INPUT ${CMAKE_BINARY_DIR}/knotcast.pc.in.configured)
 install(FILES ${CMAKE_BINARY_DIR}/knotcast.pc DESTINATION ${CMAKE_INSTALL_LIBDIR}/pkgconfig)
