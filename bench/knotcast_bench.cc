@@ -615,6 +615,14 @@ const EncodedClip& GetEncodedClip() {
   return encoded;
 }
 
+// The encoded clip, or null with the benchmark skipped for the reason it could not be made.
+const EncodedClip* EncodedClipOrSkip(benchmark::State& state) {
+  const EncodedClip& e = GetEncodedClip();
+  if (e.error.empty()) return &e;
+  state.SkipWithError(e.error.c_str());
+  return nullptr;
+}
+
 std::unique_ptr<Decoder> DecoderAfterKeyframe(const EncodedClip& e, std::string* error) {
   auto decoder = Decoder::Create(e.stream);
   if (!decoder.ok()) {
@@ -629,11 +637,9 @@ std::unique_ptr<Decoder> DecoderAfterKeyframe(const EncodedClip& e, std::string*
 }
 
 void BM_DecodeParams(benchmark::State& state) {
-  const EncodedClip& e = GetEncodedClip();
-  if (!e.error.empty()) {
-    state.SkipWithError(e.error.c_str());
-    return;
-  }
+  const EncodedClip* clip = EncodedClipOrSkip(state);
+  if (!clip) return;
+  const EncodedClip& e = *clip;
   std::string error;
   std::unique_ptr<Decoder> decoder = DecoderAfterKeyframe(e, &error);
   if (!decoder) {
@@ -669,11 +675,9 @@ void BM_DecodeParams(benchmark::State& state) {
 BENCHMARK(BM_DecodeParams)->Unit(benchmark::kMicrosecond);
 
 void BM_DecodeKeyframe(benchmark::State& state) {
-  const EncodedClip& e = GetEncodedClip();
-  if (!e.error.empty()) {
-    state.SkipWithError(e.error.c_str());
-    return;
-  }
+  const EncodedClip* clip = EncodedClipOrSkip(state);
+  if (!clip) return;
+  const EncodedClip& e = *clip;
   auto decoder = Decoder::Create(e.stream);
   if (!decoder.ok()) {
     state.SkipWithError(decoder.status().message().c_str());
@@ -699,11 +703,9 @@ BENCHMARK(BM_DecodeKeyframe)->Unit(benchmark::kMillisecond);
 // (Found in review: 0.64 ms a datagram, 0.25 ms with the marking capped per
 // datagram, 0.02-0.03 ms with the window a ring instead of a map.)
 void BM_ReceiverForgedEmptyMarks(benchmark::State& state) {
-  const EncodedClip& e = GetEncodedClip();
-  if (!e.error.empty()) {
-    state.SkipWithError(e.error.c_str());
-    return;
-  }
+  const EncodedClip* clip = EncodedClipOrSkip(state);
+  if (!clip) return;
+  const EncodedClip& e = *clip;
   net::ReceiverConfig rc;
   rc.reorder_wait_s = rc.fragment_wait_s = 10;  // frame 1 is waited for through the run
   auto feed = net::DatagramFeed::Create(rc);
