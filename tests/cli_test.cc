@@ -363,6 +363,24 @@ TEST_F(CliTest, OcclusionMakesNoKeyframeStormAndKeepsTheRate) {
   EXPECT_NEAR(JsonNumber(s, "kbps") / 8, 1.0, 0.10) << s.substr(0, 400);
 }
 
+TEST_F(CliTest, AnUpdateNeverPredictsFromAViewItCannotDraw) {
+  // FFmpeg's testsrc2 at 8 kbit/s: its moving boxes fold the stored views'
+  // meshes, and one view update's second reference would have been a stored
+  // view whose mesh, drawn at the knots shown, folds past the receiver's
+  // drawing cap. The receiver refuses such an update, so the encoder stopped
+  // ("cannot decode its own view update"); such views are no candidates now.
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t 10 "
+                         "-pix_fmt yuv420p " + P("testsrc2.y4m").string())
+                            .c_str()),
+            0);
+  const RunResult enc = Knotcast({"encode", "testsrc2.y4m", "-o", "t.kc", "--kbps", "8", "--stats", "t.json"}, 120);
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  EXPECT_GE(JsonNumber(ReadText(P("t.json")), "updates"), 1);
+  const RunResult dec = Knotcast({"decode", "t.kc", "-o", "t.y4m"}, 60);
+  ASSERT_EQ(dec.code, 0) << Describe(dec);
+  EXPECT_EQ(ParseY4m(P("t.y4m")).frames, 300);
+}
+
 TEST_F(CliTest, KnotSearchDrawsAtLeastTheTrackersPictureWhereTheMeshFolds) {
   // Megamind.avi's left 360x264 made 30 fps: a head turns away and its
   // knots crowd until the mesh folds. The receiver draws the triangles

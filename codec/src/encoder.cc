@@ -607,7 +607,9 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     const std::vector<Knot> knots = trial.SpanEndPx();
     double best = 0;
     for (uint32_t id = 0; id < trial.view_memory(); ++id) {
-      if (!Switchable(id)) continue;
+      // (A view whose mesh folds past the drawing cap at these knots would
+      // make the receiver refuse the update.)
+      if (!Switchable(id) || !trial.DrawableAtKnots(id)) continue;
       const double e = WarpErrorAt(*trial.stored_view(id), knots, frame);
       if (extra_id < 0 || e < best) best = e, extra_id = static_cast<int>(id);
     }

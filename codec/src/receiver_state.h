@@ -110,6 +110,13 @@ class ReceiverState {
   // Stored view `id` (CanSwitchTo) drawn at the current knots with the tone:
   // what a view update may predict from besides the picture shown.
   Image DrawStored(uint32_t id) const;
+  // Whether stored view `id` drawn at the knots shown stays within the
+  // drawing cap (kMaxMeshCover) through its own mesh: an update may predict
+  // from it only then, as the receiver refuses the update otherwise.
+  bool DrawableAtKnots(uint32_t id) const {
+    const View* v = stored_view(id);
+    return v && v->knots.size() == current_.size() && CheckFolding(*v, current_, current_).ok();
+  }
   // Shows stored view `id` of other knots, its knots where they were in it:
   // what a knot refresh naming it does first (bitstream version 5), before
   // it moves them to the frame's. No dissolve: it is a cut back to a scene
