@@ -381,6 +381,59 @@ TEST_F(CliTest, AnUpdateNeverPredictsFromAViewItCannotDraw) {
   EXPECT_EQ(ParseY4m(P("t.y4m")).frames, 300);
 }
 
+TEST_F(CliTest, CutsFasterThanTheBudgetRepaysDoNotRunAwayWithTheRate) {
+  // FFmpeg's testsrc2 panned 12 pixels a frame: every frame is a cut. Each
+  // made a keyframe (360 of them, 84.6 kbit/s at 8); once the budget is
+  // deep in debt a new picture now waits a second or more after the last,
+  // the picture holding meanwhile, and the debt stays bounded.
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t 12 "
+                         "-vf scroll=horizontal=0.05 -pix_fmt yuv420p " + P("pan.y4m").string())
+                            .c_str()),
+            0);
+  const RunResult enc = Knotcast({"encode", "pan.y4m", "-o", "p.kc", "--kbps", "8", "--stats", "p.json"}, 120);
+  ASSERT_EQ(enc.code, 0) << Describe(enc);
+  const std::string s = ReadText(P("p.json"));
+  // Bounded by the debt at which pictures are held (2.5 s of budget) and
+  // the keyframe that comes a second later: 9.8 kbit/s over 12 s.
+  EXPECT_LT(JsonNumber(s, "kbps"), 8 * 1.3) << s.substr(0, 400);
+  EXPECT_LE(JsonNumber(s, "keyframes"), 24) << s.substr(0, 400);
+  int last_picture = -1, held = 0;
+  for (int frame = 0; frame < 360; ++frame) {
+    const std::string r = FrameStats(s, frame);
+    ASSERT_FALSE(r.empty()) << "frame " << frame;
+    if (JsonText(r, "keyframe") == "none") {
+      held += JsonNumber(r, "bytes") <= 1;
+      continue;
+    }
+    // (Held pictures repay the debt, so once it is under the threshold a cut
+    // makes its picture at once again: 9-28 frames apart here.)
+    if (last_picture >= 10) EXPECT_GE(frame - last_picture, 5) << "keyframes at " << last_picture << " and " << frame;
+    last_picture = frame;
+  }
+  EXPECT_GT(held, 200);
+  const RunResult dec = Knotcast({"decode", "p.kc", "-o", "p.y4m"}, 60);
+  ASSERT_EQ(dec.code, 0) << Describe(dec);
+  EXPECT_EQ(ParseY4m(P("p.y4m")).frames, 360);
+}
+
+TEST_F(CliTest, TheRateHoldsAtOneAndTwoKbps) {
+  // Megamind.avi at 240x176: with 48 knots the knots alone cost about 1.5
+  // kbit/s, and targets of 1 and 2 kbit/s came out at 1.99 and 2.26. The
+  // default knot count falls with the rate (32 below 2.5, 16 below 1.5).
+  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
+  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
+                         " -vf scale=240:176:flags=area -pix_fmt yuv420p " + P("m.y4m").string())
+                            .c_str()),
+            0);
+  for (const char* kbps : {"1", "2"}) {
+    SCOPED_TRACE(kbps);
+    const RunResult enc = Knotcast({"encode", "m.y4m", "-o", "m.kc", "--kbps", kbps, "--stats", "m.json"}, 120);
+    ASSERT_EQ(enc.code, 0) << Describe(enc);
+    const std::string s = ReadText(P("m.json"));
+    EXPECT_NEAR(JsonNumber(s, "kbps") / std::stod(kbps), 1.0, 0.15) << s.substr(0, 400);
+  }
+}
+
 TEST_F(CliTest, KnotSearchDrawsAtLeastTheTrackersPictureWhereTheMeshFolds) {
   // Megamind.avi's left 360x264 made 30 fps: a head turns away and its
   // knots crowd until the mesh folds. The receiver draws the triangles
@@ -444,15 +497,30 @@ TEST_F(CliTest, GlitchedFramesCostNoKeyframe) {
   const RunResult every = Knotcast({"encode", clip, "-o", "e.kc", "--packet-interval", "1", "--stats", "e.json"}, 120);
   ASSERT_EQ(every.code, 0) << Describe(every);
   const std::string e = ReadText(P("e.json"));
-  // (After the fourth, two frames after a cut, the view before fails its
-  // warp check and a keyframe comes.)
+  // By the third glitch the stream is over 2.5 s of budget in debt, and a
+  // cut within a second of the last new picture holds the picture instead
+  // (a cut storm would run away with the rate): the glitch at 95 is held,
+  // and the frame after it still goes back to the view before. The real cut
+  // at 98, three frames after, waits until a second after the keyframe at
+  // 75 has passed, and the glitch at 100 is held within that wait.
   for (const int glitch : {40, 75, 95}) {
-    EXPECT_EQ(JsonText(FrameStats(e, glitch), "keyframe"), "scene-cut") << FrameStats(e, glitch);
+    if (glitch == 95) {
+      EXPECT_EQ(JsonText(FrameStats(e, glitch), "keyframe"), "none") << FrameStats(e, glitch);
+      EXPECT_LE(JsonNumber(FrameStats(e, glitch), "bytes"), 1) << FrameStats(e, glitch);
+    } else {
+      EXPECT_EQ(JsonText(FrameStats(e, glitch), "keyframe"), "scene-cut") << FrameStats(e, glitch);
+    }
     const std::string back = FrameStats(e, glitch + 1);
     EXPECT_EQ(JsonText(back, "keyframe"), "none") << back;
     EXPECT_NE(back.find("\"view_switch\": 1"), std::string::npos) << back;
   }
-  EXPECT_LE(JsonNumber(e, "keyframes"), 10);  // 12 before
+  int cut_at = -1;
+  for (int n = 98; n < 110 && cut_at < 0; ++n)
+    if (JsonText(FrameStats(e, n), "keyframe") == "scene-cut") cut_at = n;
+  EXPECT_GE(cut_at, 98);
+  EXPECT_LE(cut_at, 75 + 31) << "a held cut comes a second after the last new picture";
+  EXPECT_LE(JsonNumber(e, "keyframes"), 8);  // 12 before the glitches were told apart, 9 before cuts were held
+  EXPECT_LT(JsonNumber(e, "kbps"), 12.5);  // 13.0 before cuts were held
   for (const char* kc : {"h.kc", "e.kc"}) {
     ASSERT_EQ(Knotcast({"decode", kc, "-o", "d.y4m"}).code, 0) << kc;
     EXPECT_EQ(ParseY4m(P("d.y4m")).frames, 270) << kc;

@@ -255,6 +255,9 @@ class EncoderImpl final : public Encoder {
   Result<bool> ReuseView(const FrameView& frame, std::vector<EncodedFrame>* out, bool* relocated);
   // At a cut: what was shown before it, for ReturnBeforeCut.
   void RememberBeforeCut();
+  // Whether a cut or lost tracking should hold the picture instead of
+  // making a new one now (a cut storm running away with the rate).
+  bool HoldNewPicture() const;
   // A cut soon (keyframe_budget_s_) after another, back to the scene before
   // that one: its view is shown again, its knots found in the frame from
   // the picture the receiver showed before the cut, with a knot refresh
@@ -375,6 +378,10 @@ class EncoderImpl final : public Encoder {
   uint32_t last_keyframe_ = 0;
   uint32_t last_picture_ = 0;  // the last keyframe's frame (a new picture; not an update or a reuse)
   bool keyframe_skipped_ = false;  // a keyframe for lost tracking was skipped since the last picture
+  // A new view that a cut or lost tracking asked for, held back while the
+  // budget is deep in debt (HoldNewPicture): it comes as soon as allowed,
+  // and the picture holds until then.
+  KeyframeReason held_reason_ = KeyframeReason::kNone;
   uint32_t views_ = 0;  // keyframes and view updates so far
   size_t last_keyframe_bytes_ = 0;
   size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
@@ -1294,7 +1301,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
   const double since_key = (frame_index_ - last_keyframe_) / fps_;
   const bool new_set = set->generation != generation_ || set->knots.size() != order_.size();  // the tracker reseeded
   bool lost = false;  // tracking lost, and the view not kept through it
-  if (!first && !cut && (new_set || 2 * repaired > set->knots.size() || force_keyframe_)) {
+  if (!first && !cut && held_reason_ == KeyframeReason::kNone &&
+      (new_set || 2 * repaired > set->knots.size() || force_keyframe_)) {
     auto kept = KeepViewThroughLoss(frame, new_set, &set.value(), &relocated);
     if (!kept.ok()) return kept.status();
     lost = !kept.value();
@@ -1305,6 +1313,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
     reason = KeyframeReason::kSceneCut;
   } else if (lost) {
     reason = KeyframeReason::kTrackingLost;
+  } else if (held_reason_ != KeyframeReason::kNone) {
+    reason = held_reason_;  // the new view held back: its knots are not the view's
   } else if (keyframe_requested_ ||
              (refresh_requested_ && updates_since_key_ > 0 && (!acked_views_ || !ReceiverHolds(receiver_.view_id())))) {
     // (A knot refresh cannot restore a lost update; a receiver that reports
@@ -1380,19 +1390,30 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
       if (!back.ok()) return back.status();
       if (back.value()) {
         before_cut_ = BeforeCut{};
+        held_reason_ = KeyframeReason::kNone;
         ++frame_index_;
         return out;
       }
-      RememberBeforeCut();
+      // (While a cut is held the frame before is the new scene's.)
+      if (held_reason_ == KeyframeReason::kNone) RememberBeforeCut();
     }
     if (reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) {
       auto reused = ReuseView(frame, &out, &relocated);
       if (!reused.ok()) return reused.status();
       if (reused.value()) {
+        held_reason_ = KeyframeReason::kNone;
         ++frame_index_;
         return out;
       }
     }
+    if ((reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) && HoldNewPicture()) {
+      // The receiver holds the picture; a held cut stays a cut.
+      if (held_reason_ == KeyframeReason::kNone) held_reason_ = reason;
+      KNOTCAST_RETURN_IF_ERROR(Emit({}, KeyframeReason::kNone, frame, &out));
+      ++frame_index_;
+      return out;
+    }
+    held_reason_ = KeyframeReason::kNone;
     if (!first && (!new_set || relocated)) {  // a new view starts from fresh knots
       set = source_->Reseed(frame);
       if (!set.ok()) return set.status();
@@ -1474,6 +1495,21 @@ Result<bool> EncoderImpl::ReuseView(const FrameView& frame, std::vector<EncodedF
   *relocated = true;
   // Good enough when it warps about as well as a new keyframe would look.
   return ShowStoredView(slot, set.value(), frame, keyframe_error_ + 0.5 * config_.refresh_error, 4, out);
+}
+
+// Cuts faster than the budget repays them (a fast pan is a cut on every
+// frame) would make a keyframe a frame: once the stream is this many
+// seconds of budget in debt, a new picture comes no sooner than
+// kHeldPictureSpacingS after the last. No dev clip's keyframe comes more
+// than 1.9 s in debt, so ordinary streams never hold.
+constexpr double kHoldFromDebtS = 2.5;
+constexpr double kHeldPictureSpacingS = 1.0;
+
+bool EncoderImpl::HoldNewPicture() const {
+  if (config_.target_kbps <= 0 || !receiver_.has_view()) return false;
+  const double now = (frame_index_ + 1) / fps_;
+  const double debt_s = (bits_spent_ - Budget(now)) / std::max(Budget(1.0), 1.0);
+  return debt_s > kHoldFromDebtS && (frame_index_ - last_picture_) / fps_ < kHeldPictureSpacingS;
 }
 
 void EncoderImpl::RememberBeforeCut() {
