@@ -85,7 +85,13 @@ JsonObject DecodeStats::Json() const {
   return j;
 }
 
-int DefaultKnots(double kbps) { return kbps > 0 && kbps < 8 ? 48 : 96; }
+// Below 8 kbit/s the knots' share of the budget grows: 48 knots alone cost
+// about 1.5 kbit/s, so at 1 kbit/s 16 and at 2 kbit/s 32 keep the rate
+// (megamind240: 1.99 and 2.26 kbit/s with 48 knots for targets 1 and 2).
+int DefaultKnots(double kbps) {
+  if (!(kbps > 0) || kbps >= 8) return 96;
+  return kbps < 1.5 ? 16 : kbps < 2.5 ? 32 : 48;
+}
 
 Result<EncodeStats> EncodeFile(const std::string& input, const std::string& output, const EncodeOptions& opt,
                                const LiveRecords& live) {
