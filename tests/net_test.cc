@@ -275,6 +275,43 @@ std::vector<uint8_t> Key(uint8_t fill) {
   return k;
 }
 
+TEST(NetRegressionTest, JunkAtThePortDoesNotHoldAReceiverWaitingForAStream) {
+  // Every datagram restarted the wait for the first stream, so junk sent
+  // now and then kept a receiver waiting for ever. Junk is sent every 20 ms
+  // for up to 20 s; a receiver waiting 1 s for a stream must give up long
+  // before, and say what it heard.
+  net::ReceiverConfig rc;
+  rc.first_timeout_s = 1;
+  auto receiver = net::Receiver::Create(rc);
+  ASSERT_TRUE(receiver.ok()) << receiver.status().message();
+  std::atomic<bool> done{false};
+  std::atomic<int> sent{0};
+  std::thread junk([&, port = (*receiver)->port()] {
+    const int fd = socket(AF_INET, SOCK_DGRAM, 0);
+    sockaddr_in to{};
+    to.sin_family = AF_INET;
+    to.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    to.sin_port = htons(static_cast<uint16_t>(port));
+    const char bytes[] = "not a knotcast datagram";
+    for (int i = 0; i < 1000 && !done.load(); ++i) {
+      sendto(fd, bytes, sizeof bytes, 0, reinterpret_cast<const sockaddr*>(&to), sizeof to);
+      ++sent;
+      std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    }
+    close(fd);
+  });
+  const Status st = (*receiver)->Run([](const StreamInfo&, const net::ReceivedFrame&) { return Status::Ok(); });
+  const int sent_when_done = sent.load();
+  done = true;
+  junk.join();
+  EXPECT_FALSE(st.ok());
+  EXPECT_NE(st.message().find("no stream arrived"), std::string::npos) << st.message();
+  EXPECT_NE(st.message().find("datagrams refused"), std::string::npos) << st.message();
+  EXPECT_LT(sent_when_done, 1000) << "the receiver waited as long as junk came";
+  EXPECT_EQ((*receiver)->stats().datagrams, 0u);
+  EXPECT_GT((*receiver)->stats().dropped, 0u);
+}
+
 TEST_F(NetTest, SealedStreamEqualsTheFileDecode) {
   const Run r = Stream("", "sealed", {}, 1, Key(1), Key(1));
   ASSERT_FALSE(HasFailure());
@@ -322,7 +359,9 @@ TEST_F(NetTest, WithoutTheRightKeyNothingIsShown) {
     EXPECT_FALSE(l.status.ok()) << "no stream arrived";
     EXPECT_EQ(l.frames, 0u);
     EXPECT_EQ(l.receiver->stats().datagrams, 0u);
-    EXPECT_GE(l.receiver->stats().rejected, sent->net.datagrams);
+    // (It gives up 3 s after it began, the sender's last datagrams unheard.)
+    EXPECT_GT(l.receiver->stats().rejected, 0u);
+    EXPECT_LE(l.receiver->stats().rejected, sent->net.datagrams);
   }
 }
 

@@ -447,11 +447,17 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
     if (auto d = port_->Receive(std::chrono::milliseconds(5))) {
       const uint64_t before = stats_.datagrams;
       Handle(*d);
-      if (stats_.datagrams != before || !heard) last_heard = Clock::now();
-      heard = heard || stats_.datagrams != before;
+      // Only a datagram of the stream counts: junk at the port must not keep
+      // a receiver waiting for a stream for ever (found in review).
+      if (stats_.datagrams != before) last_heard = Clock::now(), heard = true;
     }
     const double idle = Seconds(Clock::now() - last_heard);
-    if (!heard && idle > config_.first_timeout_s) return IoError("no stream arrived");
+    if (!heard && idle > config_.first_timeout_s) {
+      const uint64_t refused = stats_.dropped + stats_.rejected + stats_.unbound;
+      return IoError(refused ? "no stream arrived (" + std::to_string(refused) +
+                                   " datagrams refused or not of a stream)"
+                             : std::string("no stream arrived"));
+    }
     if (heard && idle > config_.idle_timeout_s) {
       // The sender is gone: what is known goes out, the rest of a stream of
       // known length is concealed, up to kMaxConcealedTail_s of it: a header
