@@ -215,6 +215,24 @@ TEST_F(NetTest, BurstLossNeverFreezesLongerThanASecond) {
   EXPECT_LE(r.received.net.longest_freeze_s, 1.0);
 }
 
+TEST_F(NetTest, ASlowLinkPassesEveryFrameWithoutLossOrRequests) {
+  // A 32 kbit/s bottleneck under a 16 kbit/s stream: a keyframe's burst
+  // passes a fragment at a time (a third of a second each). The receiver
+  // gave a record up fragment_wait_s after its first fragment, so every
+  // keyframe was lost, and the keyframes it asked for slowed the link more;
+  // it now waits while nothing sent after the missing fragments has come.
+  // The sender passes what the link still holds before it lingers.
+  const Run r = Stream("rate=32kbit", "slow");
+  ASSERT_FALSE(HasFailure());
+  std::printf("%llu concealed, %llu keyframe and %llu refresh requests, %llu resent\n",
+              (unsigned long long)r.received.net.concealed, (unsigned long long)r.received.net.keyframe_requests,
+              (unsigned long long)r.received.net.refresh_requests, (unsigned long long)r.sent.net.retransmitted);
+  EXPECT_EQ(r.received.net.frames, uint32_t(clip_->frames()));
+  EXPECT_EQ(r.received.net.concealed, 0u);
+  EXPECT_EQ(r.received.net.keyframe_requests, 0u);
+  EXPECT_EQ(r.agreement.equal, size_t(clip_->frames())) << "every frame equals the file decode";
+}
+
 TEST_F(NetTest, ReorderingAndDuplicatesChangeNothing) {
   const Run r = Stream("reorder=0.1,dup=0.1,jitter=5ms,seed=3", "shuffled");
   ASSERT_FALSE(HasFailure());

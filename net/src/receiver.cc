@@ -21,6 +21,14 @@ namespace {
 constexpr uint32_t kMinFramesAhead = 30, kMaxFramesAhead = 100000;
 constexpr size_t kMinBufferedBytes = size_t(1) << 20, kMaxBufferedBytes = size_t(1) << 30;
 constexpr double kFragmentPatience_s = 0.02;
+// A record whose fragments are still coming one by one (a slow link passes
+// a keyframe's burst a fragment at a time: 150 ms each at 64 kbit/s) is
+// waited for at least this long after its last fragment, as long as nothing
+// sent after its missing fragments has come: until then they may be on
+// their way. (Giving up after fragment_wait_s from its first fragment made
+// every keyframe behind a 64 kbit/s link a loss, and the keyframes it
+// asked for made the link slower still.)
+constexpr double kTrickleWait_s = 1.0;
 // At the end of a stream whose sender went silent, at most this much of the
 // frames it still promised is concealed; the rest is cut.
 constexpr double kMaxConcealedTail_s = 10.0;
@@ -43,7 +51,11 @@ class ReceiverImpl final : public Receiver {
     std::vector<std::vector<uint8_t>> parts;
     std::vector<uint8_t> got;  // per fragment: received
     uint64_t sent_us = 0;      // of the datagram that last told of this frame
-    Clock::time_point first_seen{};
+    Clock::time_point first_seen{}, last_seen{};  // its first and its latest fragment
+    // When a datagram sent after a missing fragment first came: it is lost
+    // or late, not still on its way.
+    std::optional<Clock::time_point> gap_seen;
+    bool late_nacked = false;  // a missing fragment asked for since the latest came
   };
   void Handle(const UdpPort::Datagram& d);       // as received: opened first when sealed
   void HandlePlain(const UdpPort::Datagram& d);  // in the clear
@@ -104,6 +116,12 @@ class ReceiverImpl final : public Receiver {
   // until a repair has been timed.
   std::map<uint32_t, Clock::time_point> nacked_at_;
   double repair_rtt_s_ = -1;
+  // The time between a record's fragments arriving, averaged: how fast the
+  // link passes a burst.
+  double fragment_spacing_s_ = 0;
+  // NACKs of the same datagram come no closer than a repair's round trip
+  // (behind a slow link each one more would send it once more).
+  double NackInterval() const { return std::max(0.03, 1.25 * repair_rtt_s_); }
   double RepairWait() const {
     if (repair_rtt_s_ < 0) return config_.fragment_wait_s;
     return std::clamp(3 * repair_rtt_s_ + 0.03, std::min(0.06, config_.fragment_wait_s), 2 * config_.fragment_wait_s);
@@ -268,7 +286,7 @@ void ReceiverImpl::Media(const wire::MediaFragment& m, uint64_t* empties_left) {
     s.first_seq = m.seq() - m.fragment();
     s.parts.assign(m.fragments(), {});
     s.got.assign(m.fragments(), 0);
-    s.first_seen = now;
+    s.first_seen = s.last_seen = now;
     buffered_ += size_t(m.fragments()) * 64;
   }
   if (s.fragments != m.fragments() || s.first_seq != m.seq() - m.fragment()) {
@@ -283,6 +301,12 @@ void ReceiverImpl::Media(const wire::MediaFragment& m, uint64_t* empties_left) {
     ++stats_.dropped;
     return;
   }
+  if (s.have > 0) {
+    const double spacing = std::min(Seconds(now - s.last_seen), 2.0);
+    fragment_spacing_s_ = fragment_spacing_s_ <= 0 ? spacing : 0.875 * fragment_spacing_s_ + 0.125 * spacing;
+  }
+  s.last_seen = now;
+  s.late_nacked = false;
   s.got[m.fragment()] = 1;
   s.parts[m.fragment()].assign(m.data().begin(), m.data().end());
   buffered_ += m.data().size();
@@ -376,12 +400,20 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
       for (const auto& p : s->parts) record.insert(record.end(), p.begin(), p.end());
       emitted = Emit(sink, next_out_, &record, false, s->sent_us);
     } else if (s && s->kind == Slot::kRecord) {
-      if (!flush_all && Seconds(now - s->first_seen) < RepairWait()) {
+      bool evident = false;  // a datagram sent after a missing fragment came
+      for (uint32_t i = 0; i < s->fragments && !evident; ++i) evident = !s->got[i] && highest_seq_ > s->first_seq + i;
+      if (evident && !s->gap_seen) s->gap_seen = now;
+      const double trickle = std::max(kFragmentPatience_s, 2 * fragment_spacing_s_);
+      const bool waiting = s->gap_seen ? Seconds(now - *s->gap_seen) < RepairWait()
+                                       : Seconds(now - s->last_seen) < std::max(kTrickleWait_s, RepairWait() + trickle);
+      if (!flush_all && waiting) {
         // A fragment is missing once a later datagram came, or a while
-        // after the first one (the rest of a burst may still be on its way).
-        const bool late = Seconds(now - s->first_seen) >= kFragmentPatience_s;
+        // after the latest one (the rest of a burst may still be on its
+        // way): that is asked for once until another fragment comes.
+        const bool late = !s->late_nacked && Seconds(now - s->last_seen) >= trickle;
         for (uint32_t i = 0; i < s->fragments && nacks.size() < 512; ++i)
           if (!s->got[i] && (late || highest_seq_ > s->first_seq + i)) nacks.push_back(s->first_seq + i);
+        if (late && !nacks.empty() && Seconds(now - last_nack_) >= NackInterval()) s->late_nacked = true;
         break;
       }
       lost = true;
@@ -414,8 +446,8 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
   // Datagrams of a gap: NACKed at once, again every 30 ms, given up after fragment_wait_s.
   if (!missing_.empty() && Seconds(now - missing_since_) > RepairWait() + config_.reorder_wait_s) missing_.clear(), nacked_at_.clear();
   for (const auto& [q, at] : missing_)
-    if (Seconds(now - at) >= 0.03 && nacks.size() < 512) nacks.push_back(q);
-  const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= 0.03;
+    if (Seconds(now - at) >= NackInterval() && nacks.size() < 512) nacks.push_back(q);
+  const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= NackInterval();
   const bool request_due = want_ != 0 && Seconds(now - last_request_) >= config_.request_interval_s;
   const std::vector<uint32_t> views = decoder_->StoredViews();
   const bool report_due = views != reported_views_ || Seconds(now - last_report_) >= config_.report_interval_s;
@@ -443,7 +475,12 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
   bool heard = false;
   for (;;) {
     if (stop && stop->load()) return Status::Ok();
-    if (decoder_ && next_out_ >= end_frame()) return Status::Ok();
+    if (decoder_ && next_out_ >= end_frame()) {
+      // The last word: every frame is out (frames_out), so the sender need
+      // not repeat its end nor linger for NACKs.
+      SendFeedback(0, {});
+      return Status::Ok();
+    }
     if (auto d = port_->Receive(std::chrono::milliseconds(5))) {
       const uint64_t before = stats_.datagrams;
       Handle(*d);

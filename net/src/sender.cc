@@ -84,6 +84,7 @@ class SenderImpl final : public Sender {
   uint32_t pending_empty_ = 0;  // empty records not yet told of
   uint32_t next_frame_ = 0;     // the frame after the last one handed over
   uint32_t newest_frame_ = 0;   // the last frame of the last batch handed over
+  uint32_t receiver_frames_out_ = 0;  // the most frames the receiver has said it put out
   std::priority_queue<Due, std::vector<Due>, std::greater<Due>> queue_;
   uint64_t order_ = 0;
   // Fragments of large records, for NACKs: seq -> (sent at, bytes).
@@ -261,6 +262,7 @@ void SenderImpl::HandleFeedback(const UdpPort::Datagram& sealed) {
     return;
   }
   const wire::Feedback& f = d.feedback();
+  receiver_frames_out_ = std::max(receiver_frames_out_, f.frames_out());
   if (f.request() == 2) {
     ++stats_.keyframe_requests;
     request_ = Request::kKeyframe;
@@ -307,6 +309,9 @@ Status SenderImpl::Service(double seconds) {
   }
 }
 
+constexpr int kMaxDrain_s = 30;
+constexpr double kEndRepeat_s = 0.02;
+
 Status SenderImpl::Finish(uint32_t frames, double linger_s) {
   FlushBundle();
   if (pending_empty_ > 0) {
@@ -321,7 +326,22 @@ Status SenderImpl::Finish(uint32_t frames, double linger_s) {
     Enqueue(bytes);
     KNOTCAST_RETURN_IF_ERROR(Service(0.02));
   }
-  return Service(linger_s);
+  // What a slow link still holds goes out before the linger starts (behind
+  // a 16 kbit/s bottleneck the last seconds of a stream were never sent),
+  // up to kMaxDrain_s.
+  const auto drain_end = Clock::now() + std::chrono::seconds(kMaxDrain_s);
+  while (!queue_.empty() && Clock::now() < drain_end) KNOTCAST_RETURN_IF_ERROR(Service(0.01));
+  // Through the linger the end goes again every kEndRepeat_s (a burst of
+  // loss over the first three left the receiver to end by silence, without
+  // the stream's last frames), until the receiver says it has put out every
+  // frame: then nothing it could ask for is left.
+  const auto linger_end = Clock::now() + std::chrono::microseconds(int64_t(std::max(0.0, linger_s) * 1e6));
+  for (;;) {
+    const double left = std::chrono::duration<double>(linger_end - Clock::now()).count();
+    KNOTCAST_RETURN_IF_ERROR(Service(std::min(left, kEndRepeat_s)));
+    if (left <= kEndRepeat_s || receiver_frames_out_ >= frames) return Status::Ok();
+    Enqueue(bytes);
+  }
 }
 
 }  // namespace
