@@ -8,6 +8,7 @@
 #include <cmath>
 #include <fstream>
 #include <functional>
+#include <limits>
 
 #include <opencv2/imgproc.hpp>
 
@@ -451,6 +452,67 @@ TEST(TrackerTest, BadConfigAndFramesAreErrors) {
   EXPECT_FALSE(tracker->Track(FrameView{}).ok());
   const cv::Mat tiny(8, 8, CV_8UC3, cv::Scalar(1, 2, 3));
   EXPECT_FALSE(tracker->Reseed(ViewOf(tiny)).ok());
+}
+
+TEST(TrackerTest, EverySettingOutOfRangeOrNaNIsRefused) {
+  // A corner quality of 0 used to be taken, and OpenCV then threw out of Reseed.
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  const std::vector<std::pair<const char*, std::function<void(TrackerConfig*)>>> bad = {
+      {"max_knots 3", [](TrackerConfig* c) { c->max_knots = 3; }},
+      {"max_knots kMaxKnots + 1", [](TrackerConfig* c) { c->max_knots = kMaxKnots + 1; }},
+      {"face_share -0.1", [](TrackerConfig* c) { c->face_share = -0.1; }},
+      {"face_share NaN", [&](TrackerConfig* c) { c->face_share = nan; }},
+      {"pyramid_levels -1", [](TrackerConfig* c) { c->pyramid_levels = -1; }},
+      {"pyramid_levels 7", [](TrackerConfig* c) { c->pyramid_levels = 7; }},
+      {"window 4", [](TrackerConfig* c) { c->window = 4; }},
+      {"window 64", [](TrackerConfig* c) { c->window = 64; }},
+      {"max_fb_error 0", [](TrackerConfig* c) { c->max_fb_error = 0; }},
+      {"max_fb_error -1", [](TrackerConfig* c) { c->max_fb_error = -1; }},
+      {"max_fb_error NaN", [&](TrackerConfig* c) { c->max_fb_error = nan; }},
+      {"max_fb_error inf", [](TrackerConfig* c) { c->max_fb_error = HUGE_VAL; }},
+      {"reseed_fraction -0.1", [](TrackerConfig* c) { c->reseed_fraction = -0.1; }},
+      {"reseed_fraction 1.5", [](TrackerConfig* c) { c->reseed_fraction = 1.5; }},
+      {"reseed_fraction NaN", [&](TrackerConfig* c) { c->reseed_fraction = nan; }},
+      {"quality_level 0", [](TrackerConfig* c) { c->quality_level = 0; }},
+      {"quality_level -0.01", [](TrackerConfig* c) { c->quality_level = -0.01; }},
+      {"quality_level 1e-300", [](TrackerConfig* c) { c->quality_level = 1e-300; }},
+      {"quality_level 1.5", [](TrackerConfig* c) { c->quality_level = 1.5; }},
+      {"quality_level NaN", [&](TrackerConfig* c) { c->quality_level = nan; }},
+      {"repair 7", [](TrackerConfig* c) { c->repair = static_cast<TrackerConfig::Repair>(7); }},
+      {"outlier_min_px -1", [](TrackerConfig* c) { c->outlier_min_px = -1; }},
+      {"outlier_min_px NaN", [&](TrackerConfig* c) { c->outlier_min_px = nan; }},
+      {"outlier_spread 0", [](TrackerConfig* c) { c->outlier_spread = 0; }},
+      {"outlier_spread NaN", [&](TrackerConfig* c) { c->outlier_spread = nan; }},
+  };
+  for (const auto& [name, spoil] : bad) {
+    TrackerConfig c;
+    c.detect_face = false;
+    spoil(&c);
+    auto t = Tracker::Create(c);
+    EXPECT_FALSE(t.ok()) << name;
+    if (t.ok()) continue;
+    EXPECT_EQ(t.status().code(), StatusCode::kInvalidArgument) << name;
+  }
+  // The ends of the documented ranges are taken and seed without an exception.
+  const SyntheticClip clip;
+  const std::vector<std::pair<const char*, std::function<void(TrackerConfig*)>>> edges = {
+      {"defaults", [](TrackerConfig*) {}},
+      {"quality_level 1", [](TrackerConfig* c) { c->quality_level = 1; }},
+      {"quality_level 1e-6", [](TrackerConfig* c) { c->quality_level = 1e-6; }},
+      {"reseed_fraction 0", [](TrackerConfig* c) { c->reseed_fraction = 0; }},
+      {"reseed_fraction 1", [](TrackerConfig* c) { c->reseed_fraction = 1; }},
+      {"window 6 (rounded up to odd)", [](TrackerConfig* c) { c->window = 6; }},
+      {"repair kNeighbours", [](TrackerConfig* c) { c->repair = TrackerConfig::Repair::kNeighbours; }},
+  };
+  for (const auto& [name, set] : edges) {
+    TrackerConfig c;
+    set(&c);
+    auto tracker = MakeTracker(c);
+    ASSERT_TRUE(tracker) << name;
+    Result<KnotSet> s = InvalidArgument("not run");
+    EXPECT_NO_THROW(s = tracker->Reseed(ViewOf(clip.Frame(0)))) << name;
+    EXPECT_TRUE(s.ok()) << name << ": " << s.status().message();
+  }
 }
 
 TEST(TrackerTest, RespectsMaxKnotsAndMargin) {

@@ -426,6 +426,14 @@ Result<std::unique_ptr<Tracker>> Tracker::Create(const TrackerConfig& config) {
   if (!(config.face_share >= 0 && config.face_share <= 1)) return InvalidArgument("face_share must be 0..1");
   if (!(config.outlier_min_px >= 0 && config.outlier_min_px < 1e6) || !(config.outlier_spread > 0 && config.outlier_spread < 1e6))
     return InvalidArgument("outlier_min_px must be >= 0 and outlier_spread > 0");
+  // Written so that NaN fails too: a NaN max_fb_error loses every knot, a NaN
+  // reseed_fraction never reseeds.
+  if (!(config.max_fb_error > 0 && config.max_fb_error < 1e6)) return InvalidArgument("max_fb_error must be > 0");
+  if (!(config.reseed_fraction >= 0 && config.reseed_fraction <= 1)) return InvalidArgument("reseed_fraction must be 0..1");
+  // goodFeaturesToTrack throws unless its quality is > 0, and the weak pass uses a tenth of it.
+  if (!(config.quality_level >= 1e-6 && config.quality_level <= 1)) return InvalidArgument("quality_level must be 1e-6..1");
+  if (config.repair != TrackerConfig::Repair::kNeighbours && config.repair != TrackerConfig::Repair::kRbf)
+    return InvalidArgument("repair must be kNeighbours or kRbf");
   return std::unique_ptr<Tracker>(new TrackerImpl(config));
 }
 

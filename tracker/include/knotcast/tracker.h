@@ -16,10 +16,10 @@ struct TrackerConfig {
   std::string face_cascade;       // Haar cascade file; empty: Debian's opencv-data frontal-face cascade
   bool detect_face = true;        // false: spread the knots over the whole frame
   int pyramid_levels = 3;         // extra pyramid levels, 0..6
-  int window = 21;                // Lucas-Kanade window, pixels, odd, 5..63
-  double max_fb_error = 1.0;      // forward-backward disagreement (pixels) above which a knot is lost
-  double reseed_fraction = 0.5;   // replace the whole set when more than this share is lost at once
-  double quality_level = 0.01;    // goodFeaturesToTrack's corner quality, relative to the best corner
+  int window = 21;                // Lucas-Kanade window, pixels, 5..63 (an even one is rounded up to odd)
+  double max_fb_error = 1.0;      // forward-backward disagreement (pixels) above which a knot is lost, > 0
+  double reseed_fraction = 0.5;   // replace the whole set when more than this share is lost at once, 0..1
+  double quality_level = 0.01;    // goodFeaturesToTrack's corner quality, relative to the best corner, 1e-6..1
   bool anchor_to_seed = true;     // refine each knot against the frame it was seeded on (no drift)
   // Repair of lost knots, and of outliers: knots whose motion this frame
   // disagrees with the smooth motion field of the others.
@@ -34,8 +34,8 @@ struct TrackerConfig {
   // A knot is an outlier when its leave-one-out residual exceeds both this
   // (pixels, at 240 pixels of tracked width; scaled with it) and
   // outlier_spread times the residuals' robust spread (1.4826 x median).
-  double outlier_min_px = 2.0;
-  double outlier_spread = 4.0;
+  double outlier_min_px = 2.0;  // >= 0
+  double outlier_spread = 4.0;  // > 0
 };
 
 struct FaceBox {
@@ -44,6 +44,7 @@ struct FaceBox {
 
 class Tracker : public KnotSource {
  public:
+  // Fails (kInvalidArgument) on a setting outside its range above, or NaN.
   static Result<std::unique_ptr<Tracker>> Create(const TrackerConfig& config);
   ~Tracker() override = default;
 
