@@ -6,12 +6,14 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <fstream>
 #include <functional>
 #include <limits>
 
 #include <opencv2/imgproc.hpp>
 
+#include "knotcast/face_match.h"
 #include "synthetic_clip.h"
 #include "video_io.h"
 
@@ -533,6 +535,28 @@ TEST(TrackerTest, RespectsMaxKnotsAndMargin) {
       EXPECT_LE(k.y, clip.height() - 4.f);
     }
   }
+}
+
+TEST(FaceMatchTest, AFileThatIsNotACascadeIsAnError) {
+  // OpenCV's cascade loader throws on a file that does not parse; that must
+  // come back as a Status, for the face cascade and the eye cascade alike.
+  const std::string text = ::testing::TempDir() + "knotcast_not_a_cascade.txt";
+  std::ofstream(text) << "this is a text file, not a Haar cascade\n";
+  const SyntheticClip clip;
+  const cv::Mat frame = clip.Frame(0);
+  const std::vector<Knot> knots = {{10, 10}, {20, 20}};
+  FaceMatchConfig config;
+  config.face_cascade = text;
+  Result<FaceMatch> m = InvalidArgument("not run");
+  EXPECT_NO_THROW(m = MatchFaceKnots(ViewOf(frame), knots, ViewOf(frame), config));
+  EXPECT_EQ(m.status().code(), StatusCode::kInvalidArgument) << m.status().message();
+  if (std::ifstream(DefaultFaceCascadePath()).good()) {
+    config = FaceMatchConfig{};
+    config.eye_cascade = text;  // no face in the clip either: an error, not an exception
+    EXPECT_NO_THROW(m = MatchFaceKnots(ViewOf(frame), knots, ViewOf(frame), config));
+    EXPECT_FALSE(m.ok());
+  }
+  std::remove(text.c_str());
 }
 
 }  // namespace

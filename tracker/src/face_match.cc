@@ -46,6 +46,17 @@ std::optional<std::pair<cv::Point2d, cv::Point2d>> Eyes(cv::CascadeClassifier& c
 
 FaceBox BoxOf(const cv::Rect& r) { return FaceBox{r.x, r.y, r.width, r.height}; }
 
+// False when the file is missing or is not a cascade: OpenCV throws on a
+// file that does not parse (a text file), which must not leave the library.
+bool LoadCascade(const std::string& path, cv::CascadeClassifier* cascade) {
+  if (!std::ifstream(path).good()) return false;
+  try {
+    return cascade->load(path);
+  } catch (const cv::Exception&) {
+    return false;
+  }
+}
+
 }  // namespace
 
 Result<FaceMatch> MatchFaceKnots(const FrameView& prototype, const std::vector<Knot>& knots, const FrameView& target,
@@ -59,9 +70,9 @@ Result<FaceMatch> MatchFaceKnots(const FrameView& prototype, const std::vector<K
     eye_path = face_path.substr(0, face_path.find_last_of('/') + 1) + "haarcascade_eye.xml";
   }
   cv::CascadeClassifier face_cascade, eye_cascade;
-  if (!std::ifstream(face_path).good() || !face_cascade.load(face_path))
+  if (!LoadCascade(face_path, &face_cascade))
     return InvalidArgument("face match: cannot load the face cascade " + face_path + " (install opencv-data)");
-  const bool have_eyes = std::ifstream(eye_path).good() && eye_cascade.load(eye_path);
+  const bool have_eyes = LoadCascade(eye_path, &eye_cascade);
 
   const cv::Mat pg = Grey(prototype), tg = Grey(target);
   const auto pf = LargestFace(face_cascade, pg, FaceSearch{});

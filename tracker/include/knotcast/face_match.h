@@ -33,7 +33,8 @@ struct FaceMatch {
 };
 
 // Fails (kInvalidArgument) when a face is not found in either picture or the
-// cascades cannot be loaded.
+// face cascade cannot be loaded (missing, or not a cascade); an eye cascade
+// that cannot be loaded leaves the alignment to the face boxes.
 Result<FaceMatch> MatchFaceKnots(const FrameView& prototype, const std::vector<Knot>& knots, const FrameView& target,
                                  const FaceMatchConfig& config = {});
 
