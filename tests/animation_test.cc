@@ -127,6 +127,26 @@ TEST(WarpViewTest, RefusesMismatchedKnots) {
   EXPECT_FALSE(BlendViews({&view}, {-1.0}, view.knots, WarpMethod::kMesh).ok());
 }
 
+TEST(WarpViewTest, BlendRefusesAMalformedViewBeforeAllocating) {
+  // The blend's buffer used to be sized from the first view before any view
+  // was checked: a negative width threw std::length_error, a huge one bad_alloc.
+  const KnotView good{Texture(64, 48, 3), Grid(64, 48, 3)};
+  KnotView negative = good, huge = good, short_pixels = good;
+  negative.image.width = -5;
+  huge.image.width = huge.image.height = 1 << 20;  // 12 TB of floats
+  short_pixels.image.pixels.resize(10);
+  for (const KnotView* bad : {&negative, &huge, &short_pixels}) {
+    Result<Image> out = InvalidArgument("not run");
+    EXPECT_NO_THROW(out = BlendViews({bad, &good}, {0.5, 0.5}, good.knots, WarpMethod::kMesh));
+    EXPECT_EQ(out.status().code(), StatusCode::kInvalidArgument);
+    EXPECT_NO_THROW(out = BlendViews({&good, bad}, {1.0, 0.0}, good.knots, WarpMethod::kMesh)) << "weight 0 too";
+    EXPECT_EQ(out.status().code(), StatusCode::kInvalidArgument);
+  }
+  EXPECT_EQ(BlendViews({&good, nullptr}, {0.5, 0.5}, good.knots, WarpMethod::kMesh).status().code(),
+            StatusCode::kInvalidArgument);
+  EXPECT_TRUE(BlendViews({&good, &good}, {0.5, 0.5}, good.knots, WarpMethod::kMesh).ok());
+}
+
 TEST(InbetweenerTest, KeysComeBackAtTheirTimesAndMotionIsSmoothBetween) {
   // Knots on a cubic path in time: the natural cubic spline through 6 keys
   // follows it closely between them.

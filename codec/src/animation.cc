@@ -205,11 +205,16 @@ Result<Image> BlendViews(const std::vector<const KnotView*>& views, const std::v
     total += w;
   }
   if (!(total > 0)) return InvalidArgument("animation: the weights are all 0");
+  // Every view, weighted or not, is checked before the buffer is sized from the first.
+  for (const KnotView* view : views) {
+    if (!view) return InvalidArgument("animation: a view is null");
+    KNOTCAST_RETURN_IF_ERROR(CheckView(*view));
+    if (view->image.width != views.front()->image.width || view->image.height != views.front()->image.height)
+      return InvalidArgument("animation: views of different sizes");
+  }
   const int w = views.front()->image.width, h = views.front()->image.height;
   std::vector<float> acc(size_t(w) * h * 3, 0.f);
   for (size_t v = 0; v < views.size(); ++v) {
-    if (views[v]->image.width != w || views[v]->image.height != h)
-      return InvalidArgument("animation: views of different sizes");
     if (weights[v] == 0) continue;
     auto warped = WarpView(*views[v], knots, method);
     if (!warped.ok()) return warped.status();

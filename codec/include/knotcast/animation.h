@@ -102,6 +102,7 @@ double FoldedTriangleShare(const KnotView& view, const std::vector<Knot>& knots)
 
 // Several views (same picture size, same knot count) each warped to `knots`
 // and blended pixel by pixel with `weights` (>= 0, not all 0; normalised).
+// Fails (kInvalidArgument) on a null or malformed view, also one of weight 0.
 Result<Image> BlendViews(const std::vector<const KnotView*>& views, const std::vector<double>& weights,
                          const std::vector<Knot>& knots, WarpMethod method);
 
