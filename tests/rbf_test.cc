@@ -322,6 +322,28 @@ TEST(Rbf, GridBoundHoldsForOneRowAndOneColumn) {
   }
 }
 
+TEST(Rbf, GridOfTerabytesIsRefused) {
+  // 16384 x 16384 pixels of 4096 outputs is 4.4 TB of floats: it used to be
+  // allocated (std::bad_alloc out of the call) instead of refused.
+  RbfSamples s;
+  s.dims = 2, s.outputs = kMaxRbfOutputs;
+  for (const auto& [x, y] : {std::pair<double, double>{0, 0}, {1, 0}, {0, 1}, {1, 1}, {0.5, 0.3}}) {
+    s.x.insert(s.x.end(), {x, y});
+    for (int o = 0; o < s.outputs; ++o) s.y.push_back(x * o - y);
+  }
+  auto model = RbfModel::Fit(s, RbfSettings{});
+  ASSERT_TRUE(model.ok()) << model.status().message();
+  Result<RbfGrid> grid = InvalidArgument("not run");
+  EXPECT_NO_THROW(grid = EvaluateOnGrid(*model, 16384, 16384, 1024));
+  EXPECT_EQ(grid.status().code(), StatusCode::kInvalidArgument);
+  EXPECT_NO_THROW(grid = EvaluateOnGrid(*model, 16384, 16384, 1));
+  EXPECT_EQ(grid.status().code(), StatusCode::kInvalidArgument);
+  // The same model on a small grid is fine.
+  grid = EvaluateOnGrid(*model, 8, 4, 1);
+  ASSERT_TRUE(grid.ok()) << grid.status().message();
+  EXPECT_EQ(grid->values.size(), size_t(8) * 4 * kMaxRbfOutputs);
+}
+
 TEST(Rbf, EmptyModelsEvaluateToNothing) {
   const RbfModel rbf;
   const HyperBfModel hyper;

@@ -430,6 +430,9 @@ Result<RbfGrid> EvaluateOnGrid(const RbfModel& model, int width, int height, int
   if (width < 1 || height < 1 || width > 16384 || height > 16384) return InvalidArgument("rbf: grid size out of range");
   if (lattice_step < 1 || lattice_step > 1024) return InvalidArgument("rbf: lattice step out of range");
   const int m = model.outputs();
+  // Sizes alone allow 16384^2 x 4096 floats (4.4 TB).
+  if (m < 1 || size_t(width) * size_t(height) * size_t(m) > kMaxRbfGridValues)
+    return InvalidArgument("rbf: grid of more than " + std::to_string(kMaxRbfGridValues) + " values");
   RbfGrid grid;
   grid.width = width, grid.height = height, grid.outputs = m;
   grid.values.resize(size_t(width) * height * m);

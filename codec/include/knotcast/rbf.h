@@ -131,9 +131,15 @@ struct RbfGrid {
   double error_bound = 0;
 };
 
+// At most this many values (width x height x outputs): 1 GiB of floats, a
+// 16384 x 16384 grid of one output or 8192 x 8192 of four.
+constexpr size_t kMaxRbfGridValues = size_t(1) << 28;
+
 // lattice_step 1: f exactly at every pixel. lattice_step s > 1: f exactly on
 // the pixels whose x and y are multiples of s (and on the last row and
-// column), bilinear in between, with the bound of that interpolation.
+// column), bilinear in between, with the bound of that interpolation. Fails
+// (kInvalidArgument) on a model without two inputs, a width or height outside
+// 1..16384, a step outside 1..1024, or more than kMaxRbfGridValues values.
 Result<RbfGrid> EvaluateOnGrid(const RbfModel& model, int width, int height, int lattice_step);
 
 // ---------------------------------------------------------------------------
