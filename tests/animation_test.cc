@@ -5,6 +5,7 @@
 #include <cmath>
 #include <filesystem>
 #include <random>
+#include <type_traits>
 
 #include <gtest/gtest.h>
 
@@ -179,6 +180,16 @@ TEST(InbetweenerTest, RefusesBadKeys) {
   EXPECT_FALSE(Inbetweener::Create({{0, v}, {0, v}}, {}, WarpMethod::kMesh).ok());  // same time
   const KnotView other{Texture(32, 48, 4), Grid(32, 48, 2)};
   EXPECT_FALSE(Inbetweener::Create({{0, v}, {1, other}}, {}, WarpMethod::kMesh).ok());  // sizes differ
+}
+
+TEST(InbetweenerTest, OnlyCreateMakesOne) {
+  // A default-constructed one had no keys, and FrameAt read keys_.front() (a crash).
+  EXPECT_FALSE(std::is_default_constructible<Inbetweener>::value);
+  const KnotView v{Texture(64, 48, 4), Grid(64, 48, 2)};
+  auto in = Inbetweener::Create({{0, v}, {1, v}}, {}, WarpMethod::kMesh);
+  ASSERT_TRUE(in.ok()) << in.status().message();
+  Inbetweener copy = in.value();  // copies are still made from one that Create made
+  EXPECT_TRUE(copy.FrameAt(0.5).ok());
 }
 
 TEST(ParallelDeformationTest, ParallelModeAddsThePrototypesDisplacement) {

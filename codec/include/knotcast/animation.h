@@ -131,6 +131,7 @@ class Inbetweener {
   Result<Image> FrameAt(double time) const;
 
  private:
+  Inbetweener() = default;  // only Create makes one: there is nothing to in-between without keys
   std::vector<InbetweenKey> keys_;  // sorted by time
   KnotMap map_;
   WarpMethod method_ = WarpMethod::kMesh;
