@@ -17,6 +17,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <functional>
+#include <limits>
 #include <optional>
 #include <random>
 #include <thread>
@@ -633,6 +634,60 @@ TEST(NetConfigTest, ImpairmentSpecsAreChecked) {
   EXPECT_TRUE(net::ParseImpairment("").ok());
   for (const char* bad : {"loss=2", "loss=x", "burst=0.5", "delay=-1ms", "rate=0", "colour=3", "loss", "seed=1.5"})
     EXPECT_FALSE(net::ParseImpairment(bad).ok()) << bad;
+}
+
+TEST(NetConfigTest, EveryImpairmentFieldIsChecked) {
+  // Only tamper used to be checked: a NaN delay made a sender that sent nothing.
+  StreamInfo s;
+  s.width = 64, s.height = 48;
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  const std::vector<std::pair<const char*, std::function<void(net::Impairment*)>>> bad = {
+      {"loss -0.1", [](net::Impairment* i) { i->loss = -0.1; }},
+      {"loss 1.1", [](net::Impairment* i) { i->loss = 1.1; }},
+      {"loss NaN", [&](net::Impairment* i) { i->loss = nan; }},
+      {"burst 0.5", [](net::Impairment* i) { i->burst = 0.5; }},
+      {"burst 1001", [](net::Impairment* i) { i->burst = 1001; }},
+      {"burst NaN", [&](net::Impairment* i) { i->burst = nan; }},
+      {"reorder -0.1", [](net::Impairment* i) { i->reorder = -0.1; }},
+      {"reorder 1.1", [](net::Impairment* i) { i->reorder = 1.1; }},
+      {"reorder NaN", [&](net::Impairment* i) { i->reorder = nan; }},
+      {"duplicate -0.1", [](net::Impairment* i) { i->duplicate = -0.1; }},
+      {"duplicate 1.1", [](net::Impairment* i) { i->duplicate = 1.1; }},
+      {"duplicate NaN", [&](net::Impairment* i) { i->duplicate = nan; }},
+      {"delay_ms -1", [](net::Impairment* i) { i->delay_ms = -1; }},
+      {"delay_ms 10001", [](net::Impairment* i) { i->delay_ms = 10001; }},
+      {"delay_ms NaN", [&](net::Impairment* i) { i->delay_ms = nan; }},
+      {"jitter_ms -1", [](net::Impairment* i) { i->jitter_ms = -1; }},
+      {"jitter_ms 10001", [](net::Impairment* i) { i->jitter_ms = 10001; }},
+      {"jitter_ms NaN", [&](net::Impairment* i) { i->jitter_ms = nan; }},
+      {"rate_kbps -1", [](net::Impairment* i) { i->rate_kbps = -1; }},
+      {"rate_kbps 0.5", [](net::Impairment* i) { i->rate_kbps = 0.5; }},
+      {"rate_kbps 1e8", [](net::Impairment* i) { i->rate_kbps = 1e8; }},
+      {"rate_kbps NaN", [&](net::Impairment* i) { i->rate_kbps = nan; }},
+      {"tamper -0.1", [](net::Impairment* i) { i->tamper = -0.1; }},
+      {"tamper NaN", [&](net::Impairment* i) { i->tamper = nan; }},
+  };
+  for (const auto& [name, spoil] : bad) {
+    net::SenderConfig sc;
+    sc.port = 9;  // discard: nothing listens
+    spoil(&sc.impairment);
+    EXPECT_EQ(net::CheckImpairment(sc.impairment).code(), StatusCode::kInvalidArgument) << name;
+    auto sender = net::Sender::Create(sc, s);
+    EXPECT_FALSE(sender.ok()) << name;
+    if (!sender.ok()) {
+      EXPECT_EQ(sender.status().code(), StatusCode::kInvalidArgument) << name;
+    }
+  }
+  // The ends of the ranges are taken.
+  net::SenderConfig edge;
+  edge.port = 9;
+  edge.impairment = net::Impairment{1, 1000, 1, 1, 10000, 10000, 1e7, 1, ~uint64_t{0}};
+  EXPECT_TRUE(net::CheckImpairment(edge.impairment).ok());
+  EXPECT_TRUE(net::Sender::Create(edge, s).ok());
+  edge.impairment = net::Impairment{0, 1, 0, 0, 0, 0, 1, 0, 0};
+  EXPECT_TRUE(net::CheckImpairment(edge.impairment).ok());
+  EXPECT_TRUE(net::Sender::Create(edge, s).ok());
+  EXPECT_TRUE(net::CheckImpairment(net::Impairment{}).ok());
 }
 
 TEST(NetConfigTest, ImpairedLossMatchesItsRate) {

@@ -27,6 +27,22 @@ bool ParseValue(const std::string& text, const std::string& unit, double scale, 
 
 }  // namespace
 
+Status CheckImpairment(const Impairment& imp) {
+  // Each test is written so that NaN fails it: a NaN delay or rate made every
+  // datagram's departure time garbage (nothing was sent).
+  auto share = [](double v) { return v >= 0 && v <= 1; };
+  if (!share(imp.loss)) return InvalidArgument("impairment loss must be 0..1");
+  if (!(imp.burst >= 1 && imp.burst <= 1000)) return InvalidArgument("impairment burst must be 1..1000");
+  if (!share(imp.reorder)) return InvalidArgument("impairment reorder must be 0..1");
+  if (!share(imp.duplicate)) return InvalidArgument("impairment duplicate must be 0..1");
+  if (!(imp.delay_ms >= 0 && imp.delay_ms <= 10000)) return InvalidArgument("impairment delay_ms must be 0..10000");
+  if (!(imp.jitter_ms >= 0 && imp.jitter_ms <= 10000)) return InvalidArgument("impairment jitter_ms must be 0..10000");
+  if (!(imp.rate_kbps == 0 || (imp.rate_kbps >= 1 && imp.rate_kbps <= 1e7)))
+    return InvalidArgument("impairment rate_kbps must be 0 (none) or 1..1e7");
+  if (!share(imp.tamper)) return InvalidArgument("impairment tamper must be 0..1");
+  return Status::Ok();
+}
+
 Result<Impairment> ParseImpairment(const std::string& spec) {
   Impairment imp;
   std::stringstream ss(spec);

@@ -352,7 +352,7 @@ Result<std::unique_ptr<Sender>> Sender::Create(const SenderConfig& config, const
   if (!peer.ok()) return peer.status();
   if (!(config.retransmit_s >= 0 && config.retransmit_s <= 60)) return InvalidArgument("retransmit_s must be 0..60");
   if (config.bundle < 1 || config.bundle > 16) return InvalidArgument("bundle must be 1..16");
-  if (!(config.impairment.tamper >= 0 && config.impairment.tamper <= 1)) return InvalidArgument("tamper must be 0..1");
+  KNOTCAST_RETURN_IF_ERROR(CheckImpairment(config.impairment));
   std::optional<DatagramSeal> seal;
   if (!config.key.empty()) {
     auto s = DatagramSeal::Create(config.key, 0);

@@ -32,19 +32,22 @@ constexpr size_t kUdpIpOverhead = 28;         // IPv4 and UDP headers, counted i
 // demos), seeded: the same seed gives the same losses.
 struct Impairment {
   double loss = 0;         // fraction of datagrams lost, 0..1
-  double burst = 1;        // mean length of a run of losses, datagrams (Gilbert model), >= 1
-  double reorder = 0;      // fraction of datagrams held back behind the next ones
-  double duplicate = 0;    // fraction sent twice
-  double delay_ms = 0;     // added one-way delay
-  double jitter_ms = 0;    // uniform extra delay 0..jitter
-  double rate_kbps = 0;    // bottleneck rate, UDP/IP headers included; 0: none
-  double tamper = 0;       // fraction of datagrams with one byte changed on the way (after sealing)
-  uint64_t seed = 1;
+  double burst = 1;        // mean length of a run of losses, datagrams (Gilbert model), 1..1000
+  double reorder = 0;      // fraction of datagrams held back behind the next ones, 0..1
+  double duplicate = 0;    // fraction sent twice, 0..1
+  double delay_ms = 0;     // added one-way delay, 0..10000
+  double jitter_ms = 0;    // uniform extra delay 0..jitter, 0..10000
+  double rate_kbps = 0;    // bottleneck rate, UDP/IP headers included, 1..1e7; 0: none
+  double tamper = 0;       // fraction of datagrams with one byte changed on the way (after sealing), 0..1
+  uint64_t seed = 1;       // any
   bool none() const {
     return loss == 0 && reorder == 0 && duplicate == 0 && delay_ms == 0 && jitter_ms == 0 && rate_kbps == 0 &&
            tamper == 0;
   }
 };
+// kInvalidArgument unless every field is within its range above (NaN is not);
+// Sender::Create applies it.
+Status CheckImpairment(const Impairment& impairment);
 // "loss=0.1,burst=3,reorder=0.05,dup=0.02,delay=40ms,jitter=20ms,rate=64kbit,tamper=0.01,seed=7"; every key optional.
 Result<Impairment> ParseImpairment(const std::string& spec);
 
