@@ -137,6 +137,21 @@ TEST(DecoderTest, HandBuiltKeyframeShowsItsPicture) {
   EXPECT_EQ(dec->picture().pixels, still->pixels);
 }
 
+TEST(DecoderTest, NullPacketWithASizeIsAnInvalidArgument) {
+  // Decode(nullptr, 10) used to hand the null pointer to the parser (a crash).
+  auto dec = NewDecoder();
+  ASSERT_TRUE(dec);
+  EXPECT_EQ(dec->Decode(nullptr, 10).code(), StatusCode::kInvalidArgument);
+  const KeyframeSpec k = GoodSpec();
+  const auto packet = Keyframe(k);
+  ASSERT_TRUE(dec->Decode(packet.data(), packet.size()).ok());
+  const std::vector<uint8_t> shown = dec->picture().pixels;
+  EXPECT_EQ(dec->Decode(nullptr, 10).code(), StatusCode::kInvalidArgument);
+  EXPECT_EQ(dec->picture().pixels, shown) << "concealed as a lost record";
+  EXPECT_TRUE(dec->Decode(nullptr, 0).ok()) << "no record: an in-between frame";
+  EXPECT_TRUE(dec->has_view());
+}
+
 TEST(DecoderTest, Av1KeyframeShowsItsPicture) {
   KeyframeSpec k = GoodSpec();
   auto still = EncodeStill(Picture(240, 176, 2), 60, StillCodec::kAv1);

@@ -13,7 +13,9 @@ class DecoderImpl final : public Decoder {
  public:
   DecoderImpl(const StreamInfo& s, const DecoderConfig& c) : state_(s, c) {}
   Status Decode(const uint8_t* packet, size_t size) override {
-    Status st = state_.Apply(packet, size);
+    // The parser would read `size` bytes from the null pointer.
+    Status st = !packet && size > 0 ? InvalidArgument("decoder: a null packet of " + std::to_string(size) + " bytes")
+                                    : state_.Apply(packet, size);
     if (!st.ok()) state_.Hold();
     return st;
   }

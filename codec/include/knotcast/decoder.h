@@ -44,8 +44,9 @@ class Decoder {
   virtual ~Decoder() = default;
 
   // Decodes the record of the next frame (size 0: an in-between or unchanged
-  // frame). On an error the picture is concealed as if the record had been
-  // lost and the error is returned.
+  // frame; `packet` may then be null). On an error the picture is concealed
+  // as if the record had been lost and the error is returned: kInvalidArgument
+  // for a null `packet` with a size above 0.
   virtual Status Decode(const uint8_t* packet, size_t size) = 0;
   // The next frame's packet is missing: show the best guess (the last knots).
   virtual void DecodeLost() = 0;
