@@ -1663,5 +1663,70 @@ TEST(RoundTripTest, EncoderRefusesBadConfigAndFrames) {
   EXPECT_FALSE(enc.value()->Encode(FrameView{}).ok());
 }
 
+TEST(RoundTripTest, EveryEncoderSettingOutOfRangeOrNaNIsRefused) {
+  // Four fields used to go unchecked: a NaN scene_cut_threshold turned cut
+  // detection off (no change is > NaN), a NaN min_keyframe_interval_s or
+  // first_keyframe_seconds left keyframe budgets NaN.
+  const SyntheticClip clip;
+  GroundTruthKnots truth(&clip);
+  const double nan = std::numeric_limits<double>::quiet_NaN(), inf = HUGE_VAL;
+  using Spoil = std::function<void(EncoderConfig*)>;
+  std::vector<std::pair<std::string, Spoil>> bad;
+  using Set = std::function<void(EncoderConfig*, double)>;
+  auto each = [&](const char* name, std::initializer_list<double> values, Set set) {
+    for (double v : values)
+      bad.emplace_back(std::string(name) + " " + std::to_string(v), [=](EncoderConfig* c) { set(c, v); });
+  };
+  each("target_kbps", {nan, inf, -inf, 1e6}, [](EncoderConfig* c, double v) { c->target_kbps = v; });
+  each("keyframe_quality", {0, 101}, [](EncoderConfig* c, double v) { c->keyframe_quality = int(v); });
+  each("border_per_edge", {1, 65}, [](EncoderConfig* c, double v) { c->border_per_edge = int(v); });
+  each("quant_step", {-1, 65}, [](EncoderConfig* c, double v) { c->quant_step = int(v); });
+  each("min_keyframe_interval_s", {-1, nan, inf, 3601},
+       [](EncoderConfig* c, double v) { c->min_keyframe_interval_s = v; });
+  each("scene_cut_threshold", {-1, nan, inf, 2e9}, [](EncoderConfig* c, double v) { c->scene_cut_threshold = v; });
+  each("refresh_error", {-1, nan, inf, 2e9}, [](EncoderConfig* c, double v) { c->refresh_error = v; });
+  each("expected_duration_s", {-1, nan, 1e8}, [](EncoderConfig* c, double v) { c->expected_duration_s = v; });
+  each("first_keyframe_seconds", {-1, nan, inf, 3601},
+       [](EncoderConfig* c, double v) { c->first_keyframe_seconds = v; });
+  each("packet_interval", {-1, 17}, [](EncoderConfig* c, double v) { c->packet_interval = int(v); });
+  each("knot_rd_lambda", {-1, nan, 1e7}, [](EncoderConfig* c, double v) { c->knot_rd_lambda = v; });
+  each("knot_bits_per_frame", {-1, nan, 2e6}, [](EncoderConfig* c, double v) { c->knot_bits_per_frame = v; });
+  each("face_weight", {0.5, nan, 17}, [](EncoderConfig* c, double v) { c->face_weight = v; });
+  each("knot_search_passes", {0, kMaxKnotSearchPasses + 1},
+       [](EncoderConfig* c, double v) { c->knot_search_passes = int(v); });
+  each("min_update_interval_s", {-1, nan, 3601}, [](EncoderConfig* c, double v) { c->min_update_interval_s = v; });
+  each("view_candidates", {-1, kMaxViews + 1}, [](EncoderConfig* c, double v) { c->view_candidates = int(v); });
+  each("switch_gain", {-0.1, 1, nan}, [](EncoderConfig* c, double v) { c->switch_gain = v; });
+  each("knot_refresh_s", {-1, nan, 3601}, [](EncoderConfig* c, double v) { c->knot_refresh_s = v; });
+  bad.emplace_back("keyframe_codec 7", [](EncoderConfig* c) { c->keyframe_codec = static_cast<KeyframeCodec>(7); });
+  bad.emplace_back("view_ranking 7", [](EncoderConfig* c) { c->view_ranking = static_cast<ViewRanking>(7); });
+  for (const auto& [name, spoil] : bad) {
+    EncoderConfig c;
+    c.stream = Stream();
+    spoil(&c);
+    auto enc = Encoder::Create(c, &truth);
+    EXPECT_FALSE(enc.ok()) << name;
+    if (!enc.ok()) {
+      EXPECT_EQ(enc.status().code(), StatusCode::kInvalidArgument) << name;
+    }
+  }
+  // The ends of the ranges are taken (refresh_error 1e9 is how a test asks for one view).
+  std::vector<std::pair<std::string, Spoil>> edges = {
+      {"defaults", [](EncoderConfig*) {}},
+      {"fixed quality", [](EncoderConfig* c) { c->target_kbps = -1; }},
+      {"intervals 0", [](EncoderConfig* c) { c->min_keyframe_interval_s = 0, c->first_keyframe_seconds = 0; }},
+      {"intervals 3600", [](EncoderConfig* c) { c->min_keyframe_interval_s = 3600, c->first_keyframe_seconds = 3600; }},
+      {"thresholds 0", [](EncoderConfig* c) { c->scene_cut_threshold = 0, c->refresh_error = 0; }},
+      {"thresholds 1e9", [](EncoderConfig* c) { c->scene_cut_threshold = 1e9, c->refresh_error = 1e9; }},
+  };
+  for (const auto& [name, set] : edges) {
+    EncoderConfig c;
+    c.stream = Stream();
+    set(&c);
+    auto enc = Encoder::Create(c, &truth);
+    EXPECT_TRUE(enc.ok()) << name << ": " << enc.status().message();
+  }
+}
+
 }  // namespace
 }  // namespace knotcast

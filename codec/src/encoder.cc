@@ -1659,7 +1659,18 @@ Result<std::unique_ptr<Encoder>> Encoder::Create(const EncoderConfig& config, Kn
   if (!(config.face_weight >= 1 && config.face_weight <= 16)) return InvalidArgument("face_weight must be 1..16");
   if (config.knot_search_passes < 1 || config.knot_search_passes > kMaxKnotSearchPasses)
     return InvalidArgument("knot_search_passes must be 1.." + std::to_string(kMaxKnotSearchPasses));
-  if (!(config.target_kbps < 1e6)) return InvalidArgument("target_kbps out of range");
+  if (!(std::isfinite(config.target_kbps) && config.target_kbps < 1e6))
+    return InvalidArgument("target_kbps out of range");
+  // Written so that NaN fails too: no change is above a NaN scene_cut_threshold
+  // (cuts were never detected), and NaN intervals made keyframe budgets NaN.
+  if (!(config.min_keyframe_interval_s >= 0 && config.min_keyframe_interval_s <= 3600))
+    return InvalidArgument("min_keyframe_interval_s must be 0..3600");
+  if (!(config.first_keyframe_seconds >= 0 && config.first_keyframe_seconds <= 3600))
+    return InvalidArgument("first_keyframe_seconds must be 0..3600");
+  if (!(config.scene_cut_threshold >= 0 && config.scene_cut_threshold <= 1e9))
+    return InvalidArgument("scene_cut_threshold must be 0..1e9");
+  if (!(config.refresh_error >= 0 && config.refresh_error <= 1e9))
+    return InvalidArgument("refresh_error must be 0..1e9");
   if (!(config.expected_duration_s >= 0 && config.expected_duration_s <= 1e7))
     return InvalidArgument("expected_duration_s out of range");
   if (config.packet_interval < 0 || config.packet_interval > int(kMaxSpan))

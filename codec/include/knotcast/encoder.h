@@ -62,7 +62,8 @@ constexpr double kMaxKnotBitsPerFrame = 1e6;
 
 struct EncoderConfig {
   StreamInfo stream;                     // width, height and frame rate: required
-  double target_kbps = 8.0;              // whole stream, keyframes and framing included; <= 0: fixed quality
+  double target_kbps = 8.0;              // whole stream, keyframes and framing included, below 1e6; <= 0:
+                                         // fixed quality
   KeyframeCodec keyframe_codec = KeyframeCodec::kAv1;
   int keyframe_quality = 50;             // still-image quality 1..100, used when target_kbps <= 0
   int border_per_edge = 4;               // fixed knots on each frame edge, corners included, 2..64
@@ -72,25 +73,27 @@ struct EncoderConfig {
   // ample: min_update_interval_s and the seconds of budget a keyframe after
   // the first takes (min_keyframe_interval_s) shrink with the rate, to half
   // at twice that, for more and smaller refreshes.
-  double min_keyframe_interval_s = 2.0;  // refreshes no closer than this; cuts and tracking loss override.
+  double min_keyframe_interval_s = 2.0;  // 0..3600: refreshes no closer than this; cuts and tracking loss override.
                                          // Also the seconds of budget a keyframe after the first may take,
                                          // and how soon after one lost tracking may bring another: before
                                          // that the view is kept (no keyframe storms); cuts alone override
-  double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels
+  double scene_cut_threshold = 30.0;     // mean absolute change of a 1/8-scale grey picture, grey levels,
+                                         // 0..1e9 (above 255: no cuts)
   double refresh_error = 3.0;            // growth of the analysis error since the last keyframe, grey
-                                         // levels, above which a refresh is wanted when the budget allows
+                                         // levels, above which a refresh is wanted when the budget allows,
+                                         // 0..1e9
   double expected_duration_s = 0;        // length of the stream when known (a file), seconds: keyframes never
                                          // borrow budget beyond it and the last interval spends what is left;
-                                         // 0: unknown (live). A wrong guess costs only rate accuracy.
-  double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow
+                                         // 0: unknown (live), at most 1e7. A wrong guess costs only rate accuracy.
+  double first_keyframe_seconds = 2.5;   // seconds of budget the first keyframe may borrow, 0..3600
   int packet_interval = 0;               // knots sent every N frames (1..16), the receiver in-betweens the
                                          // rest; costs N-1 frames of latency. 0: about 5 per second below
                                          // 6 kbit/s, 8 below 24 kbit/s, every frame above
   double knot_rd_lambda = 100;           // each knot's step minimises its triangles' error against the frame
                                          // (absolute error summed over their pixels, counted as in a 240x176
                                          // picture: about 2-8 thousand a knot, whatever the size) plus this
-                                         // times its bits; 0: the tracker's knots as they are, except those
-                                         // clearly better held still
+                                         // times its bits, 0..1e6; 0: the tracker's knots as they are, except
+                                         // those clearly better held still
   // With knot_rd_lambda > 0, a ceiling on what the knots cost: the knot
   // records' bits (container framing included) a frame, over the frames that
   // are not keyframes or view updates. While those of the last 2 seconds
@@ -100,7 +103,7 @@ struct EncoderConfig {
   // left of the ceiling over the rest of the stream (half to 1.5 times it),
   // so that an overrun is paid back. 0: no ceiling. For streams that are
   // mostly knots (an avatar driven by them) or must keep them under a budget.
-  double knot_bits_per_frame = 0;
+  double knot_bits_per_frame = 0;  // 0..kMaxKnotBitsPerFrame
   // With knot_rd_lambda > 0, the knot search counts the error of the knots
   // seeded on a face (KnotSet::on_face, from the view's keyframe) this many
   // times, 1..16: a viewer looks at the face, and under a tight knot budget
@@ -120,7 +123,8 @@ struct EncoderConfig {
                                          // A receiver that lost an update is put right by the next keyframe
                                          // only, so with knot_refresh_s > 0 (a lossy stream without
                                          // feedback) updates are not used
-  double min_update_interval_s = 1.0;    // view updates no closer than this, and the seconds of budget one may take
+  double min_update_interval_s = 1.0;    // view updates no closer than this, and the seconds of budget one may
+                                         // take, 0..3600
   // The receiver keeps stream.view_memory views (bitstream version 5): a
   // keyframe or view update takes an empty slot, else the one shown least
   // recently (a view of other knots first: only views of the knots shown can
@@ -130,13 +134,13 @@ struct EncoderConfig {
   int view_candidates = 2;               // stored views whose warp error is measured per knot packet, 0..64;
                                          // 0: never switch views
   ViewRanking view_ranking = ViewRanking::kNearest;  // how the candidates are ranked
-  double switch_gain = 0.04;             // a switch must lower the warp error by this fraction
+  double switch_gain = 0.04;             // a switch must lower the warp error by this fraction, [0, 1)
   bool tone_compensation = true;         // knot packets carry a per-channel gain and offset of the picture
                                          // when it lowers the error (webcam exposure, white balance, fades;
                                          // bitstream version 4)
   double knot_refresh_s = 0;             // a self-contained knot packet (from the view's own knots) at
                                          // least this often, so that a receiver that lost packets is
-                                         // exact again; 0: only on request (RequestKnotRefresh). A file
+                                         // exact again, 0..3600; 0: only on request (RequestKnotRefresh). A file
                                          // loses nothing; a stream without feedback wants 1-2 s (each
                                          // refresh costs about two knot packets)
 };
@@ -170,7 +174,8 @@ InbetweenKind DefaultInbetween(int packet_interval);
 
 class Encoder {
  public:
-  // `source` is borrowed and must outlive the encoder.
+  // `source` is borrowed and must outlive the encoder. Fails (kInvalidArgument)
+  // on a config field outside its range above, or NaN.
   static Result<std::unique_ptr<Encoder>> Create(const EncoderConfig& config, KnotSource* source);
   virtual ~Encoder() = default;
 
