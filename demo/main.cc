@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <csignal>
 
 #include <cstdio>
 #include <cstdlib>
@@ -998,6 +999,9 @@ int main(int argc, char** argv) {
   mallopt(M_MMAP_THRESHOLD, 64 << 20);
   mallopt(M_TRIM_THRESHOLD, 128 << 20);
 #endif
+  // A write past a file size limit then fails (EFBIG) and is reported, its
+  // temporary removed, instead of the signal killing the program.
+  std::signal(SIGXFSZ, SIG_IGN);
   // Errors are reported in one line of our own; FFmpeg's and OpenCV's logs would add more.
   setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);

@@ -155,17 +155,30 @@ Status VideoSink::Write(const cv::Mat& bgr) {
   } else {
     writer_.write(bgr);
   }
+  ++frames_;
   return Status::Ok();
 }
 
 Status VideoSink::Close() {
   if (y4m_) {
-    const bool ok = std::fflush(y4m_) == 0;
-    std::fclose(y4m_);
+    bool ok = std::fflush(y4m_) == 0;
+    ok &= std::fclose(y4m_) == 0;
     y4m_ = nullptr;
     if (!ok) return IoError("cannot write " + path_);
   }
-  if (writer_.isOpened()) writer_.release();
+  if (writer_.isOpened()) {
+    writer_.release();
+    // OpenCV's writer does not report a failed write (a full disk, a file
+    // size limit): the file must read back with every frame.
+    size_t read = 0;
+    try {
+      cv::VideoCapture back(tmp_, cv::CAP_FFMPEG);
+      while (back.isOpened() && read <= frames_ && back.grab()) ++read;
+    } catch (const cv::Exception&) {
+      read = 0;
+    }
+    if (read != frames_) return IoError("cannot write " + path_ + ": the file does not read back whole");
+  }
   KNOTCAST_RETURN_IF_ERROR(MoveIntoPlace(tmp_, path_));
   closed_ = true;
   return Status::Ok();

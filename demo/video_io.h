@@ -53,6 +53,7 @@ class VideoSink {
   std::FILE* y4m_ = nullptr;
   cv::VideoWriter writer_;
   cv::Mat yuv_, padded_;
+  size_t frames_ = 0;  // written
   bool closed_ = false;
 };
 

@@ -102,9 +102,15 @@ class CliTest : public ::testing::Test {
   // is fed to its standard input.
   RunResult Knotcast(const std::vector<std::string>& args, int timeout_s = 60, const std::string& tag = "",
                      const fs::path& stdin_path = {}) {
-    RunResult r;
-    const fs::path out = P(".stdout" + tag), err = P(".stderr" + tag);
     const auto t0 = Clock::now();
+    return Wait(Start(KNOTCAST_BIN, args, tag, stdin_path), t0, timeout_s, tag);
+  }
+
+  // Starts `program` with `args` in the temporary directory, its output to
+  // files named by `tag`; Wait() collects it.
+  pid_t Start(const std::string& program, const std::vector<std::string>& args, const std::string& tag = "",
+              const fs::path& stdin_path = {}) {
+    const fs::path out = P(".stdout" + tag), err = P(".stderr" + tag);
     const pid_t pid = fork();
     if (pid == 0) {
       const int o = open(out.c_str(), O_WRONLY | O_CREAT | O_TRUNC, 0644);
@@ -118,7 +124,7 @@ class CliTest : public ::testing::Test {
         dup2(i, 0);
       }
       std::vector<char*> argv;
-      std::string bin = KNOTCAST_BIN;
+      std::string bin = program;
       argv.push_back(bin.data());
       std::vector<std::string> copy = args;
       for (std::string& a : copy) argv.push_back(a.data());
@@ -127,6 +133,13 @@ class CliTest : public ::testing::Test {
       _exit(127);
     }
     EXPECT_GT(pid, 0);
+    return pid;
+  }
+
+  // Waits for `pid` (started at `t0`); kills it after `timeout_s` seconds.
+  RunResult Wait(pid_t pid, Clock::time_point t0, int timeout_s = 60, const std::string& tag = "") {
+    RunResult r;
+    const fs::path out = P(".stdout" + tag), err = P(".stderr" + tag);
     int status = 0;
     for (;;) {
       const pid_t w = waitpid(pid, &status, WNOHANG);
@@ -743,6 +756,26 @@ TEST_F(CliTest, DecodeToAviKeepsFrameCountAndSize) {
   }
   EXPECT_EQ(n, 30);
   EXPECT_NEAR(cap.get(cv::CAP_PROP_FPS), 30.0, 1e-3);
+}
+
+TEST_F(CliTest, DecodePastAFileSizeLimitFailsCleanly) {
+  // A write past RLIMIT_FSIZE fails as one past a full disk does. OpenCV's
+  // writer does not report it: a truncated avi or mp4 was kept, exit 0.
+  const fs::path kc = EncodedClip(30);
+  auto limited = [&](int kib, const std::string& out) {
+    const auto t0 = Clock::now();
+    return Wait(Start("/bin/bash", {"-c", "ulimit -f " + std::to_string(kib) + "; exec \"$0\" \"$@\"", KNOTCAST_BIN,
+                                    "decode", kc.string(), "-o", out}),
+                t0);
+  };
+  for (const std::string out : {"out.avi", "out.mp4", "out.y4m"}) {
+    const RunResult whole = limited(100000, out);
+    ASSERT_EQ(whole.code, 0) << out << ": " << Describe(whole);
+    const uintmax_t size = fs::file_size(P(out));
+    fs::remove(P(out));
+    ASSERT_GT(size, 4096u) << out;
+    ExpectCleanFailure(limited(int(size / 1024 / 2), out), P(out), out + " past half its size");
+  }
 }
 
 TEST_F(CliTest, OddSizeRoundTrip) {
