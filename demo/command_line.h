@@ -4,6 +4,7 @@
 #define KNOTCAST_DEMO_COMMAND_LINE_H_
 
 #include <sys/stat.h>
+#include <unistd.h>
 
 #include <cstdio>
 #include <cstdlib>
@@ -70,6 +71,17 @@ inline int Fail(const Status& s) { return Fail(s.message()); }
 inline bool SameFile(const std::string& a, const std::string& b) {
   struct stat sa, sb;
   return stat(a.c_str(), &sa) == 0 && stat(b.c_str(), &sb) == 0 && sa.st_dev == sb.st_dev && sa.st_ino == sb.st_ino;
+}
+
+// True when a file can be made at `path`: no directory is there, and the
+// directory it would go in exists and takes new files. For outputs written
+// after the work, checked before it.
+inline bool CanCreate(const std::string& path) {
+  struct stat st;
+  if (stat(path.c_str(), &st) == 0 && S_ISDIR(st.st_mode)) return false;
+  const size_t slash = path.find_last_of('/');
+  const std::string dir = slash == std::string::npos ? "." : slash == 0 ? "/" : path.substr(0, slash);
+  return stat(dir.c_str(), &st) == 0 && S_ISDIR(st.st_mode) && access(dir.c_str(), W_OK | X_OK) == 0;
 }
 
 // Reads option `name` into *out when given; false (with *err set) when it is

@@ -228,6 +228,19 @@ std::set<std::string> With(std::set<std::string> names, std::initializer_list<st
   return names;
 }
 
+// The figures' files (--stats, --json), written after the work: a path that
+// cannot take them fails before it, not after the main output is made.
+bool FiguresPathsOk(const Args& a, std::string* err) {
+  for (const char* name : {"--stats", "--json"}) {
+    const auto it = a.options.find(name);
+    if (it != a.options.end() && !kd::CanCreate(it->second)) {
+      *err = "cannot write " + it->second;
+      return false;
+    }
+  }
+  return true;
+}
+
 bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
   o->face = !a.flags.count("--no-face");
   using knotcast::InbetweenKind;
@@ -268,6 +281,7 @@ int Encode(int argc, char** argv) {
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
+  if (!FiguresPathsOk(a, &err)) return Fail(err);
   kd::EncodeOptions o;
   if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
   if (SameFile(a.positional[0], a.options["-o"])) return Fail("output " + a.options["-o"] + " is the input");
@@ -289,6 +303,7 @@ int Decode(int argc, char** argv) {
   if (!Parse(argc, argv, 2, {"-o", "--stats"}, {}, &a, &err)) return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDecodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("decode needs IN.kc and -o OUT (see --help)");
+  if (!FiguresPathsOk(a, &err)) return Fail(err);
   if (SameFile(a.positional[0], a.options["-o"])) return Fail("output " + a.options["-o"] + " is the input");
   auto st = kd::DecodeFile(a.positional[0], a.options["-o"]);
   if (!st.ok()) return Fail(st.status());
@@ -363,6 +378,7 @@ int Send(int argc, char** argv) {
   if (a.flags.count("help")) return std::fputs(kSendHelp, stdout), 0;
   if (a.positional.size() != 1) return Fail("send takes one INPUT (see --help)");
   if (!a.options.count("--to")) return Fail("send needs --to HOST:PORT");
+  if (!FiguresPathsOk(a, &err)) return Fail(err);
   knotcast::net::SenderConfig sc;
   if (a.options.count("--key")) {
     auto key = knotcast::net::ReadSealKey(a.options["--key"]);
@@ -425,6 +441,7 @@ int Recv(int argc, char** argv) {
   if (a.flags.count("help")) return std::fputs(kRecvHelp, stdout), 0;
   if (!a.positional.empty()) return Fail("recv takes no INPUT (see --help)");
   if (!a.options.count("-o")) return Fail("recv needs -o OUT");
+  if (!FiguresPathsOk(a, &err)) return Fail(err);
   const std::string out = a.options["-o"];
   std::optional<kd::AvatarDriver> avatar;
   if (a.options.count("--avatar")) {
@@ -497,6 +514,7 @@ int Demo(int argc, char** argv) {
              With(kEncodeFlags, {"--no-net"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kDemoHelp, stdout), 0;
+  if (!FiguresPathsOk(a, &err)) return Fail(err);
   const bool net = !a.flags.count("--no-net");
   knotcast::net::SenderConfig sc;
   if (a.options.count("--impair")) {

@@ -1324,6 +1324,43 @@ TEST_F(CliTest, AnimateRetargetDrivesAnotherFace) {
                      P("bad.y4m"), "knot count differs");
 }
 
+TEST_F(CliTest, AnUnwritableFiguresPathFailsBeforeTheWork) {
+  // --stats and --json files are written after the work; a path that cannot
+  // be written was found only then, and the run's main output stayed behind.
+  WriteClip("clip.y4m", 10);
+  fs::create_directory(P("dir.json"));
+  for (const std::string bad : {"no/such/dir/f.json", "dir.json"}) {
+    ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face", "--stats", bad}), P("a.kc"),
+                       "encode --stats " + bad);
+    ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
+    ExpectCleanFailure(Knotcast({"decode", "a.kc", "-o", "out.y4m", "--stats", bad}), P("out.y4m"),
+                       "decode --stats " + bad);
+    ExpectCleanFailure(Knotcast({"recv", "--stdin", "-o", "r.y4m", "--json", bad}, 60, "", P("a.kc")), P("r.y4m"),
+                       "recv --stdin --json " + bad);
+    ExpectCleanFailure(Knotcast({"demo", "clip.y4m", "--no-net", "--no-face", "--out", "d", "--json", bad}), P("d"),
+                       "demo --json " + bad);
+    fs::remove(P("a.kc"));
+    // recv --listen refuses at once instead of after its wait for a sender.
+    const RunResult listen = Knotcast({"recv", "--listen", std::to_string(FreeUdpPort()), "-o", "r.y4m", "--json", bad});
+    ExpectCleanFailure(listen, P("r.y4m"), "recv --listen --json " + bad);
+    EXPECT_LT(listen.seconds, 1.0) << "recv --listen --json " << bad;
+    // send refuses before it sends anything.
+    const int sock = socket(AF_INET, SOCK_DGRAM, 0);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    socklen_t len = sizeof addr;
+    ASSERT_EQ(bind(sock, reinterpret_cast<sockaddr*>(&addr), sizeof addr), 0);
+    ASSERT_EQ(getsockname(sock, reinterpret_cast<sockaddr*>(&addr), &len), 0);
+    const RunResult sent = Knotcast({"send", "clip.y4m", "--no-face", "--to",
+                                     "127.0.0.1:" + std::to_string(ntohs(addr.sin_port)), "--json", bad});
+    ExpectCleanFailure(sent, P("never"), "send --json " + bad);
+    char byte;
+    EXPECT_LT(recv(sock, &byte, 1, MSG_DONTWAIT), 0) << "send --json " << bad << " sent a datagram";
+    close(sock);
+  }
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
