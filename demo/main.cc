@@ -58,7 +58,7 @@ const char* kUsage =
     "  decode IN.kc -o OUT.y4m|OUT.avi|OUT.mp4 [--stats FILE.json]\n"
     "  send INPUT --to HOST:PORT [encode's options] [--impair SPEC] [--json FILE] [--key FILE]\n"
     "  recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE] [--key FILE]\n"
-    "       or   recv --stdin -o OUT.y4m < IN.kc\n"
+    "       or   recv --stdin -o OUT.y4m [--json FILE] < IN.kc\n"
     "  keygen -o FILE     a new 32-byte key for send/recv --key (mode 0600)\n"
     "  demo [INPUT] [encode's options] [--impair SPEC] [--no-net] [--out DIR] [--roi x,y,w,h] [--json FILE]\n"
     "  bench [INPUT...] --out DIR [--codecs LIST] [--kbps LIST] [--roi x,y,w,h]   rate-quality against\n"
@@ -82,14 +82,15 @@ const char* kSendHelp =
 
 const char* kRecvHelp =
     "usage: knotcast recv --listen PORT -o OUT.y4m [--show] [--json FILE] [--avatar IMAGE]\n"
-    "       knotcast recv --stdin -o OUT.y4m < IN.kc\n"
+    "       knotcast recv --stdin -o OUT.y4m [--json FILE] < IN.kc\n"
     "Receives one stream from knotcast send and writes every frame it rebuilds (lost records are\n"
     "concealed: the output never stops); ends when the sender says so or after 3 s of silence.\n"
     "  --listen PORT     UDP port to listen on, 1..65535\n"
     "  -o OUT            y4m, avi or mp4, written whole or not at all\n"
     "  --show            also show the frames in a window, when a display exists\n"
     "  --stdin           read a .kc file's packets from standard input instead of the network\n"
-    "  --json FILE       write the figures as JSON\n"
+    "  --json FILE       write the figures as JSON (with --stdin decode's: frames, duration_s, bytes,\n"
+    "                    kbps, fps)\n"
     "  --key FILE        take only datagrams sealed under the key in FILE (send --key); the rest are\n"
     "                    rejected and counted\n"
     "  --avatar IMAGE    show the face in IMAGE moved by the stream's knots instead of the stream's\n"
@@ -477,6 +478,10 @@ int Recv(int argc, char** argv) {
     if (!ds.ok()) return Fail(ds.status());
     std::printf("received %zu frames from stdin\n", ds->frames);
     avatar_note();
+    if (a.options.count("--json")) {
+      auto w = kd::WriteTextFile(a.options["--json"], ds->Json().str());
+      if (!w.ok()) return Fail(w);
+    }
     return 0;
   }
   knotcast::net::ReceiverConfig rc;

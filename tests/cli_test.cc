@@ -1361,6 +1361,17 @@ TEST_F(CliTest, AnUnwritableFiguresPathFailsBeforeTheWork) {
   }
 }
 
+TEST_F(CliTest, RecvFromStdinWritesItsJson) {
+  // recv --stdin took --json and wrote nothing.
+  const fs::path kc = EncodedClip(20);
+  const RunResult r = Knotcast({"recv", "--stdin", "-o", "r.y4m", "--json", "r.json"}, 60, "", kc);
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  const std::string j = ReadText(P("r.json"));
+  EXPECT_EQ(JsonNumber(j, "frames"), 20) << j;
+  EXPECT_EQ(JsonNumber(j, "bytes"), double(fs::file_size(kc))) << j;
+  EXPECT_EQ(ParseY4m(P("r.y4m")).frames, 20);
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
