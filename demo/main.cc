@@ -467,6 +467,7 @@ int Recv(int argc, char** argv) {
     char tmp[] = "/tmp/knotcast_stdin_XXXXXX";
     const int fd = mkstemp(tmp);
     if (fd < 0) return Fail("cannot make a temporary file");
+    kd::AddTemporary(tmp);
     std::vector<char> buf(1 << 16);
     ssize_t n;
     bool ok = true;
@@ -475,6 +476,7 @@ int Recv(int argc, char** argv) {
     auto ds = ok ? kd::DecodeFile(tmp, out, avatar_ptr)
                  : knotcast::Result<kd::DecodeStats>(knotcast::IoError("cannot read stdin"));
     unlink(tmp);
+    kd::ForgetTemporary(tmp);
     if (!ds.ok()) return Fail(ds.status());
     std::printf("received %zu frames from stdin\n", ds->frames);
     avatar_note();
@@ -1007,6 +1009,16 @@ int Bench(int argc, char** argv) {
   return Fail("unknown bench suite " + suite + " (rd, scaling, speed, params, animation, naive-pixels)");
 }
 
+// SIGINT, SIGTERM: the temporaries go, one line is said, and the exit is
+// 128 + the signal, as a shell reports a killed program.
+static void OnInterrupt(int sig) {
+  kd::RemoveTemporaries();
+  static const char kLine[] = "knotcast: interrupted\n";
+  if (write(STDERR_FILENO, kLine, sizeof kLine - 1) < 0) {
+  }
+  _exit(128 + sig);
+}
+
 int main(int argc, char** argv) {
   if (argc < 2) return std::fputs("knotcast: missing command (try knotcast --help)\n", stderr), 2;
   // One thread: the codec is built for one core, and its speed figures are one core's.
@@ -1025,6 +1037,13 @@ int main(int argc, char** argv) {
   // A write past a file size limit then fails (EFBIG) and is reported, its
   // temporary removed, instead of the signal killing the program.
   std::signal(SIGXFSZ, SIG_IGN);
+  for (const int sig : {SIGINT, SIGTERM}) {
+    struct sigaction now {}, before {};
+    now.sa_handler = OnInterrupt;
+    sigemptyset(&now.sa_mask);
+    // A signal ignored from the start (a background job) stays ignored.
+    if (sigaction(sig, nullptr, &before) == 0 && before.sa_handler != SIG_IGN) sigaction(sig, &now, nullptr);
+  }
   // Errors are reported in one line of our own; FFmpeg's and OpenCV's logs would add more.
   setenv("OPENCV_FFMPEG_LOGLEVEL", "-8", 0);
   cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);

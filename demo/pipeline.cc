@@ -24,16 +24,20 @@ FrameView ViewOf(const cv::Mat& m) {
 
 Status WriteTextFile(const std::string& path, const std::string& text) {
   const std::string tmp = PartialPath(path);
+  AddTemporary(tmp);
   {
     std::ofstream f(tmp, std::ios::trunc);
     f << text << "\n";
     f.flush();
     if (!f) {
       std::remove(tmp.c_str());
+      ForgetTemporary(tmp);
       return IoError("cannot write " + path);
     }
   }
-  return MoveIntoPlace(tmp, path);
+  const Status moved = MoveIntoPlace(tmp, path);
+  ForgetTemporary(tmp);
+  return moved;
 }
 
 JsonObject EncodeStats::Json() const {
@@ -195,7 +199,10 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.frames = st.per_frame.size();
   if (st.frames == 0) return IoError("no frames in video " + input);
   if (writer) {
-    KNOTCAST_RETURN_IF_ERROR(writer->Finish());
+    AddTemporary(output + ".part");  // what ContainerWriter::Finish writes first
+    const Status finished = writer->Finish();
+    ForgetTemporary(output + ".part");
+    KNOTCAST_RETURN_IF_ERROR(finished);
     st.bytes = writer->bytes();
   } else {
     st.bytes = 4 + FramedPacketSize(EncodeStreamHeader(info).size());

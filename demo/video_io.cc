@@ -1,7 +1,12 @@
 #include "video_io.h"
 
+#include <unistd.h>
+
+#include <atomic>
 #include <cmath>
+#include <cstring>
 #include <fstream>
+#include <mutex>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -16,7 +21,42 @@ std::string Extension(const std::string& path) {
   return e;
 }
 
+// Fixed slots, so that a signal handler reads them without locks or
+// allocation; `used` is set after the path is written and cleared before
+// it is reused.
+struct TemporarySlot {
+  std::atomic<bool> used{false};
+  char path[4096];
+};
+TemporarySlot g_temporaries[16];
+std::mutex g_temporaries_mu;
+
 }  // namespace
+
+void AddTemporary(const std::string& path) {
+  std::lock_guard<std::mutex> lock(g_temporaries_mu);
+  if (path.size() >= sizeof(TemporarySlot::path)) return;
+  for (TemporarySlot& t : g_temporaries)
+    if (!t.used.load()) {
+      std::memcpy(t.path, path.c_str(), path.size() + 1);
+      t.used.store(true);
+      return;
+    }
+}
+
+void ForgetTemporary(const std::string& path) {
+  std::lock_guard<std::mutex> lock(g_temporaries_mu);
+  for (TemporarySlot& t : g_temporaries)
+    if (t.used.load() && path == t.path) {
+      t.used.store(false);
+      return;
+    }
+}
+
+void RemoveTemporaries() {
+  for (TemporarySlot& t : g_temporaries)
+    if (t.used.load()) unlink(t.path);
+}
 
 std::string PartialPath(const std::string& path) {
   const size_t slash = path.find_last_of('/');
@@ -106,6 +146,7 @@ Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, in
   s->height_ = height;
   const std::string ext = Extension(path);
   if (ext == "y4m") {
+    AddTemporary(s->tmp_);
     s->y4m_ = std::fopen(s->tmp_.c_str(), "wb");
     if (!s->y4m_) return IoError("cannot write " + path);
     std::fprintf(s->y4m_, "YUV4MPEG2 W%d H%d F%u:%u Ip A1:1 C420jpeg\n", width, height, fps_num, fps_den);
@@ -115,6 +156,7 @@ Result<std::unique_ptr<VideoSink>> VideoSink::Create(const std::string& path, in
       return InvalidArgument("output " + path + ": a " + std::to_string(width) + "x" + std::to_string(height) +
                              " picture needs .y4m output (avi and mp4 need even sizes)");
     const int fourcc = ext == "avi" ? cv::VideoWriter::fourcc('F', 'F', 'V', '1') : cv::VideoWriter::fourcc('m', 'p', '4', 'v');
+    AddTemporary(s->tmp_);
     try {
       s->writer_.open(s->tmp_, cv::CAP_FFMPEG, fourcc, double(fps_num) / fps_den, cv::Size(width, height));
     } catch (const cv::Exception&) {
@@ -131,6 +173,7 @@ VideoSink::~VideoSink() {
   if (y4m_) std::fclose(y4m_);
   if (writer_.isOpened()) writer_.release();
   std::remove(tmp_.c_str());
+  ForgetTemporary(tmp_);
 }
 
 Status VideoSink::Write(const cv::Mat& bgr) {
@@ -179,7 +222,9 @@ Status VideoSink::Close() {
     }
     if (read != frames_) return IoError("cannot write " + path_ + ": the file does not read back whole");
   }
-  KNOTCAST_RETURN_IF_ERROR(MoveIntoPlace(tmp_, path_));
+  const Status moved = MoveIntoPlace(tmp_, path_);
+  ForgetTemporary(tmp_);
+  KNOTCAST_RETURN_IF_ERROR(moved);
   closed_ = true;
   return Status::Ok();
 }

@@ -66,6 +66,13 @@ std::string PartialPath(const std::string& path);
 // Renames the finished `partial` to `path`; on failure removes it.
 Status MoveIntoPlace(const std::string& partial, const std::string& path);
 
+// Temporaries a signal must not leave behind, such as a VideoSink's:
+// RemoveTemporaries() unlinks those added and not yet forgotten, and is
+// async-signal-safe (for a SIGINT or SIGTERM handler).
+void AddTemporary(const std::string& path);
+void ForgetTemporary(const std::string& path);
+void RemoveTemporaries();
+
 // The picture as an OpenCV matrix over the same bytes (no copy), and an
 // 8-bit BGR matrix copied into a picture.
 inline cv::Mat AsMat(const Image& im) { return cv::Mat(im.height, im.width, CV_8UC3, const_cast<uint8_t*>(im.pixels.data())); }

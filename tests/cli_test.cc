@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <functional>
 #include <random>
 #include <regex>
 #include <thread>
@@ -1370,6 +1371,67 @@ TEST_F(CliTest, RecvFromStdinWritesItsJson) {
   EXPECT_EQ(JsonNumber(j, "frames"), 20) << j;
   EXPECT_EQ(JsonNumber(j, "bytes"), double(fs::file_size(kc))) << j;
   EXPECT_EQ(ParseY4m(P("r.y4m")).frames, 20);
+}
+
+// The copy of its standard input that process `pid` (recv --stdin) has open; empty when none.
+std::string OpenStdinCopy(pid_t pid) {
+  std::error_code ec;
+  for (fs::directory_iterator e("/proc/" + std::to_string(pid) + "/fd", ec), end; !ec && e != end; e.increment(ec)) {
+    const std::string target = fs::read_symlink(e->path(), ec).string();
+    if (target.rfind("/tmp/knotcast_stdin_", 0) == 0) return target;
+  }
+  return "";
+}
+
+// Whether process `pid` has a handler for `sig` (its SigCgt in /proc).
+bool Catches(pid_t pid, int sig) {
+  std::ifstream f("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(f, line))
+    if (line.rfind("SigCgt:", 0) == 0) return (std::stoull(line.substr(7), nullptr, 16) >> (sig - 1)) & 1;
+  return false;
+}
+
+TEST_F(CliTest, AnInterruptLeavesNoTemporaries) {
+  // SIGINT or SIGTERM in the middle of a run: a non-zero exit with one line,
+  // and no temporary left (the signal's default action left them all).
+  WriteClip("clip.y4m", 300);
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face"}).code, 0);
+  // When `ready` (waited for at most 20 s), `sig`.
+  auto signal_when = [&](pid_t pid, const std::function<bool()>& ready, int sig) {
+    const auto t0 = Clock::now();
+    while (!ready() && Clock::now() - t0 < std::chrono::seconds(20))
+      std::this_thread::sleep_for(std::chrono::milliseconds(1));
+    EXPECT_TRUE(ready()) << "the run never got ready";
+    kill(pid, sig);
+  };
+  {
+    const auto t0 = Clock::now();
+    const pid_t pid = Start(KNOTCAST_BIN, {"encode", "clip.y4m", "-o", "b.kc", "--no-face"});
+    // Once the program runs (it encodes for seconds then).
+    signal_when(pid, [&] { return Catches(pid, SIGINT); }, SIGINT);
+    ExpectCleanFailure(Wait(pid, t0), P("b.kc"), "encode, SIGINT");
+  }
+  for (const int sig : {SIGINT, SIGTERM}) {
+    const auto t0 = Clock::now();
+    const pid_t pid = Start(KNOTCAST_BIN, {"decode", "a.kc", "-o", "out.avi"});
+    signal_when(pid, [&] { return fs::exists(P(".part-out.avi")); }, sig);
+    ExpectCleanFailure(Wait(pid, t0), P("out.avi"), "decode, signal " + std::to_string(sig));
+  }
+  // recv --stdin, its standard input held open: its copy of it is removed.
+  ASSERT_EQ(mkfifo(P("fifo").c_str(), 0600), 0);
+  const auto t0 = Clock::now();
+  const pid_t pid = Start(KNOTCAST_BIN, {"recv", "--stdin", "-o", "r.y4m"}, "", P("fifo"));
+  const int fifo = open(P("fifo").c_str(), O_WRONLY);
+  ASSERT_GE(fifo, 0);
+  const std::vector<uint8_t> kc = ReadBytes(P("a.kc"));
+  ASSERT_EQ(write(fifo, kc.data(), kc.size() / 2), ssize_t(kc.size() / 2));
+  std::string copy;
+  signal_when(pid, [&] { return !(copy = OpenStdinCopy(pid)).empty(); }, SIGTERM);
+  const RunResult r = Wait(pid, t0);
+  close(fifo);
+  ExpectCleanFailure(r, P("r.y4m"), "recv --stdin, SIGTERM");
+  EXPECT_FALSE(copy.empty() || fs::exists(copy)) << copy << " was left behind";
 }
 
 TEST_F(CliTest, UnknownCommandFails) {
