@@ -134,7 +134,7 @@ bool SettingsFrom(const Args& a, KnotMapSettings* s, std::string* err) {
 int Keys(const Args& a) {
   if (a.positional.size() != 2 || !a.options.count("-o")) return Fail("animate keys needs INPUT and -o KEYS.json");
   int every = 4, knots = 48, grid = 0;
-  double frames = 0;
+  size_t frames = 0;
   std::string err;
   if (!NumberOption(a, "--every", 1, 1000, &every, &err) || !NumberOption(a, "--frames", 0, 1e7, &frames, &err) ||
       !NumberOption(a, "--grid", 0, 32, &grid, &err) ||

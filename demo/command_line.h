@@ -6,11 +6,13 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <cstdio>
 #include <cstdlib>
 #include <map>
 #include <set>
 #include <string>
+#include <type_traits>
 #include <utility>
 #include <vector>
 
@@ -52,10 +54,20 @@ inline bool Parse(int argc, char** argv, int first, const std::set<std::string>&
   return true;
 }
 
+// A plain decimal number ("8", "0.5", "-2") in [lo, hi]. strtod alone would
+// also take hexadecimal, inf, exponents and leading blanks.
 inline bool ToNumber(const std::string& s, double lo, double hi, double* v) {
+  const size_t first = !s.empty() && s[0] == '-' ? 1 : 0;
+  bool digit = false, point = false;
+  for (size_t i = first; i < s.size(); ++i) {
+    if (s[i] >= '0' && s[i] <= '9') digit = true;
+    else if (s[i] == '.' && !point) point = true;
+    else return false;
+  }
+  if (!digit) return false;
   char* end = nullptr;
   const double d = std::strtod(s.c_str(), &end);
-  if (s.empty() || *end != '\0' || !(d >= lo && d <= hi)) return false;
+  if (*end != '\0' || !(d >= lo && d <= hi)) return false;
   *v = d;
   return true;
 }
@@ -85,15 +97,16 @@ inline bool CanCreate(const std::string& path) {
 }
 
 // Reads option `name` into *out when given; false (with *err set) when it is
-// not a number in [lo, hi].
+// not a number in [lo, hi], or for an integer *out not a whole one.
 template <typename T>
 inline bool NumberOption(const Args& a, const char* name, double lo, double hi, T* out, std::string* err) {
   const auto it = a.options.find(name);
   if (it == a.options.end()) return true;
+  constexpr bool whole = std::is_integral_v<T>;
   double v;
-  if (!ToNumber(it->second, lo, hi, &v)) {
+  if (!ToNumber(it->second, lo, hi, &v) || (whole && v != std::floor(v))) {
     char range[96];
-    std::snprintf(range, sizeof range, "%s must be a number %g..%g", name, lo, hi);
+    std::snprintf(range, sizeof range, "%s must be a %s %g..%g", name, whole ? "whole number" : "number", lo, hi);
     *err = range;
     return false;
   }

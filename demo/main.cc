@@ -6,6 +6,7 @@
 
 #include <algorithm>
 #include <cerrno>
+#include <cmath>
 #include <csignal>
 
 #include <cstdio>
@@ -345,9 +346,8 @@ bool ParseHostPort(const std::string& s, std::string* host, int* port) {
   if (colon == std::string::npos || colon == 0) return false;
   *host = s.substr(0, colon);
   if (host->size() > 2 && host->front() == '[' && host->back() == ']') *host = host->substr(1, host->size() - 2);
-  char* end = nullptr;
-  const long p = std::strtol(s.c_str() + colon + 1, &end, 10);
-  if (!end || *end || p < 1 || p > 65535) return false;
+  double p;
+  if (!ToNumber(s.substr(colon + 1), 1, 65535, &p) || p != std::floor(p)) return false;
   *port = int(p);
   return true;
 }
@@ -877,7 +877,7 @@ int BenchParams(Args& a) {
 
 int BenchAnimation(Args& a) {
   int every = 4;
-  double frames = 0;
+  size_t frames = 0;
   std::string err;
   if (!NumberOption(a, "--every", 2, 1000, &every, &err) || !NumberOption(a, "--frames", 0, 1e7, &frames, &err))
     return Fail(err);

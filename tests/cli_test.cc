@@ -1434,6 +1434,25 @@ TEST_F(CliTest, AnInterruptLeavesNoTemporaries) {
   EXPECT_FALSE(copy.empty() || fs::exists(copy)) << copy << " was left behind";
 }
 
+TEST_F(CliTest, NumbersArePlainDecimalsAndCountsWhole) {
+  // strtod took hexadecimal, inf and exponents, and a count was cut to an integer.
+  WriteClip("clip.y4m", 5);
+  const std::vector<std::pair<std::string, std::string>> bad = {
+      {"--kbps", "0x10"}, {"--kbps", "inf"},  {"--kbps", "nan"},         {"--kbps", "1e1"},
+      {"--kbps", " 8"},   {"--kbps", "8 "},   {"--knots", "4.5"},        {"--knots", "0x20"},
+      {"--step", "2.5"},  {"--quality", "."}, {"--packet-interval", "+2"}, {"--face-weight", "-"}};
+  for (const auto& [option, value] : bad)
+    ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face", option, value}), P("a.kc"),
+                       option + " " + value);
+  ExpectCleanFailure(Knotcast({"recv", "--listen", "0x1000", "-o", "r.y4m"}), P("r.y4m"), "--listen 0x1000");
+  ExpectCleanFailure(Knotcast({"send", "clip.y4m", "--to", "127.0.0.1:0x1000"}), P("never"), "--to port 0x1000");
+  ExpectCleanFailure(Knotcast({"bench", "clip.y4m", "--kbps", "4,0x8", "--out", "b"}), P("b"), "--kbps 4,0x8");
+  // Plain decimals still go, a whole count with a point too.
+  const RunResult ok =
+      Knotcast({"encode", "clip.y4m", "-o", "a.kc", "--no-face", "--kbps", "8.5", "--knots", "40.0", "--step", "06"});
+  EXPECT_EQ(ok.code, 0) << Describe(ok);
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
