@@ -1,6 +1,7 @@
 // knotcast: the command-line program. See ../shared/DESIGN.md for the contract
 // and `knotcast COMMAND --help` for each command.
 #include <malloc.h>
+#include <strings.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -155,7 +156,7 @@ const char* kBenchHelp =
 const char* kEncodeHelp =
     "usage: knotcast encode INPUT -o OUT.kc [options]\n"
     "Encodes any video OpenCV reads (y4m, avi, mp4, ...) into a knotcast stream.\n"
-    "  -o OUT.kc         output file (written whole or not at all)\n"
+    "  -o OUT.kc         output file, named .kc (written whole or not at all)\n"
     "  --kbps N          target bitrate of the whole stream, keyframes included (default 8); 0: fixed quality\n"
     "  --quality Q       keyframe picture quality 1..100 when --kbps 0 (default 50)\n"
     "  --keyframe-codec av1|webp  how keyframe pictures are coded (default av1: 20-50 % fewer bytes\n"
@@ -276,6 +277,24 @@ bool EncodeOptionsFrom(const Args& a, kd::EncodeOptions* o, std::string* err) {
          NumberOption(a, "--view-candidates", 0, 64, &o->view_candidates, err);
 }
 
+// Each input opens as a video, before anything is made or said (a suite's
+// progress lines), and `roi`, when given, lies inside each picture.
+knotcast::Status CheckInputs(const std::vector<std::string>& inputs, const kd::Region& roi) {
+  for (const std::string& input : inputs) {
+    int width = 320, height = 240;  // the rate-quality suite's synthetic clip
+    if (input != kd::kSyntheticInput) {
+      auto probe = kd::VideoSource::Open(input);
+      if (!probe.ok()) return probe.status();
+      width = probe.value()->width(), height = probe.value()->height();
+    }
+    if (!roi.whole() && (roi.x + roi.width > width || roi.y + roi.height > height))
+      return knotcast::InvalidArgument("--roi " + std::to_string(roi.x) + "," + std::to_string(roi.y) + "," +
+                                       std::to_string(roi.width) + "," + std::to_string(roi.height) + " is not inside " +
+                                       input + "'s " + std::to_string(width) + "x" + std::to_string(height) + " picture");
+  }
+  return knotcast::Status::Ok();
+}
+
 int Encode(int argc, char** argv) {
   Args a;
   std::string err;
@@ -284,6 +303,9 @@ int Encode(int argc, char** argv) {
   if (a.flags.count("help")) return std::fputs(kEncodeHelp, stdout), 0;
   if (a.positional.size() != 1 || !a.options.count("-o")) return Fail("encode needs INPUT and -o OUT.kc (see --help)");
   if (!FiguresPathsOk(a, &err)) return Fail(err);
+  const std::string& out = a.options["-o"];
+  if (out.size() < 4 || strcasecmp(out.c_str() + out.size() - 3, ".kc") != 0 || out[out.size() - 4] == '/')
+    return Fail("output " + out + " must end in .kc");
   kd::EncodeOptions o;
   if (!EncodeOptionsFrom(a, &o, &err)) return Fail(err);
   if (SameFile(a.positional[0], a.options["-o"])) return Fail("output " + a.options["-o"] + " is the input");
@@ -538,7 +560,7 @@ int Demo(int argc, char** argv) {
   kd::Region roi;
   if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &roi)) return Fail("--roi must be x,y,w,h");
   const std::string dir = a.options.count("--out") ? a.options["--out"] : "knotcast-demo";
-  if (auto probe = kd::VideoSource::Open(input); !probe.ok()) return Fail(probe.status());  // before making anything
+  if (auto s = CheckInputs({input}, roi); !s.ok()) return Fail(s);  // before making anything
   if (mkdir(dir.c_str(), 0755) != 0 && errno != EEXIST) return Fail("cannot create " + dir);
   const std::string kc = dir + "/demo.kc", dec = dir + "/decoded.y4m", side = dir + "/side_by_side.mp4",
                     frozen = dir + "/frozen.y4m", file_dec = dir + "/decoded_from_file.y4m";
@@ -705,6 +727,7 @@ int BenchRateQuality(Args& a) {
   if (!EncodeOptionsFrom(a, &c.knotcast, &err)) return Fail(err);
   c.inputs = a.positional;
   if (c.inputs.empty()) c.inputs = {kDefaultClip, kSecondClip, kd::kSyntheticInput};
+  if (auto s = CheckInputs(c.inputs, c.roi); !s.ok()) return Fail(s);
   c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
   c.keep_streams = a.flags.count("--keep") > 0;
   c.progress = ProgressLine();
@@ -753,6 +776,7 @@ int BenchScaling(Args& a) {
   if (!EncodeOptionsFrom(a, &c.knotcast, &err)) return Fail(err);
   if (a.positional.size() > 1) return Fail("the scaling suite takes one input");
   c.input = a.positional.empty() ? kDefaultClip : a.positional[0];
+  if (auto s = CheckInputs({c.input}, {}); !s.ok()) return Fail(s);
   c.out_dir = a.options.count("--out") ? a.options["--out"] : "knotcast-bench";
   c.progress = ProgressLine();
   auto r = kd::RunScaling(c);
@@ -779,6 +803,7 @@ int BenchSpeed(Args& a) {
     return Fail(err);
   if (a.positional.size() > 1) return Fail("the speed suite takes one input");
   c.input = a.positional.empty() ? kDefaultClip : a.positional[0];
+  if (auto s = CheckInputs({c.input}, {}); !s.ok()) return Fail(s);
   std::error_code ec;
   const std::filesystem::path self = std::filesystem::read_symlink("/proc/self/exe", ec);
   if (ec) return Fail("cannot find the knotcast program's own path");
@@ -840,6 +865,7 @@ int BenchParams(Args& a) {
   if (a.options.count("--roi") && !kd::ParseRegion(a.options["--roi"], &c.roi)) return Fail("--roi must be x,y,w,h");
   std::vector<std::string> inputs = a.positional;
   if (inputs.empty()) inputs.push_back(kDefaultClip);
+  if (auto s = CheckInputs(inputs, c.roi); !s.ok()) return Fail(s);
   TempDir dir;
   if (dir.path().empty()) return Fail("cannot create a temporary directory");
   c.work_dir = dir.path();

@@ -1453,6 +1453,30 @@ TEST_F(CliTest, NumbersArePlainDecimalsAndCountsWhole) {
   EXPECT_EQ(ok.code, 0) << Describe(ok);
 }
 
+TEST_F(CliTest, EncodeOutputRoiAndBenchInputsAreChecked) {
+  WriteClip("clip.y4m", 10);
+  // encode -o takes only a .kc name (decode tells formats by the extension).
+  for (const std::string out : {"a.y4m", "a", "a.kc.txt"})
+    ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", out, "--no-face"}), P(out), "encode -o " + out);
+  ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "b.KC", "--no-face"}).code, 0);
+  // --roi inside the 240x176 picture.
+  for (const std::string roi : {"200,0,64,64", "0,150,64,64", "0,0,256,64"}) {
+    ExpectCleanFailure(Knotcast({"demo", "clip.y4m", "--no-net", "--no-face", "--out", "d", "--roi", roi}), P("d"),
+                       "demo --roi " + roi);
+    ExpectCleanFailure(Knotcast({"bench", "clip.y4m", "--out", "b", "--codecs", "x264", "--kbps", "8", "--frames", "2",
+                                 "--max-points", "2", "--roi", roi}), P("b"),
+                       "bench --roi " + roi);
+    ExpectCleanFailure(Knotcast({"bench", "--suite", "params", "clip.y4m", "--roi", roi}), P("never"),
+                       "bench --suite params --roi " + roi);
+  }
+  // bench on a clip it cannot read: one line, before anything is made.
+  std::ofstream(P("notes.avi")) << "not a video\n";
+  for (const std::string clip : {"missing.y4m", "notes.avi"}) {
+    ExpectCleanFailure(Knotcast({"bench", clip, "--out", "b", "--codecs", "x264"}), P("b"), "bench " + clip);
+    ExpectCleanFailure(Knotcast({"bench", "--suite", "params", clip}), P("never"), "bench --suite params " + clip);
+  }
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
