@@ -154,6 +154,7 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
   st.fps_num = info.fps_num;
   st.fps_den = info.fps_den;
   st.warning = tracker.value()->warning();
+  if (!src.warning().empty()) st.warning += (st.warning.empty() ? "" : "; ") + src.warning();
   RecordFraming framing(info);
   std::set<uint32_t> reused_slot;  // slots whose present view was shown again
   auto store = [&](const std::vector<EncodedFrame>& records) -> Status {

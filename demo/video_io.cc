@@ -3,10 +3,13 @@
 #include <unistd.h>
 
 #include <atomic>
+#include <cctype>
 #include <cmath>
+#include <cstdlib>
 #include <cstring>
 #include <fstream>
 #include <mutex>
+#include <sstream>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
@@ -19,6 +22,53 @@ std::string Extension(const std::string& path) {
   std::string e = path.substr(dot + 1);
   for (char& c : e) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
   return e;
+}
+
+// A note when the y4m file at `path` ends in a frame cut short, which
+// FFmpeg's reader drops without a word; empty when it does not, or when the
+// file is not one this can follow (an unknown colour space, frame headers
+// out of step).
+std::string Y4mCutShort(const std::string& path) {
+  std::ifstream f(path, std::ios::binary | std::ios::ate);
+  const std::streamoff size = f.tellg();
+  f.seekg(0);
+  std::string line;
+  if (!f || !std::getline(f, line) || line.rfind("YUV4MPEG2 ", 0) != 0) return "";
+  size_t w = 0, h = 0;
+  std::string c = "420";
+  std::istringstream tags(line.substr(10));
+  for (std::string t; tags >> t;) {
+    if (t[0] == 'W') w = std::strtoul(t.c_str() + 1, nullptr, 10);
+    if (t[0] == 'H') h = std::strtoul(t.c_str() + 1, nullptr, 10);
+    if (t[0] == 'C') c = t.substr(1);
+  }
+  const size_t luma = w * h, cw = (w + 1) / 2, ch = (h + 1) / 2;
+  size_t frame = 0;
+  if (c.rfind("420", 0) == 0) frame = luma + 2 * cw * ch;
+  else if (c.rfind("422", 0) == 0) frame = luma + 2 * cw * h;
+  else if (c.rfind("444alpha", 0) == 0) frame = 4 * luma;
+  else if (c.rfind("444", 0) == 0) frame = 3 * luma;
+  else if (c.rfind("mono", 0) == 0) frame = luma;
+  const size_t p = c.find('p');
+  if ((p != std::string::npos && p + 1 < c.size() && std::isdigit(static_cast<unsigned char>(c[p + 1]))) ||
+      (c.rfind("mono", 0) == 0 && c.size() > 4))
+    frame *= 2;  // 9 to 16 bits a sample
+  if (frame == 0) return "";
+  const uint64_t end = uint64_t(size);
+  auto cut = [&](uint64_t have) {
+    return path + " ends in a frame cut short (" + std::to_string(have) + " of its " + std::to_string(frame) +
+           " bytes), left out";
+  };
+  uint64_t pos = line.size() + 1;
+  while (pos < end) {
+    f.seekg(std::streamoff(pos));
+    if (!std::getline(f, line) || f.eof()) return cut(0);  // within the frame's header
+    if (line.rfind("FRAME", 0) != 0) return "";
+    const uint64_t data = pos + line.size() + 1;
+    if (data + frame > end) return cut(end - data);
+    pos = data + frame;
+  }
+  return "";
 }
 
 // Fixed slots, so that a signal handler reads them without locks or
@@ -117,6 +167,7 @@ Result<std::unique_ptr<VideoSource>> VideoSource::Open(const std::string& path) 
     return IoError("cannot read video " + path);
   }
   if (s->first_.type() != CV_8UC3) return Unsupported("video " + path + " is not 8-bit colour");
+  if (Extension(path) == "y4m") s->warning_ = Y4mCutShort(path);
   RationalFps(s->cap_.get(cv::CAP_PROP_FPS), &s->fps_num_, &s->fps_den_);
   const double count = s->cap_.get(cv::CAP_PROP_FRAME_COUNT);
   s->expected_frames_ = std::isfinite(count) && count >= 1 && count < 1e9 ? static_cast<uint32_t>(count) : 0;

@@ -29,6 +29,8 @@ class VideoSource {
   uint32_t fps_den() const { return fps_den_; }
   // Frames the file says it holds (an estimate for some containers); 0 when unknown.
   uint32_t expected_frames() const { return expected_frames_; }
+  // What the reader leaves out without failing (a y4m's last frame cut short); empty when nothing.
+  const std::string& warning() const { return warning_; }
 
  private:
   cv::VideoCapture cap_;
@@ -36,6 +38,7 @@ class VideoSource {
   bool first_pending_ = true;
   uint32_t fps_num_ = 30, fps_den_ = 1;
   uint32_t expected_frames_ = 0;
+  std::string warning_;
 };
 
 class VideoSink {

@@ -1477,6 +1477,25 @@ TEST_F(CliTest, EncodeOutputRoiAndBenchInputsAreChecked) {
   }
 }
 
+TEST_F(CliTest, AY4mCutShortGetsANote) {
+  // A .y4m whose last frame is cut short: its whole frames are encoded, and
+  // stderr says what was left out (the reader dropped it silently).
+  const fs::path src = WriteClip("clip.y4m", 10);
+  std::vector<uint8_t> d = ReadBytes(src);
+  d.resize(d.size() - 1000);
+  WriteBytes(P("cut.y4m"), d);
+  const RunResult r = Knotcast({"encode", "cut.y4m", "-o", "a.kc", "--no-face", "--stats", "s.json"});
+  ASSERT_EQ(r.code, 0) << Describe(r);
+  EXPECT_EQ(JsonNumber(ReadText(P("s.json")), "frames"), 9);
+  EXPECT_EQ(r.err.rfind("knotcast: note: ", 0), 0u) << r.err;
+  EXPECT_NE(r.err.find("cut short"), std::string::npos) << r.err;
+  EXPECT_EQ(std::count(r.err.begin(), r.err.end(), '\n'), 1) << r.err;
+  // A whole one gets none.
+  const RunResult whole = Knotcast({"encode", "clip.y4m", "-o", "b.kc", "--no-face"});
+  ASSERT_EQ(whole.code, 0) << Describe(whole);
+  EXPECT_EQ(whole.err, "");
+}
+
 TEST_F(CliTest, UnknownCommandFails) {
   const RunResult r = Knotcast({"frobnicate"});
   EXPECT_FALSE(r.signaled);
