@@ -421,7 +421,9 @@ TEST_F(CliTest, CutsFasterThanTheBudgetRepaysDoNotRunAwayWithTheRate) {
     }
     // (Held pictures repay the debt, so once it is under the threshold a cut
     // makes its picture at once again: 9-28 frames apart here.)
-    if (last_picture >= 10) EXPECT_GE(frame - last_picture, 5) << "keyframes at " << last_picture << " and " << frame;
+    if (last_picture >= 10) {
+      EXPECT_GE(frame - last_picture, 5) << "keyframes at " << last_picture << " and " << frame;
+    }
     last_picture = frame;
   }
   EXPECT_GT(held, 200);
