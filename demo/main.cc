@@ -388,7 +388,7 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
       .Add("refresh_requests", double(r.refresh_requests)).Add("nacks", double(r.nacks))
       .Add("latency_p50_ms", 1000 * Percentile(r.latencies_s, 0.5)).Add("latency_p99_ms", 1000 * Percentile(r.latencies_s, 0.99))
       .Add("longest_freeze_s", r.longest_freeze_s).Add("rejected", double(r.rejected)).Add("replayed", double(r.replayed))
-      .Add("unbound", double(r.unbound));
+      .Add("unbound", double(r.unbound)).Add("ended_by_silence", r.ended_by_silence ? 1.0 : 0.0);
   return j;
 }
 
@@ -528,6 +528,9 @@ int Recv(int argc, char** argv) {
     std::printf("sealed: %llu datagrams rejected (%llu of them replays); %llu authentic but not for this session "
                 "(not taken)\n",
                 (unsigned long long)s.rejected, (unsigned long long)s.replayed, (unsigned long long)s.unbound);
+  if (s.ended_by_silence)
+    std::fprintf(stderr, "knotcast: note: the sender's end was not heard; the stream ended by %.0f s of silence, "
+                 "and frames sent after the last one heard of are missing\n", rc.idle_timeout_s);
   avatar_note();
   if (a.options.count("--json")) {
     auto w = kd::WriteTextFile(a.options["--json"], NetJson(s).str());

@@ -156,6 +156,7 @@ TEST_F(NetTest, LoopbackWithoutImpairmentEqualsTheFileDecode) {
   EXPECT_EQ(r.agreement.equal, size_t(clip_->frames())) << "every frame equals knotcast decode of the same stream";
   EXPECT_EQ(r.received.net.dropped, 0u);
   EXPECT_EQ(r.sent.net.retransmitted, 0u) << "nothing was lost, nothing is resent";
+  EXPECT_FALSE(r.received.net.ended_by_silence) << "the sender's end was heard";
   std::vector<double> lat = r.received.net.latencies_s;
   ASSERT_FALSE(lat.empty());
   std::sort(lat.begin(), lat.end());
@@ -584,6 +585,10 @@ FiveFrames FiveFramesThenSilence(const StreamInfo& stream, Relay::Inject inject 
   }
   t.join();  // no Finish(): the sender just stops
   EXPECT_TRUE(st.ok()) << st.message();
+  // (An injected end, when there is one, ends the run instead.)
+  if (!relay) {
+    EXPECT_TRUE(receiver.value()->stats().ended_by_silence) << "the end was never sent";
+  }
   out.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   return out;
 }

@@ -496,6 +496,7 @@ Status ReceiverImpl::Run(const FrameSink& sink, const std::atomic<bool>* stop) {
                              : std::string("no stream arrived"));
     }
     if (heard && idle > config_.idle_timeout_s) {
+      stats_.ended_by_silence = true;
       // The sender is gone: what is known goes out, the rest of a stream of
       // known length is concealed, up to kMaxConcealedTail_s of it: a header
       // may claim up to kMaxFrameCount frames that will never come.

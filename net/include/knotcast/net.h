@@ -158,6 +158,9 @@ struct ReceiverStats {
   uint64_t reordered = 0;             // datagrams that came after a later one
   std::vector<double> latencies_s;    // per output frame whose record was received
   double longest_freeze_s = 0;        // longest run of concealed frames, in stream time
+  // The run ended by idle_timeout_s of silence after a stream began, not by
+  // the sender's end: frames sent after the last one heard of are missing.
+  bool ended_by_silence = false;
 };
 
 class Receiver {
