@@ -637,7 +637,10 @@ TEST(NetConfigTest, ImpairmentSpecsAreChecked) {
   EXPECT_DOUBLE_EQ(good->rate_kbps, 64);
   EXPECT_EQ(good->seed, 7u);
   EXPECT_TRUE(net::ParseImpairment("").ok());
-  for (const char* bad : {"loss=2", "loss=x", "burst=0.5", "delay=-1ms", "rate=0", "colour=3", "loss", "seed=1.5"})
+  EXPECT_DOUBLE_EQ(net::ParseImpairment("rate=1.5mbit")->rate_kbps, 1500);
+  for (const char* bad : {"loss=2", "loss=x", "burst=0.5", "delay=-1ms", "rate=0", "colour=3", "loss", "seed=1.5",
+                          // only plain decimals (strtod took these)
+                          "loss=0x0", "delay=1e1ms", "rate= 64kbit", "seed=inf", "burst=+2", "jitter=.ms"})
     EXPECT_FALSE(net::ParseImpairment(bad).ok()) << bad;
 }
 

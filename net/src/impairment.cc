@@ -17,7 +17,14 @@ bool ParseValue(const std::string& text, const std::string& unit, double scale, 
     t.resize(t.size() - unit.size());
   else if (!unit.empty() && unit == "kbit" && t.size() > 4 && t.compare(t.size() - 4, 4, "mbit") == 0)
     t.resize(t.size() - 4), scale *= 1000;
-  if (t.empty()) return false;
+  // A plain decimal only: strtod also takes 0x10, 1e3, inf and leading blanks.
+  bool digit = false, point = false;
+  for (size_t i = 0; i < t.size(); ++i) {
+    if (t[i] >= '0' && t[i] <= '9') digit = true;
+    else if (t[i] == '.' && !point) point = true;
+    else return false;
+  }
+  if (!digit) return false;
   char* end = nullptr;
   const double v = std::strtod(t.c_str(), &end);
   if (!end || *end != '\0' || !std::isfinite(v)) return false;
