@@ -759,7 +759,10 @@ bool ParseSizes(const std::string& list, std::vector<std::pair<int, int>>* out) 
     const size_t comma = std::min(list.find(',', start), list.size());
     int w = 0, h = 0;
     char tail;
-    if (std::sscanf(list.substr(start, comma - start).c_str(), "%dx%d%c", &w, &h, &tail) != 2 || w < 64 || h < 64 ||
+    const std::string item = list.substr(start, comma - start);
+    // Digits either side of one x (sscanf's %d also takes signs and blanks).
+    if (item.find_first_not_of("0123456789x") != std::string::npos || item.size() > 11) return false;
+    if (std::sscanf(item.c_str(), "%dx%d%c", &w, &h, &tail) != 2 || w < 64 || h < 64 ||
         w > 4096 || h > 4096)
       return false;
     out->emplace_back(w & ~1, h & ~1);

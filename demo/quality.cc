@@ -23,6 +23,15 @@ Region FaceRegion(int x, int y, int w, int h, int width, int height) {
 }
 
 bool ParseRegion(const std::string& text, Region* r) {
+  // Digits and three commas only: sscanf's %d also takes signs, blanks and
+  // numbers past int's range.
+  int commas = 0;
+  size_t run = 0;
+  for (char c : text) {
+    if (c == ',') ++commas, run = 0;
+    else if (c < '0' || c > '9' || ++run > 5) return false;
+  }
+  if (commas != 3) return false;
   int x, y, w, h;
   char tail;
   if (std::sscanf(text.c_str(), "%d,%d,%d,%d%c", &x, &y, &w, &h, &tail) != 4) return false;

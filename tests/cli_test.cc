@@ -738,6 +738,8 @@ TEST_F(CliTest, BenchScalingAndSpeedSuitesReport) {
               JsonNumber(sp.out, "knotcast_encode_fps") / JsonNumber(sp.out, "x264_ultrafast_encode_fps"), 1e-3);
   for (const std::vector<std::string>& args :
        {std::vector<std::string>{"bench", "--suite", "scaling", "clip.y4m", "--sizes", "10x10", "--out", "bad"},
+        {"bench", "--suite", "scaling", "clip.y4m", "--sizes", "+320x180", "--out", "bad"},
+        {"bench", "--suite", "scaling", "clip.y4m", "--sizes", "320x 180", "--out", "bad"},
         {"bench", "--suite", "speed", "clip.y4m", "--repeats", "0"},
         {"bench", "--suite", "speed", "clip.y4m", "--codecs", "x264"}})
     ExpectCleanFailure(Knotcast(args), P("bad"), args[4]);
@@ -1462,7 +1464,9 @@ TEST_F(CliTest, EncodeOutputRoiAndBenchInputsAreChecked) {
     ExpectCleanFailure(Knotcast({"encode", "clip.y4m", "-o", out, "--no-face"}), P(out), "encode -o " + out);
   ASSERT_EQ(Knotcast({"encode", "clip.y4m", "-o", "b.KC", "--no-face"}).code, 0);
   // --roi inside the 240x176 picture.
-  for (const std::string roi : {"200,0,64,64", "0,150,64,64", "0,0,256,64"}) {
+  // (And digits only: sscanf took a sign, blanks and numbers past int.)
+  for (const std::string roi : {"200,0,64,64", "0,150,64,64", "0,0,256,64", "+0,0,64,64", "0, 0,64,64",
+                                "0,0,64,4294967360"}) {
     ExpectCleanFailure(Knotcast({"demo", "clip.y4m", "--no-net", "--no-face", "--out", "d", "--roi", roi}), P("d"),
                        "demo --roi " + roi);
     ExpectCleanFailure(Knotcast({"bench", "clip.y4m", "--out", "b", "--codecs", "x264", "--kbps", "8", "--frames", "2",
