@@ -14,6 +14,7 @@
 #include <opencv2/imgproc.hpp>
 
 #include "knotcast/face_match.h"
+#include "face_detect.h"
 #include "synthetic_clip.h"
 #include "video_io.h"
 
@@ -561,3 +562,17 @@ TEST(FaceMatchTest, AFileThatIsNotACascadeIsAnError) {
 
 }  // namespace
 }  // namespace knotcast
+
+TEST(FaceDetectTest, EqualFacesAreChosenByPositionWhateverTheirOrder) {
+  // detectMultiScale lists faces in its threads' order: of two of the same
+  // area the choice must not follow it (found in review; a tie in theory).
+  const std::vector<cv::Rect> a = {cv::Rect(100, 40, 50, 50), cv::Rect(10, 40, 50, 50), cv::Rect(0, 0, 40, 40),
+                                   cv::Rect(60, 20, 50, 50)};
+  std::vector<cv::Rect> b(a.rbegin(), a.rend());
+  EXPECT_EQ(knotcast::PickLargestFace(a), cv::Rect(60, 20, 50, 50));  // the highest of the three largest
+  EXPECT_EQ(knotcast::PickLargestFace(b), cv::Rect(60, 20, 50, 50));
+  const std::vector<cv::Rect> row = {cv::Rect(100, 20, 50, 50), cv::Rect(10, 20, 50, 50)};
+  EXPECT_EQ(knotcast::PickLargestFace(row), cv::Rect(10, 20, 50, 50));  // then the leftmost
+  EXPECT_EQ(knotcast::PickLargestFace({row[1], row[0]}), cv::Rect(10, 20, 50, 50));
+  EXPECT_EQ(knotcast::PickLargestFace({cv::Rect(0, 0, 20, 20), cv::Rect(50, 50, 21, 20)}), cv::Rect(50, 50, 21, 20));
+}

@@ -4,6 +4,7 @@
 #define KNOTCAST_TRACKER_FACE_DETECT_H_
 
 #include <optional>
+#include <vector>
 
 #include <opencv2/core.hpp>
 #include <opencv2/objdetect.hpp>
@@ -19,6 +20,10 @@ struct FaceSearch {
   double scale_factor = 1.1;
   int min_side_divisor = 10;
 };
+
+// The largest of `faces` (not empty); of equal ones the highest, then the
+// leftmost, whatever order they come in.
+cv::Rect PickLargestFace(const std::vector<cv::Rect>& faces);
 
 // In the grey picture's pixels; nothing when no face is found.
 std::optional<cv::Rect> LargestFace(cv::CascadeClassifier& cascade, const cv::Mat& grey, const FaceSearch& search);
