@@ -203,6 +203,15 @@ class CliTest : public ::testing::Test {
     return p;
   }
 
+  // FFmpeg's testsrc2 (moving boxes, a colour wheel, a counter) at 240x176
+  // and 30 fps, `seconds` long, through `filter` (FFmpeg options; may be
+  // empty), as y4m.
+  bool WriteTestsrc2(const std::string& name, int seconds, const std::string& filter) {
+    const std::string cmd = "ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t " +
+                            std::to_string(seconds) + " " + filter + " -pix_fmt yuv420p " + P(name).string();
+    return std::system(cmd.c_str()) == 0;
+  }
+
   // A short clip encoded to .kc (fixed quality, so the keyframe is a good size).
   fs::path EncodedClip(int frames = 20) {
     const fs::path src = WriteClip("src.y4m", frames);
@@ -383,10 +392,7 @@ TEST_F(CliTest, AnUpdateNeverPredictsFromAViewItCannotDraw) {
   // view whose mesh, drawn at the knots shown, folds past the receiver's
   // drawing cap. The receiver refuses such an update, so the encoder stopped
   // ("cannot decode its own view update"); such views are no candidates now.
-  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t 10 "
-                         "-pix_fmt yuv420p " + P("testsrc2.y4m").string())
-                            .c_str()),
-            0);
+  ASSERT_TRUE(WriteTestsrc2("testsrc2.y4m", 10, ""));
   const RunResult enc = Knotcast({"encode", "testsrc2.y4m", "-o", "t.kc", "--kbps", "8", "--stats", "t.json"}, 120);
   ASSERT_EQ(enc.code, 0) << Describe(enc);
   EXPECT_GE(JsonNumber(ReadText(P("t.json")), "updates"), 1);
@@ -400,10 +406,7 @@ TEST_F(CliTest, CutsFasterThanTheBudgetRepaysDoNotRunAwayWithTheRate) {
   // made a keyframe (360 of them, 84.6 kbit/s at 8); once the budget is
   // deep in debt a new picture now waits a second or more after the last,
   // the picture holding meanwhile, and the debt stays bounded.
-  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t 12 "
-                         "-vf scroll=horizontal=0.05 -pix_fmt yuv420p " + P("pan.y4m").string())
-                            .c_str()),
-            0);
+  ASSERT_TRUE(WriteTestsrc2("pan.y4m", 12, "-vf scroll=horizontal=0.05"));
   const RunResult enc = Knotcast({"encode", "pan.y4m", "-o", "p.kc", "--kbps", "8", "--stats", "p.json"}, 120);
   ASSERT_EQ(enc.code, 0) << Describe(enc);
   const std::string s = ReadText(P("p.json"));
