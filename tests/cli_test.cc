@@ -203,13 +203,16 @@ class CliTest : public ::testing::Test {
     return p;
   }
 
-  // FFmpeg's testsrc2 (moving boxes, a colour wheel, a counter) at 240x176
-  // and 30 fps, `seconds` long, through `filter` (FFmpeg options; may be
-  // empty), as y4m.
-  bool WriteTestsrc2(const std::string& name, int seconds, const std::string& filter) {
-    const std::string cmd = "ffmpeg -nostdin -v error -y -f lavfi -i testsrc2=size=240x176:rate=30 -t " +
-                            std::to_string(seconds) + " " + filter + " -pix_fmt yuv420p " + P(name).string();
+  // FFmpeg makes `name` (4:2:0 y4m) from `input` (its input options) with
+  // `options` (filters, frame counts; may be empty).
+  bool FfmpegClip(const std::string& input, const std::string& options, const std::string& name) {
+    const std::string cmd = "ffmpeg -nostdin -v error -y " + input + " " + options + " -pix_fmt yuv420p " + P(name).string();
     return std::system(cmd.c_str()) == 0;
+  }
+  // FFmpeg's testsrc2 (moving boxes, a colour wheel, a counter) at 240x176
+  // and 30 fps, `seconds` long.
+  bool WriteTestsrc2(const std::string& name, int seconds, const std::string& options) {
+    return FfmpegClip("-f lavfi -i testsrc2=size=240x176:rate=30 -t " + std::to_string(seconds), options, name);
   }
 
   // A short clip encoded to .kc (fixed quality, so the keyframe is a good size).
@@ -439,11 +442,8 @@ TEST_F(CliTest, TheRateHoldsAtOneAndTwoKbps) {
   // Megamind.avi at 240x176: with 48 knots the knots alone cost about 1.5
   // kbit/s, and targets of 1 and 2 kbit/s came out at 1.99 and 2.26. The
   // default knot count falls with the rate (32 below 2.5, 16 below 1.5).
-  const std::string data = "/usr/share/doc/opencv-doc/examples/data/Megamind.avi";
-  ASSERT_EQ(std::system(("ffmpeg -nostdin -v error -y -i " + data +
-                         " -vf scale=240:176:flags=area -pix_fmt yuv420p " + P("m.y4m").string())
-                            .c_str()),
-            0);
+  ASSERT_TRUE(FfmpegClip("-i /usr/share/doc/opencv-doc/examples/data/Megamind.avi", "-vf scale=240:176:flags=area",
+                         "m.y4m"));
   for (const char* kbps : {"1", "2"}) {
     SCOPED_TRACE(kbps);
     const RunResult enc = Knotcast({"encode", "m.y4m", "-o", "m.kc", "--kbps", kbps, "--stats", "m.json"}, 120);
