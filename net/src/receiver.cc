@@ -443,7 +443,7 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
     want_ = std::max(want_, 1u);
     gap_request_ = false;
   }
-  // Datagrams of a gap: NACKed at once, again every 30 ms, given up after fragment_wait_s.
+  // Datagrams of a gap: NACKed at once, again every NackInterval(), given up after RepairWait().
   if (!missing_.empty() && Seconds(now - missing_since_) > RepairWait() + config_.reorder_wait_s) missing_.clear(), nacked_at_.clear();
   for (const auto& [q, at] : missing_)
     if (Seconds(now - at) >= NackInterval() && nacks.size() < 512) nacks.push_back(q);
