@@ -80,6 +80,9 @@ const char* kSendHelp =
     "  --json FILE       write the figures as JSON\n"
     "  --key FILE        seal every datagram both ways (ChaCha20-Poly1305) under the 32-byte key in FILE\n"
     "                    (knotcast keygen); the receiver needs the same key\n"
+    "  --fixed-rate      keep --kbps whatever the link does; by default the rate falls (to an eighth\n"
+    "                    at the most) while the receiver says it is more than a second behind, and\n"
+    "                    comes back once it has caught up\n"
     "  and encode's options (see encode --help)\n";
 
 const char* kRecvHelp =
@@ -395,8 +398,8 @@ kd::JsonObject NetJson(const knotcast::net::ReceiverStats& r) {
 int Send(int argc, char** argv) {
   Args a;
   std::string err;
-  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json", "--bundle", "--key"}), kEncodeFlags,
-             &a, &err))
+  if (!Parse(argc, argv, 2, With(kEncodeValueOptions, {"--to", "--impair", "--json", "--bundle", "--key"}),
+             With(kEncodeFlags, {"--fixed-rate"}), &a, &err))
     return Fail(err);
   if (a.flags.count("help")) return std::fputs(kSendHelp, stdout), 0;
   if (a.positional.size() != 1) return Fail("send takes one INPUT (see --help)");
@@ -416,13 +419,16 @@ int Send(int argc, char** argv) {
   }
   kd::EncodeOptions o;
   if (!EncodeOptionsFrom(a, &o, &err) || !NumberOption(a, "--bundle", 1, 16, &sc.bundle, &err)) return Fail(err);
-  auto r = kd::SendFile(a.positional[0], sc, o);
+  auto r = kd::SendFile(a.positional[0], sc, o, "", !a.flags.count("--fixed-rate"));
   if (!r.ok()) return Fail(r.status());
   std::printf("sent %zu frames: %.2f kbit/s of codec payload, %.2f kbit/s on the wire (UDP/IP included), %llu datagrams, "
               "%llu lost to the impairment, %llu resent; requests: %llu keyframe, %llu refresh\n",
               r->encode.frames, r->encode.kbps(), r->wire_kbps, (unsigned long long)r->net.datagrams,
               (unsigned long long)r->net.impaired_lost, (unsigned long long)r->net.retransmitted,
               (unsigned long long)r->net.keyframe_requests, (unsigned long long)r->net.refresh_requests);
+  if (r->rate_changes > 0)
+    std::printf("rate followed the link: %u changes of target, the lowest %.2f kbit/s\n", r->rate_changes,
+                r->lowest_kbps);
   if (sc.impairment.tamper > 0 || !sc.key.empty())
     std::printf("sealed: %s; %llu datagrams changed on the way, %llu feedback datagrams rejected\n",
                 sc.key.empty() ? "no (in the clear)" : "yes", (unsigned long long)r->net.tampered,
@@ -433,7 +439,8 @@ int Send(int argc, char** argv) {
         .Add("datagrams", double(r->net.datagrams)).Add("impaired_lost", double(r->net.impaired_lost))
         .Add("retransmitted", double(r->net.retransmitted)).Add("keyframe_requests", double(r->net.keyframe_requests))
         .Add("refresh_requests", double(r->net.refresh_requests)).Add("tampered", double(r->net.tampered))
-        .Add("rejected", double(r->net.rejected));
+        .Add("rejected", double(r->net.rejected)).Add("rate_changes", double(r->rate_changes))
+        .Add("lowest_kbps", r->lowest_kbps);
     auto s = kd::WriteTextFile(a.options["--json"], j.str());
     if (!s.ok()) return Fail(s);
   }

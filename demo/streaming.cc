@@ -3,11 +3,14 @@
 #include <algorithm>
 #include <chrono>
 #include <condition_variable>
+#include <cstdio>
 #include <cstdlib>
 #include <deque>
 #include <mutex>
 #include <optional>
 #include <thread>
+#include <utility>
+#include <vector>
 
 #include <opencv2/core.hpp>
 #include <opencv2/highgui.hpp>
@@ -23,7 +26,7 @@ namespace knotcast::demo {
 // after NACKs, or the impaired link's held-back ones) waited for it, and a
 // receiver on a short round trip had given them up by then.
 Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& config, const EncodeOptions& options,
-                            const std::string& kc) {
+                            const std::string& kc, bool follow_link) {
   using Clock = std::chrono::steady_clock;
   struct Batch {  // one frame's records, owned: the encoder's are gone once it goes on
     StreamInfo info;
@@ -39,6 +42,7 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
   Result<EncodeStats> encoded = IoError("nothing was encoded");
   std::optional<std::vector<uint32_t>> views;  // the receiver's last report, for the encoder
   net::Request request = net::Request::kNone;
+  std::optional<double> retarget;  // a new rate target for the encoder
 
   std::thread encoder_thread([&] {
     Clock::time_point start;
@@ -55,16 +59,19 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
       }
       net::Request asked = net::Request::kNone;
       std::optional<std::vector<uint32_t>> held;
+      std::optional<double> kbps;
       {
         std::lock_guard<std::mutex> lock(mu);
         if (network_failed) return IoError("the sender stopped");
         batches.push_back(std::move(b));
         asked = request, request = net::Request::kNone;
         held.swap(views);
+        kbps.swap(retarget);
       }
       ready.notify_one();
       // What the receiver said applies to the next frame.
       if (held) encoder->AcknowledgeViews(*held);
+      if (kbps) KNOTCAST_RETURN_IF_ERROR(encoder->SetTargetKbps(*kbps));
       switch (asked) {
         case net::Request::kKeyframe: encoder->RequestKeyframe(); break;
         case net::Request::kKnotRefresh: encoder->RequestKnotRefresh(); break;
@@ -91,6 +98,7 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
   });
 
   std::unique_ptr<net::Sender> sender;
+  std::optional<RateFollower> follower;
   uint32_t frame = 0;
   Status failed;
   for (;;) {
@@ -111,10 +119,16 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
           break;
         }
         sender = std::move(s.value());
+        // Held back anyway: a knot span, a bundle, and up to a report's interval.
+        const double fps = b.info.fps();
+        const double held_s = (std::max<uint32_t>(b.info.packet_interval, 1) + config.bundle) / fps + 0.5;
+        if (follow_link && options.kbps > 0) follower.emplace(options.kbps, fps, held_s);
       }
       std::vector<net::OutgoingRecord> records;
-      for (size_t i = 0; i < b.packets.size(); ++i)
+      for (size_t i = 0; i < b.packets.size(); ++i) {
         records.push_back(net::OutgoingRecord{frame++, &b.packets[i], b.keyframe[i]});
+        if (follower) follower->Sent(b.packets[i].size());
+      }
       failed = sender->Send(records);
       if (!failed.ok()) break;
     }
@@ -126,7 +140,10 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
     std::vector<uint32_t> held;
     const bool reported = sender->TakeViews(&held);
     const net::Request asked = sender->TakeRequest();
+    const std::optional<double> kbps =
+        follower ? follower->Update(frame, sender->receiver_frames_out(), Clock::now()) : std::nullopt;
     std::lock_guard<std::mutex> lock(mu);
+    if (kbps) retarget = kbps;
     if (reported) views = std::move(held);
     if (asked != net::Request::kNone) request = std::max(request, asked);  // a keyframe covers a refresh
   }
@@ -142,6 +159,8 @@ Result<SendResult> SendFile(const std::string& input, const net::SenderConfig& c
   if (!sender) return IoError("nothing was sent");
   KNOTCAST_RETURN_IF_ERROR(sender->Finish(frame));
   out.net = sender->stats();
+  out.lowest_kbps = follower ? follower->lowest() : options.kbps;
+  out.rate_changes = follower ? follower->changes() : 0;
   out.wire_kbps = out.encode.duration_s > 0 ? out.net.wire_bytes * 8.0 / out.encode.duration_s / 1000.0 : 0;
   return out;
 }

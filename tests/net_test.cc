@@ -761,5 +761,69 @@ TEST_F(NetTest, AReceiverRefusesAStreamLargerThanItsDecoderTakes) {
   EXPECT_EQ(l.receiver->stats().datagrams, 0u);
 }
 
+TEST(RateFollowerTest, TheTargetFallsWhileTheReceiverIsBehindAndComesBack) {
+  // 30 fps, 0.5 s held back anyway; 8 kbit/s asked. Time is given, not read.
+  using Clock = demo::RateFollower::Clock;
+  demo::RateFollower f(8, 30, 0.5);
+  const Clock::time_point t0{};
+  auto at = [&](double s) { return t0 + std::chrono::microseconds(int64_t(s * 1e6)); };
+  uint32_t sent = 0;
+  auto send = [&](int frames, size_t bytes) {
+    for (int i = 0; i < frames; ++i, ++sent) f.Sent(bytes);
+  };
+  send(30, 30);
+  EXPECT_FALSE(f.Update(sent, 0, at(1)).has_value()) << "nothing heard yet";
+  // Keeping up (a third of a second behind): nothing changes.
+  for (int s = 1; s <= 10; ++s) {
+    send(30, 30);
+    EXPECT_FALSE(f.Update(sent, sent - 10, at(1 + s)).has_value()) << s;
+  }
+  // Falling behind: 3 s of frames out of 10 s sent. Down by a quarter at
+  // once, then no sooner than 1.5 s after, and no lower than 1 kbit/s.
+  const uint32_t stuck = sent - 90;
+  const auto down = f.Update(sent, stuck, at(12));
+  ASSERT_TRUE(down.has_value());
+  EXPECT_LE(*down, 6.0);
+  EXPECT_FALSE(f.Update(sent, stuck, at(13)).has_value()) << "the queue needs time to drain";
+  double lowest = *down;
+  for (int s = 14; s < 40; ++s)
+    if (auto k = f.Update(sent, stuck, at(s))) {
+      EXPECT_LT(*k, lowest);
+      lowest = *k;
+    }
+  EXPECT_DOUBLE_EQ(lowest, 1.0) << "an eighth of 8 kbit/s, and 1 kbit/s";
+  EXPECT_DOUBLE_EQ(f.lowest(), 1.0);
+  // Caught up: after 3 s calm it rises by a tenth at most every 3 s, up to 8.
+  double now_kbps = lowest, t = 40;
+  for (int i = 0; i < 200 && now_kbps < 8; ++i, t += 1) {
+    send(30, 30);
+    if (auto k = f.Update(sent, sent - 5, at(t))) {
+      EXPECT_LE(*k, std::min(8.0, 1.1 * now_kbps + 1e-9));
+      EXPECT_GT(*k, now_kbps);
+      now_kbps = *k;
+    }
+  }
+  EXPECT_DOUBLE_EQ(now_kbps, 8.0);
+  EXPECT_FALSE(f.Update(sent, sent - 5, at(t + 10)).has_value()) << "never above the target asked for";
+}
+
+TEST(RateFollowerTest, TheLinksDeliveredRateBoundsTheFall) {
+  // 267 bytes a frame at 30 fps (64 kbit/s) against a receiver that puts
+  // out 10 frames a second (21.4 kbit/s of them): the fall goes at once to
+  // 0.8 of what came through (17.1), not a quarter (48).
+  using Clock = demo::RateFollower::Clock;
+  demo::RateFollower f(64, 30, 0.5);
+  const Clock::time_point t0{};
+  uint32_t sent = 0, out = 1;
+  std::optional<double> k;
+  for (int s = 1; s <= 8 && !k; ++s) {
+    for (int i = 0; i < 30; ++i, ++sent) f.Sent(267);
+    out += 10;
+    k = f.Update(sent, out, t0 + std::chrono::seconds(s));
+  }
+  ASSERT_TRUE(k.has_value());
+  EXPECT_NEAR(*k, 0.8 * 8 * 267 * 10 / 1000.0, 0.1);
+}
+
 }  // namespace
 }  // namespace knotcast

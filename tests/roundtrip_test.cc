@@ -596,6 +596,49 @@ TEST(RoundTripTest, RateControlMeetsTheTargetOverTenSeconds) {
   }
 }
 
+TEST(RoundTripTest, AMovedRateTargetHoldsFromThen) {
+  // 16 kbit/s for 4 s, then 6 for 8 s (a sender whose link carries less):
+  // the bits spent after the move are about 6 kbit/s's, not 16's; a stream
+  // at fixed quality has no target to move, and a rate must be > 0.
+  ClipConfig cc;
+  cc.frames = 360;
+  cc.shift_x = 12;
+  cc.bump_amplitude = 5;
+  const SyntheticClip clip(cc);
+  GroundTruthKnots truth(&clip);
+  EncoderConfig ec;
+  ec.stream = Stream();
+  ec.target_kbps = 16;
+  auto enc = Encoder::Create(ec, &truth);
+  ASSERT_TRUE(enc.ok()) << enc.status().message();
+  EXPECT_FALSE(enc.value()->SetTargetKbps(0).ok());
+  EXPECT_FALSE(enc.value()->SetTargetKbps(std::numeric_limits<double>::quiet_NaN()).ok());
+  RecordFraming framing;
+  uint64_t before = 0, after = 0;
+  for (int t = 0; t < cc.frames; ++t) {
+    if (t == 120) {
+      ASSERT_TRUE(enc.value()->SetTargetKbps(6).ok());
+    }
+    auto batch = enc.value()->Encode(ViewOf(clip.Frame(t)));
+    ASSERT_TRUE(batch.ok()) << batch.status().message();
+    for (const EncodedFrame& e : batch.value()) (t < 122 ? before : after) += framing.Add(e.packet);
+  }
+  auto last = enc.value()->Flush();
+  ASSERT_TRUE(last.ok());
+  for (const EncodedFrame& e : last.value()) after += framing.Add(e.packet);
+  const double kbps_before = before * 8.0 / 4.0 / 1000, kbps_after = after * 8.0 / 8.0 / 1000;
+  std::printf("16 kbit/s asked: %.2f kbit/s; then 6: %.2f kbit/s\n", kbps_before, kbps_after);
+  EXPECT_GT(kbps_before, 10);
+  EXPECT_LT(kbps_after, 6 * 1.3);
+  EXPECT_GT(kbps_after, 6 * 0.5);
+
+  ec.target_kbps = 0;
+  GroundTruthKnots truth2(&clip);
+  auto fixed = Encoder::Create(ec, &truth2);
+  ASSERT_TRUE(fixed.ok());
+  EXPECT_FALSE(fixed.value()->SetTargetKbps(8).ok()) << "fixed quality has no target";
+}
+
 TEST(RoundTripTest, LongPacketInterval) {
   // Knots every 16th frame (the longest span), in-betweened by the receiver;
   // 60 frames are not a multiple of 16, so Flush() must end the last span.

@@ -220,6 +220,15 @@ class EncoderImpl final : public Encoder {
   void RequestKnotRefresh() override { refresh_requested_ = true; }
   void RequestKeyframe() override { keyframe_requested_ = true; }
   void AcknowledgeViews(const std::vector<uint32_t>& stored) override { acked_views_ = stored; }
+  Status SetTargetKbps(double kbps) override {
+    if (config_.target_kbps <= 0) return InvalidArgument("a stream at fixed quality has no rate target");
+    if (!(kbps > 0 && kbps < 1e6)) return InvalidArgument("target kbps out of range");
+    const double now = frame_index_ / fps_;
+    budget_base_bits_ = BudgetTo(now);
+    budget_base_s_ = now;
+    config_.target_kbps = kbps;
+    return Status::Ok();
+  }
   // Whether the receiver holds stored view `slot` as the encoder stored it
   // (always, until a receiver reports what it holds).
   bool ReceiverHolds(uint32_t slot) const {
@@ -314,9 +323,14 @@ class EncoderImpl final : public Encoder {
     KnotSet knots;
   };
   double Budget(double seconds) const { return config_.target_kbps * 1000.0 * seconds; }
+  // The whole budget from the stream's start to `time` (seconds): at the
+  // target rate throughout, unless SetTargetKbps moved it (then exactly
+  // Budget(time), as budget_base_ are 0).
+  double BudgetTo(double time) const { return budget_base_bits_ + Budget(time - budget_base_s_); }
+  double budget_base_bits_ = 0, budget_base_s_ = 0;  // the budget at the last change of target, and its time
   // The share of the budget up to `now` (seconds) not spent yet; 0 without a target rate.
   double Unspent(double now) const {
-    return config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(Budget(now), 1.0) : 0.0;
+    return config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(BudgetTo(now), 1.0) : 0.0;
   }
   // Whether refreshes within a shot are view updates: not with periodic knot
   // refreshes, which could not repair a receiver that lost one.
@@ -577,7 +591,7 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   const bool last_view = left < std::max(2 * config_.min_keyframe_interval_s, 1.5 * spacing);
   const double ahead = std::min(interval, left) + (last_view ? 0.5 * std::max(0.0, left - interval) : 0.0);
   const double motion_reserve = motion_share_ * Budget(ahead);
-  const double avail_bits = Budget(now + ahead) - bits_spent_ - motion_reserve - 8.0 * other_bytes;
+  const double avail_bits = BudgetTo(now + ahead) - bits_spent_ - motion_reserve - 8.0 * other_bytes;
   // However overspent the stream is, a new view gets at least a fair share
   // of one interval's budget (of what is left, near the end): the frames
   // after it repay the debt, because refreshes wait until the budget is
@@ -586,7 +600,7 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   // share shrinks, to kMinFloorShare at twice that (Megamind_bugy.avi at 8
   // kbit/s: 11.65 -> 9.56 kbit/s; no dev clip's keyframe comes over 1.9 s in
   // debt).
-  const double debt_s = (bits_spent_ - Budget(now)) / std::max(Budget(1.0), 1.0);
+  const double debt_s = (bits_spent_ - BudgetTo(now)) / std::max(Budget(1.0), 1.0);
   const double share = std::clamp(1.0 - (debt_s - kDebtFloorFromS) / kDebtFloorFromS, kMinFloorShare, 1.0);
   const double floor_bits = 0.5 * share * Budget(std::min(interval, std::max(left, 0.5)));
   return static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
@@ -1334,8 +1348,8 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
                                                                          : last_keyframe_bytes_ / (update ? 2 : 1));
     const double now = (frame_index_ + 1) / fps_, left = SecondsLeft(now);
     const bool last_interval = left <= RefreshSpacing();
-    const double avail = last_interval ? Budget(now + left) - bits_spent_ - motion_share_ * Budget(left)
-                                       : Budget(now + 0.5) - bits_spent_;
+    const double avail = last_interval ? BudgetTo(now + left) - bits_spent_ - motion_share_ * Budget(left)
+                                       : BudgetTo(now + 0.5) - bits_spent_;
     // A smaller picture than the last is worth it at the end (else the bits go unspent).
     const double affordable = (last_interval ? 0.35 : 0.7) * picture_bits;
     double wanted = config_.refresh_error * std::clamp(picture_bits / std::max(avail, 1.0), 0.25, 1.0);
@@ -1508,7 +1522,7 @@ constexpr double kHeldPictureSpacingS = 1.0;
 bool EncoderImpl::HoldNewPicture() const {
   if (config_.target_kbps <= 0 || !receiver_.has_view()) return false;
   const double now = (frame_index_ + 1) / fps_;
-  const double debt_s = (bits_spent_ - Budget(now)) / std::max(Budget(1.0), 1.0);
+  const double debt_s = (bits_spent_ - BudgetTo(now)) / std::max(Budget(1.0), 1.0);
   return debt_s > kHoldFromDebtS && (frame_index_ - last_picture_) / fps_ < kHeldPictureSpacingS;
 }
 

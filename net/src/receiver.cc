@@ -22,13 +22,14 @@ constexpr uint32_t kMinFramesAhead = 30, kMaxFramesAhead = 100000;
 constexpr size_t kMinBufferedBytes = size_t(1) << 20, kMaxBufferedBytes = size_t(1) << 30;
 constexpr double kFragmentPatience_s = 0.02;
 // A record whose fragments are still coming one by one (a slow link passes
-// a keyframe's burst a fragment at a time: 150 ms each at 64 kbit/s) is
-// waited for at least this long after its last fragment, as long as nothing
-// sent after its missing fragments has come: until then they may be on
-// their way. (Giving up after fragment_wait_s from its first fragment made
-// every keyframe behind a 64 kbit/s link a loss, and the keyframes it
-// asked for made the link slower still.)
-constexpr double kTrickleWait_s = 1.0;
+// a keyframe's burst a fragment at a time: 150 ms each at 64 kbit/s, 1.6 s
+// at 6) is waited for at least this long after its last fragment, as long
+// as nothing sent after its missing fragments has come: until then they may
+// be on their way. (Giving up after fragment_wait_s from its first fragment
+// made every keyframe behind a 64 kbit/s link a loss, and the keyframes it
+// asked for made the link slower still.) A live stream's next datagram,
+// which tells a loss, comes well within it.
+constexpr double kTrickleWait_s = 3.0;
 // At the end of a stream whose sender went silent, at most this much of the
 // frames it still promised is concealed; the rest is cut.
 constexpr double kMaxConcealedTail_s = 10.0;
@@ -388,6 +389,11 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
   if (!decoder_) return Status::Ok();
   const auto now = Clock::now();
   std::vector<uint32_t> nacks;
+  // The next record's fragments are still coming one by one, none known
+  // lost: a request now would only put another keyframe behind them on a
+  // link already full (behind 6 kbit/s, 18 keyframe requests before the
+  // first keyframe was through).
+  bool trickling = false;
   while (next_out_ < end_frame()) {
     Slot* s = &SlotOf(next_out_);
     if (s->kind == Slot::kUnknown) s = nullptr;
@@ -414,6 +420,7 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
         for (uint32_t i = 0; i < s->fragments && nacks.size() < 512; ++i)
           if (!s->got[i] && (late || highest_seq_ > s->first_seq + i)) nacks.push_back(s->first_seq + i);
         if (late && !nacks.empty() && Seconds(now - last_nack_) >= NackInterval()) s->late_nacked = true;
+        trickling = !s->gap_seen;
         break;
       }
       lost = true;
@@ -448,7 +455,7 @@ Status ReceiverImpl::Output(const FrameSink& sink, bool flush_all) {
   for (const auto& [q, at] : missing_)
     if (Seconds(now - at) >= NackInterval() && nacks.size() < 512) nacks.push_back(q);
   const bool nack_due = !nacks.empty() && Seconds(now - last_nack_) >= NackInterval();
-  const bool request_due = want_ != 0 && Seconds(now - last_request_) >= config_.request_interval_s;
+  const bool request_due = want_ != 0 && !trickling && Seconds(now - last_request_) >= config_.request_interval_s;
   const std::vector<uint32_t> views = decoder_->StoredViews();
   const bool report_due = views != reported_views_ || Seconds(now - last_report_) >= config_.report_interval_s;
   if (nack_due || request_due || report_due) {

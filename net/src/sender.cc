@@ -46,6 +46,7 @@ class SenderImpl final : public Sender {
     views_fresh_ = false;
     return true;
   }
+  uint32_t receiver_frames_out() const override { return receiver_frames_out_; }
   Status Finish(uint32_t frames, double linger_s) override;
   uint32_t stream_id() const override { return stream_id_; }
   const SenderStats& stats() const override { return stats_; }

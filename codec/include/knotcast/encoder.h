@@ -204,6 +204,13 @@ class Encoder {
   // knot refresh requested after a view update is a keyframe only when the
   // report lacks the view shown.
   virtual void AcknowledgeViews(const std::vector<uint32_t>& stored_views) = 0;
+  // Moves the rate target (kbit/s, > 0 and finite) from the next frame on:
+  // the budget accrues at the new rate from now, the bits spent so far
+  // stand. For a streaming sender whose link carries less than the stream.
+  // kInvalidArgument for a stream made at fixed quality (target_kbps 0) or
+  // a rate out of range; the stream's header (packet interval, knots) does
+  // not change.
+  virtual Status SetTargetKbps(double kbps) = 0;
 };
 
 }  // namespace knotcast

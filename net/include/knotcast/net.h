@@ -111,6 +111,9 @@ class Sender {
   // The views the receiver last reported holding (Decoder::StoredViews),
   // when a report came since the last call: for Encoder::AcknowledgeViews.
   virtual bool TakeViews(std::vector<uint32_t>* views) = 0;
+  // The most frames the receiver has said it put out (0 until it says):
+  // against the frames sent, how far behind the link has left it.
+  virtual uint32_t receiver_frames_out() const = 0;
   // Ends the stream after `frames` frames, then serves NACKs for up to `linger_s`.
   virtual Status Finish(uint32_t frames, double linger_s = 0.3) = 0;
   virtual uint32_t stream_id() const = 0;
