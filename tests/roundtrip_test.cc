@@ -559,15 +559,22 @@ TEST(RoundTripTest, KnotSearchFitsTheViewBetter) {
   EXPECT_GE(searched.ssim, one.ssim);
 }
 
+// A clip that keeps the rate control busy: a steady pan and a bump moving
+// through it, `frames` long at 30 fps.
+ClipConfig MovingClip(int frames) {
+  ClipConfig cc;
+  cc.frames = frames;
+  cc.shift_x = 12;
+  cc.bump_amplitude = 5;
+  return cc;
+}
+
 TEST(RoundTripTest, RateControlMeetsTheTargetOverTenSeconds) {
   // A 10-second clip of known length: the whole stream, keyframes and
   // framing included, within 10 % of the target at a low and a high rate.
   // (Without the length, 16 kbit/s ends 13 % short: the bits saved for the
   // next refresh are never spent.)
-  ClipConfig cc;
-  cc.frames = 300;
-  cc.shift_x = 12;
-  cc.bump_amplitude = 5;
+  const ClipConfig cc = MovingClip(300);
   const SyntheticClip clip(cc);
   std::vector<cv::Mat> frames;
   for (int t = 0; t < cc.frames; ++t) frames.push_back(clip.Frame(t));
@@ -600,10 +607,7 @@ TEST(RoundTripTest, AMovedRateTargetHoldsFromThen) {
   // 16 kbit/s for 4 s, then 6 for 8 s (a sender whose link carries less):
   // the bits spent after the move are about 6 kbit/s's, not 16's; a stream
   // at fixed quality has no target to move, and a rate must be > 0.
-  ClipConfig cc;
-  cc.frames = 360;
-  cc.shift_x = 12;
-  cc.bump_amplitude = 5;
+  const ClipConfig cc = MovingClip(360);
   const SyntheticClip clip(cc);
   GroundTruthKnots truth(&clip);
   EncoderConfig ec;
