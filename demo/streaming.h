@@ -25,7 +25,8 @@ namespace knotcast::demo {
 // grows without end: every frame comes later than the one before. The
 // receiver says how many frames it has put out; the frames sent beyond that,
 // less what the knot spans, the bundling and the reports hold back anyway,
-// are the link's backlog. While it is over kBehindS the target falls, at
+// are the link's backlog. While it has been over kBehindS for kBehindForS
+// the target falls, at
 // most every kDownEveryS (the queue needs time to drain), by a quarter or to
 // 0.8 of the codec bytes the link delivered over the last seconds, whichever
 // is lower; after kUpAfterS without falling behind it rises by a tenth, up
@@ -49,6 +50,11 @@ class RateFollower {
     const double since_change = std::chrono::duration<double>(now - last_change_).count();
     if (behind_s > kBehindS) {
       last_behind_ = now;
+      // Behind for a while, not a moment: a burst of loss holds the frames
+      // up while they are repaired, then they all come (30 % loss in bursts
+      // of 5 made it fall for nothing).
+      if (!behind_since_) behind_since_ = now;
+      if (std::chrono::duration<double>(now - *behind_since_).count() < kBehindForS) return std::nullopt;
       const double floor = std::max(1.0, asked_ / 8);
       if (since_change < kDownEveryS || now_kbps_ <= floor) return std::nullopt;
       double next = 0.75 * now_kbps_;
@@ -56,6 +62,7 @@ class RateFollower {
       if (span >= 1.0) next = std::min(next, 0.8 * 8 * (delivered_.back().second - delivered_.front().second) / span / 1000);
       now_kbps_ = std::max(floor, next);
     } else {
+      behind_since_.reset();
       const double calm = std::chrono::duration<double>(now - last_behind_).count();
       if (behind_s > kBehindS / 3 || now_kbps_ >= asked_ || since_change < kUpAfterS || calm < kUpAfterS)
         return std::nullopt;
@@ -70,7 +77,8 @@ class RateFollower {
   uint32_t changes() const { return changes_; }
 
  private:
-  static constexpr double kBehindS = 1.0, kDownEveryS = 1.5, kUpAfterS = 3.0, kRateWindowS = 3.0;
+  static constexpr double kBehindS = 1.0, kBehindForS = 1.5, kDownEveryS = 1.5, kUpAfterS = 3.0, kRateWindowS = 3.0;
+  std::optional<Clock::time_point> behind_since_;  // behind more than kBehindS since
   std::vector<uint64_t> sent_bytes_;  // per frame sent: the payload up to it
   std::deque<std::pair<Clock::time_point, double>> delivered_;  // when, and the payload delivered by then
   double asked_, now_kbps_, fps_, held_s_;

@@ -778,15 +778,19 @@ TEST(RateFollowerTest, TheTargetFallsWhileTheReceiverIsBehindAndComesBack) {
     send(30, 30);
     EXPECT_FALSE(f.Update(sent, sent - 10, at(1 + s)).has_value()) << s;
   }
-  // Falling behind: 3 s of frames out of 10 s sent. Down by a quarter at
-  // once, then no sooner than 1.5 s after, and no lower than 1 kbit/s.
+  // Falling behind: 3 s of frames out of 10 s sent. Not for a moment (a
+  // burst of loss): behind for 1.5 s, then down by a quarter, then no sooner
+  // than 1.5 s after, and no lower than 1 kbit/s.
   const uint32_t stuck = sent - 90;
-  const auto down = f.Update(sent, stuck, at(12));
+  EXPECT_FALSE(f.Update(sent, stuck, at(11.5)).has_value()) << "behind only since now";
+  EXPECT_FALSE(f.Update(sent, sent - 10, at(11.8)).has_value()) << "caught up again";
+  EXPECT_FALSE(f.Update(sent, stuck, at(12)).has_value()) << "behind again only since now";
+  const auto down = f.Update(sent, stuck, at(13.5));
   ASSERT_TRUE(down.has_value());
   EXPECT_LE(*down, 6.0);
-  EXPECT_FALSE(f.Update(sent, stuck, at(13)).has_value()) << "the queue needs time to drain";
+  EXPECT_FALSE(f.Update(sent, stuck, at(14)).has_value()) << "the queue needs time to drain";
   double lowest = *down;
-  for (int s = 14; s < 40; ++s)
+  for (int s = 15; s < 40; ++s)
     if (auto k = f.Update(sent, stuck, at(s))) {
       EXPECT_LT(*k, lowest);
       lowest = *k;
