@@ -25,24 +25,30 @@ namespace knotcast::demo {
 // grows without end: every frame comes later than the one before. The
 // receiver says how many frames it has put out; the frames sent beyond that,
 // less what the knot spans, the bundling and the reports hold back anyway,
-// are the link's backlog. While it has been over kBehindS for kBehindForS
-// the target falls, at
-// most every kDownEveryS (the queue needs time to drain), by a quarter or to
-// 0.8 of the codec bytes the link delivered over the last seconds, whichever
-// is lower; after kUpAfterS without falling behind it rises by a tenth, up
-// to the target asked for. Not below an eighth of that target, nor 1 kbit/s.
+// are the link's backlog. Once it has been over kBehindS for kBehindForS,
+// the target falls, at most every kDownEveryS (the queue needs time to
+// drain), by a quarter or to 0.8 of the codec bytes the link delivered over
+// the last seconds, whichever is lower; after kUpAfterS without falling
+// behind it rises by a tenth, up to the target asked for. Not below an
+// eighth of that target, nor 1 kbit/s.
 class RateFollower {
  public:
   using Clock = std::chrono::steady_clock;
   RateFollower(double target_kbps, double fps, double held_s)
       : asked_(target_kbps), now_kbps_(target_kbps), fps_(fps), held_s_(held_s) {}
   // A frame's records went to the sender: `bytes` of codec payload.
-  void Sent(size_t bytes) { sent_bytes_.push_back((sent_bytes_.empty() ? 0 : sent_bytes_.back()) + bytes); }
+  void Sent(size_t bytes) {
+    total_sent_ += bytes;
+    sent_bytes_.push_back(total_sent_);
+  }
   std::optional<double> Update(uint32_t frames_sent, uint32_t frames_out, Clock::time_point now) {
     if (frames_out == 0 || !(asked_ > 0)) return std::nullopt;  // nothing heard yet, or fixed quality
     if (!started_) started_ = true, last_change_ = last_behind_ = now;
     // What the link delivered: the payload of the frames the receiver put out.
-    const double delivered = frames_out <= sent_bytes_.size() ? double(sent_bytes_[frames_out - 1]) : 0;
+    // (Only the frames not yet out are kept, and the last one that is.)
+    while (sent_first_ + 1 < frames_out && !sent_bytes_.empty()) sent_bytes_.pop_front(), ++sent_first_;
+    const size_t k = frames_out - 1 - std::min<size_t>(sent_first_, frames_out - 1);
+    const double delivered = frames_out - 1 >= sent_first_ && k < sent_bytes_.size() ? double(sent_bytes_[k]) : 0;
     if (delivered_.empty() || delivered > delivered_.back().second) delivered_.emplace_back(now, delivered);
     while (delivered_.size() > 2 && std::chrono::duration<double>(now - delivered_[1].first).count() > kRateWindowS)
       delivered_.pop_front();
@@ -79,7 +85,9 @@ class RateFollower {
  private:
   static constexpr double kBehindS = 1.0, kBehindForS = 1.5, kDownEveryS = 1.5, kUpAfterS = 3.0, kRateWindowS = 3.0;
   std::optional<Clock::time_point> behind_since_;  // behind more than kBehindS since
-  std::vector<uint64_t> sent_bytes_;  // per frame sent: the payload up to it
+  std::deque<uint64_t> sent_bytes_;  // per frame sent from sent_first_ on: the payload up to it
+  uint64_t total_sent_ = 0;
+  uint32_t sent_first_ = 0;
   std::deque<std::pair<Clock::time_point, double>> delivered_;  // when, and the payload delivered by then
   double asked_, now_kbps_, fps_, held_s_;
   double lowest_ = 1e9;
