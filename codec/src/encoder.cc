@@ -328,6 +328,8 @@ class EncoderImpl final : public Encoder {
   // Budget(time), as budget_base_ are 0).
   double BudgetTo(double time) const { return budget_base_bits_ + Budget(time - budget_base_s_); }
   double budget_base_bits_ = 0, budget_base_s_ = 0;  // the budget at the last change of target, and its time
+  // Seconds of budget spent beyond the budget up to `now` (seconds); below 0 while under it.
+  double DebtSeconds(double now) const { return (bits_spent_ - BudgetTo(now)) / std::max(Budget(1.0), 1.0); }
   // The share of the budget up to `now` (seconds) not spent yet; 0 without a target rate.
   double Unspent(double now) const {
     return config_.target_kbps > 0 ? 1.0 - bits_spent_ / std::max(BudgetTo(now), 1.0) : 0.0;
@@ -600,7 +602,7 @@ size_t EncoderImpl::PictureBudget(double interval, size_t other_bytes) const {
   // share shrinks, to kMinFloorShare at twice that (Megamind_bugy.avi at 8
   // kbit/s: 11.65 -> 9.56 kbit/s; no dev clip's keyframe comes over 1.9 s in
   // debt).
-  const double debt_s = (bits_spent_ - BudgetTo(now)) / std::max(Budget(1.0), 1.0);
+  const double debt_s = DebtSeconds(now);
   const double share = std::clamp(1.0 - (debt_s - kDebtFloorFromS) / kDebtFloorFromS, kMinFloorShare, 1.0);
   const double floor_bits = 0.5 * share * Budget(std::min(interval, std::max(left, 0.5)));
   return static_cast<size_t>(std::max(std::max(avail_bits, floor_bits) / 8.0, 64.0));
@@ -1419,13 +1421,13 @@ Result<std::vector<EncodedFrame>> EncoderImpl::EncodeFrame(const FrameView& fram
         ++frame_index_;
         return out;
       }
-    }
-    if ((reason == KeyframeReason::kSceneCut || reason == KeyframeReason::kTrackingLost) && HoldNewPicture()) {
-      // The receiver holds the picture; a held cut stays a cut.
-      if (held_reason_ == KeyframeReason::kNone) held_reason_ = reason;
-      KNOTCAST_RETURN_IF_ERROR(Emit({}, KeyframeReason::kNone, frame, &out));
-      ++frame_index_;
-      return out;
+      if (HoldNewPicture()) {
+        // The receiver holds the picture; a held cut stays a cut.
+        if (held_reason_ == KeyframeReason::kNone) held_reason_ = reason;
+        KNOTCAST_RETURN_IF_ERROR(Emit({}, KeyframeReason::kNone, frame, &out));
+        ++frame_index_;
+        return out;
+      }
     }
     held_reason_ = KeyframeReason::kNone;
     if (!first && (!new_set || relocated)) {  // a new view starts from fresh knots
@@ -1521,9 +1523,8 @@ constexpr double kHeldPictureSpacingS = 1.0;
 
 bool EncoderImpl::HoldNewPicture() const {
   if (config_.target_kbps <= 0 || !receiver_.has_view()) return false;
-  const double now = (frame_index_ + 1) / fps_;
-  const double debt_s = (bits_spent_ - BudgetTo(now)) / std::max(Budget(1.0), 1.0);
-  return debt_s > kHoldFromDebtS && (frame_index_ - last_picture_) / fps_ < kHeldPictureSpacingS;
+  return DebtSeconds((frame_index_ + 1) / fps_) > kHoldFromDebtS &&
+         (frame_index_ - last_picture_) / fps_ < kHeldPictureSpacingS;
 }
 
 void EncoderImpl::RememberBeforeCut() {
