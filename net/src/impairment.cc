@@ -60,20 +60,23 @@ Result<Impairment> ParseImpairment(const std::string& spec) {
     if (eq == std::string::npos) return InvalidArgument("impairment item without a value: " + item);
     const std::string key = item.substr(0, eq), value = item.substr(eq + 1);
     double v = 0;
-    bool ok = false, in_range = false;
-    if (key == "loss") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1, imp.loss = v;
-    else if (key == "burst") ok = ParseValue(value, "", 1, &v), in_range = v >= 1 && v <= 1000, imp.burst = v;
-    else if (key == "reorder") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1, imp.reorder = v;
-    else if (key == "dup") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1, imp.duplicate = v;
-    else if (key == "delay") ok = ParseValue(value, "ms", 1, &v), in_range = v >= 0 && v <= 10000, imp.delay_ms = v;
-    else if (key == "jitter") ok = ParseValue(value, "ms", 1, &v), in_range = v >= 0 && v <= 10000, imp.jitter_ms = v;
-    else if (key == "rate") ok = ParseValue(value, "kbit", 1, &v), in_range = v >= 1 && v <= 1e7, imp.rate_kbps = v;
-    else if (key == "tamper") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1, imp.tamper = v;
-    else if (key == "seed") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1e15 && v == std::floor(v), imp.seed = uint64_t(v);
+    // The ranges are CheckImpairment's, below; a rate written out must be a
+    // rate (its 0 means none only as the default), and the seed whole.
+    bool ok = false, in_range = true;
+    if (key == "loss") ok = ParseValue(value, "", 1, &v), imp.loss = v;
+    else if (key == "burst") ok = ParseValue(value, "", 1, &v), imp.burst = v;
+    else if (key == "reorder") ok = ParseValue(value, "", 1, &v), imp.reorder = v;
+    else if (key == "dup") ok = ParseValue(value, "", 1, &v), imp.duplicate = v;
+    else if (key == "delay") ok = ParseValue(value, "ms", 1, &v), imp.delay_ms = v;
+    else if (key == "jitter") ok = ParseValue(value, "ms", 1, &v), imp.jitter_ms = v;
+    else if (key == "rate") ok = ParseValue(value, "kbit", 1, &v), in_range = v >= 1, imp.rate_kbps = v;
+    else if (key == "tamper") ok = ParseValue(value, "", 1, &v), imp.tamper = v;
+    else if (key == "seed") ok = ParseValue(value, "", 1, &v), in_range = v >= 0 && v <= 1e15 && v == std::floor(v), imp.seed = in_range ? uint64_t(v) : 0;
     else return InvalidArgument("unknown impairment " + key + " (loss, burst, reorder, dup, delay, jitter, rate, tamper, seed)");
     if (!ok) return InvalidArgument("impairment " + key + ": not a number: " + value);
     if (!in_range) return InvalidArgument("impairment " + key + " out of range: " + value);
   }
+  KNOTCAST_RETURN_IF_ERROR(CheckImpairment(imp));
   return imp;
 }
 
