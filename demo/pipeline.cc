@@ -72,6 +72,7 @@ JsonObject EncodeStats::Json() const {
     o.Add("frame", double(i)).Add("bytes", double(per_frame[i].bytes)).Add("keyframe", KeyframeReasonName(per_frame[i].keyframe));
     if (per_frame[i].view_update) o.Add("view_update", 1.0);
     if (per_frame[i].view_switch) o.Add("view_switch", 1.0);
+    if (per_frame[i].picture_scale > 0) o.Add("picture_scale", double(per_frame[i].picture_scale));
     o.Add("error", per_frame[i].error).Add("knots", double(per_frame[i].knots));
     pf.push_back(o);
   }
@@ -161,7 +162,8 @@ Result<EncodeStats> EncodeFile(const std::string& input, const std::string& outp
     for (const EncodedFrame& e : records) {
       if (writer) KNOTCAST_RETURN_IF_ERROR(writer->Append(e.packet));
       const size_t framed = framing.Add(e.packet);
-      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update, e.view_switch, e.view_id});
+      st.per_frame.push_back(FrameStat{framed, e.keyframe, e.error, e.knots, e.view_update, e.view_switch, e.view_id,
+                                       e.picture_scale});
       if (e.view_switch) {
         ++st.switches;
         // A view is reused when it is shown again; count each slot's view once

@@ -52,6 +52,7 @@ struct FrameStat {
   bool view_update = false;
   bool view_switch = false;
   uint32_t view_id = 0;
+  uint32_t picture_scale = 0;  // of a keyframe's or update's picture (EncodedFrame::picture_scale)
 };
 
 struct EncodeStats {

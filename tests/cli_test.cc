@@ -351,6 +351,11 @@ TEST_F(CliTest, EncodeDecodeKeepsFrameCountSizeAndRate) {
   EXPECT_NEAR(JsonNumber(s, "param_bits_per_frame"), JsonNumber(s, "param_bytes") * 8 / param_frames, 0.01);
   EXPECT_GT(JsonNumber(s, "knots"), 4);
   EXPECT_GT(JsonNumber(s, "fps"), 0);
+  // Every record with a picture, and only those, says the scale it was coded at.
+  size_t scales = 0;
+  for (size_t at = s.find("\"picture_scale\""); at != std::string::npos; at = s.find("\"picture_scale\"", at + 1)) ++scales;
+  EXPECT_EQ(double(scales), JsonNumber(s, "keyframes") + JsonNumber(s, "updates"));
+  EXPECT_GE(JsonNumber(s, "picture_scale"), 1) << "frame 0's keyframe";
   const std::string d = ReadText(P("d.json"));
   EXPECT_EQ(JsonNumber(d, "frames"), 60) << d;
 }

@@ -822,6 +822,56 @@ TEST(RoundTripTest, AmpleBudgetRefreshesMoreOften) {
 // The synthetic clip, moving gently (a head held fairly still), with a dark
 // ellipse (a mouth) that opens at once and closes again every second: two
 // appearances that alternate.
+TEST(RoundTripTest, UpdatesOfAStillSceneSharpenAPictureCodedSmall) {
+  // A still, finely textured scene with a mouth that opens and closes, on a
+  // budget that codes the first view at half size. The updates predict from
+  // what the receiver shows, so the still part costs them little: they go
+  // to a finer scale than the keyframe's, and the still part sharpens
+  // instead of staying as blurred as the first view for the whole shot.
+  demo::ClipConfig c;
+  c.shift_x = c.shift_y = c.rotation_deg = c.bump_amplitude = 0;
+  c.contrast = 60;
+  c.noise_sigma = 1.0;
+  const std::vector<cv::Mat> frames = FramesWithMouth(c, 240, [](int t) {
+    return int(std::lround(4 + 20 * (0.5 - 0.5 * std::cos(2 * M_PI * t / 60.0))));
+  });
+  EncoderConfig ec;
+  ec.target_kbps = 6;
+  ec.expected_duration_s = frames.size() / 30.0;
+  ec.knot_search_passes = 1;  // quick under the sanitizers; the pictures are under test
+  const std::unique_ptr<Tracker> tracker = PlainTracker();
+  ASSERT_TRUE(tracker);
+  std::vector<cv::Mat> decoded;
+  const RunResult r = EncodeAndDecode(frames, tracker.get(), ec, WarpKind::kMesh, &decoded);
+  ASSERT_FALSE(HasFailure());
+  ASSERT_EQ(decoded.size(), frames.size());
+  Report("still-scene-6-kbit/s", r);
+  uint32_t keyframe_scale = 0;
+  std::vector<uint32_t> update_scales;
+  for (const std::vector<uint8_t>& packet : r.packets) {
+    wire::Packet p;
+    ASSERT_TRUE(p.ParseFromArray(packet.data(), int(packet.size())));
+    if (p.body_case() == wire::Packet::kKeyframe) keyframe_scale = std::max(1u, p.keyframe().image_scale());
+    if (p.body_case() == wire::Packet::kViewUpdate) update_scales.push_back(std::max(1u, p.view_update().image_scale()));
+  }
+  // The still top left, away from the mouth: its SSIM over the first and the last second.
+  const cv::Rect still(0, 0, 96, 64);
+  auto still_ssim = [&](size_t from, size_t to) {
+    double sum = 0;
+    for (size_t t = from; t < to; ++t) sum += demo::Ssim(decoded[t](still), frames[t](still));
+    return sum / double(to - from);
+  };
+  const double first = still_ssim(0, 30), last = still_ssim(frames.size() - 30, frames.size());
+  std::printf("keyframe scale %u, %zu updates, scales", keyframe_scale, update_scales.size());
+  for (uint32_t s : update_scales) std::printf(" %u", s);
+  std::printf("; still part SSIM %.4f over the first second, %.4f over the last\n", first, last);
+  EXPECT_EQ(r.keyframes, 1u);
+  ASSERT_GE(keyframe_scale, 2u) << "the budget should code the first view small";
+  ASSERT_GE(update_scales.size(), 2u);
+  EXPECT_LT(*std::min_element(update_scales.begin(), update_scales.end()), keyframe_scale);
+  EXPECT_GT(last, first + 0.11);  // 0.129 here; 0.089 with every update at the keyframe's scale
+}
+
 std::vector<cv::Mat> BlinkingFrames(int count) {
   demo::ClipConfig c;
   c.shift_x = 2.0, c.shift_y = 1.0, c.rotation_deg = 0.5, c.bump_amplitude = 1.5;

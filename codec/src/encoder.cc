@@ -406,6 +406,7 @@ class EncoderImpl final : public Encoder {
   double keyframe_error_ = 0;
   double last_error_ = 0;
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
+  int picture_scale_ = 1;     // the scale of the last keyframe's or view update's picture
   int packet_interval_ = 1;
   double update_interval_s_ = 1;  // view updates no closer than this, and the budget one may take
   double keyframe_budget_s_ = 2;  // seconds of budget a keyframe after the first may take
@@ -569,6 +570,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeKeyframe(const FrameView& frame, c
   if (!image.ok()) return image.status();
   kf->set_image(image->bytes.data(), image->bytes.size());
   if (image->scale > 1) kf->set_image_scale(static_cast<uint32_t>(image->scale));
+  picture_scale_ = image->scale;
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -615,16 +617,11 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // The picture the receiver will predict from: the view warped to this frame's knots.
   ReceiverState trial = receiver_;
   if (!trial.Apply(record.data(), record.size()).ok()) return std::vector<uint8_t>();
-  // At the last keyframe's scale: where the budget made the views small,
-  // a full-size update would cost what a small one does not need.
-  const int scale = std::max(1, picture_hint_.scale);
-  const Image reference = Shrink(trial.picture(), scale);
-  const Image target = Shrink(ImageOf(frame), scale);
-  // Another stored view of these knots may hold what the view shown lacks
-  // (an open mouth, closed eyes): the one that warps best to the frame is
-  // a second reference, block by block.
+  // The picture the receiver will predict from, the frame, and another
+  // stored view of these knots that may hold what the view shown lacks (an
+  // open mouth, closed eyes): the one that warps best to the frame is a
+  // second reference, block by block.
   int extra_id = -1;
-  std::vector<Image> extra;
   {
     // (The trial shows the same view and holds the same memory as the receiver.)
     const std::vector<Knot> knots = trial.SpanEndPx();
@@ -636,8 +633,10 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
       const double e = WarpErrorAt(*trial.stored_view(id), knots, frame);
       if (extra_id < 0 || e < best) best = e, extra_id = static_cast<int>(id);
     }
-    if (extra_id >= 0) extra.push_back(Shrink(trial.DrawStored(static_cast<uint32_t>(extra_id)), scale));
   }
+  const Image shown = trial.picture();
+  const Image extra_full = extra_id >= 0 ? trial.DrawStored(static_cast<uint32_t>(extra_id)) : Image();
+  const Image target_full = ImageOf(frame);
   const std::vector<uint8_t> coded_motion = CodeMotion(motion);
   // The quality of the last keyframe (an update restores the picture to what
   // a view looked like: measured better than spending the whole budget on
@@ -653,27 +652,81 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // 11 % under 16 kbit/s once the knot search fitted its views better.)
   const double unspent = Unspent((frame_index_ + 1) / fps_);
   const int above = static_cast<int>(std::lround(300.0 * std::max(0.0, unspent - 0.05)));
-  int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
-  int q = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
-  InterPicture best;
-  for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
-    auto coded = EncodeInter(reference, target, q, extra);
-    if (!coded.ok()) return coded.status();
-    if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
-      lo = q, best = std::move(coded.value());
-      q = std::min(hi - 1, q + std::max(2, (hi - q) / 2));
-    } else {
-      hi = q;
-      q = std::max(lo + 1, std::min(q - 4, lo > 0 ? (lo + q) / 2 : q * 2 / 3));
+  struct Trial {
+    InterPicture picture;
+    int quality = 0;
+    int scale = 1;
+    double error = 0;
+  };
+  // One update at `scale`: the highest quality that fits the budget.
+  const auto code_at = [&](int scale, int start_quality) -> Result<Trial> {
+    const Image reference = Shrink(shown, scale), target = Shrink(target_full, scale);
+    std::vector<Image> extra;
+    if (extra_id >= 0) extra.push_back(Shrink(extra_full, scale));
+    int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
+    int q = std::min(ceiling, start_quality > 0 ? std::max(start_quality, ceiling - 10) : ceiling);
+    Trial out;
+    out.scale = scale;
+    for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
+      auto coded = EncodeInter(reference, target, q, extra);
+      if (!coded.ok()) return coded.status();
+      if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
+        lo = q, out.picture = std::move(coded.value());
+        q = std::min(hi - 1, q + std::max(2, (hi - q) / 2));
+      } else {
+        hi = q;
+        q = std::max(lo + 1, std::min(q - 4, lo > 0 ? (lo + q) / 2 : q * 2 / 3));
+      }
+      if (q <= lo || q >= hi) break;
     }
-    if (q <= lo || q >= hi) break;
+    if (lo == 0) {
+      auto coded = EncodeInter(reference, target, 1, extra);
+      if (!coded.ok()) return coded.status();
+      out.picture = std::move(coded.value()), lo = 1;
+    }
+    out.quality = lo;
+    return out;
+  };
+  // At the last keyframe's scale: where the budget made the views small, a
+  // full-size update would cost what a small one does not need. But an
+  // update predicts from what the receiver shows, so where the scene holds
+  // still it can afford a finer scale than a keyframe could, and a picture
+  // coded small stays that blurred for the whole shot otherwise (vtest240 at
+  // 8 kbit/s: SSIM 0.805 held at scale 2, x264 0.898 at the same rate): one
+  // scale finer is tried too, and the update that shows the frame better wins.
+  const int base_scale = std::max(1, picture_hint_.scale);
+  auto chosen = code_at(base_scale, update_quality_);
+  if (!chosen.ok()) return chosen.status();
+  if (base_scale > 1) {
+    auto finer = code_at(base_scale - 1, 0);
+    if (!finer.ok()) return finer.status();
+    const auto error_of = [&](const Trial& t) -> Result<double> {
+      std::vector<Image> extra;
+      if (extra_id >= 0) extra.push_back(Shrink(extra_full, t.scale));
+      auto decoded = DecodeInter(t.picture.setup, t.picture.frame, Shrink(shown, t.scale), extra);
+      if (!decoded.ok()) return decoded.status();
+      return Dissimilarity(EnlargePicture(decoded.value(), target_full.width, target_full.height), target_full);
+    };
+    auto coarse_error = error_of(chosen.value());
+    if (!coarse_error.ok()) return coarse_error.status();
+    auto fine_error = error_of(finer.value());
+    if (!fine_error.ok()) return fine_error.status();
+    // Judged at equal cost: a picture's dissimilarity falls about as the
+    // square root of its bytes at these rates, so e * sqrt(bytes) ranks two
+    // pictures of different sizes (the finer one often fits the budget
+    // better; without the weight it won by spending more).
+    // (The set-up goes out only when it changes: with the scale.)
+    const auto bytes_of = [&](const Trial& t) {
+      return double(t.picture.frame.size() + (t.picture.setup != receiver_.update_setup() ? t.picture.setup.size() : 0));
+    };
+    const bool fits = bytes_of(finer.value()) <= double(budget);
+    if (fits && fine_error.value() * std::sqrt(bytes_of(finer.value())) <
+                    coarse_error.value() * std::sqrt(bytes_of(chosen.value())))
+      chosen = std::move(finer);
   }
-  if (lo == 0) {
-    auto coded = EncodeInter(reference, target, 1, extra);
-    if (!coded.ok()) return coded.status();
-    best = std::move(coded.value()), lo = 1;
-  }
-  update_quality_ = lo;
+  const int scale = chosen->scale;
+  InterPicture best = std::move(chosen->picture);
+  if (scale == base_scale) update_quality_ = chosen->quality;
   wire::Packet packet;
   wire::ViewUpdate* u = packet.mutable_view_update();
   u->set_view_id(receiver_.view_id());
@@ -688,6 +741,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   u->set_image(best.frame.data(), best.frame.size());
   if (extra_id >= 0) u->set_extra_reference(static_cast<uint32_t>(extra_id) + 1);
   if (scale > 1) u->set_image_scale(static_cast<uint32_t>(scale));
+  picture_scale_ = scale;
   std::string bytes = packet.SerializeAsString();
   return std::vector<uint8_t>(bytes.begin(), bytes.end());
 }
@@ -1178,6 +1232,7 @@ Status EncoderImpl::Emit(const std::vector<uint8_t>& packet, KeyframeReason reas
   e.packet = packet;
   e.keyframe = reason;
   e.view_update = view_update;
+  if (reason != KeyframeReason::kNone || view_update) e.picture_scale = static_cast<uint32_t>(picture_scale_);
   const int step = AnalysisStep(frame.width, frame.height);
   e.error = MeanAbsError(receiver_.SampledPicture(step), frame, step);
   e.knots = receiver_.knots().size();

@@ -519,6 +519,15 @@ Image Enlarge(const Image& small, int width, int height) {
   return ImageOf(big);
 }
 
+// Below this quality a smaller picture is worth trying; from this one a larger.
+constexpr int kTrySmallerBelowQuality = 30;
+constexpr int kTryLargerFromQuality = 70;
+// A WebP picture of middling quality (about 30) takes this many bytes a pixel.
+constexpr double kStartBytesPerPixel = 0.045;
+constexpr int kMinScaledSide = 32;
+
+}  // namespace
+
 // 1 - SSIM of the luma (Gaussian 11x11 window, sigma 1.5): the codec is judged
 // by SSIM, and at these rates SSIM and squared error disagree on how much
 // sharpness is worth.
@@ -549,15 +558,6 @@ double Dissimilarity(const Image& a, const Image& b) {
   cv::divide(num, den, ssim);
   return 1.0 - cv::mean(ssim)[0];
 }
-
-// Below this quality a smaller picture is worth trying; from this one a larger.
-constexpr int kTrySmallerBelowQuality = 30;
-constexpr int kTryLargerFromQuality = 70;
-// A WebP picture of middling quality (about 30) takes this many bytes a pixel.
-constexpr double kStartBytesPerPixel = 0.045;
-constexpr int kMinScaledSide = 32;
-
-}  // namespace
 
 int ScaledSize(int size, int scale) { return (size + scale - 1) / scale; }
 

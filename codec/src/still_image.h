@@ -60,6 +60,9 @@ Result<CodedPicture> EncodePicture(const Image& picture, size_t max_bytes, Pictu
 Image Shrink(const Image& picture, int scale);
 // A picture coded at 1/scale enlarged to width x height, bit-exact everywhere.
 Image EnlargePicture(const Image& small, int width, int height);
+// 1 - SSIM of the luma (Gaussian window), measured at most 360 pixels wide:
+// how pictures coded different ways are ranked against the frame.
+double Dissimilarity(const Image& a, const Image& b);
 
 // Decodes a picture coded at 1/scale and enlarges it to width x height.
 Result<Image> DecodePicture(const std::vector<uint8_t>& data, uint32_t codec, int scale, int width, int height);

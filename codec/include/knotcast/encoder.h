@@ -158,6 +158,8 @@ struct EncodedFrame {
   bool view_update = false;     // the record is a new view made from the view shown (a refresh without a keyframe)
   bool view_switch = false;     // the record shows a view stored earlier again (no pixels sent)
   uint32_t view_id = 0;         // the slot of the view the receiver shows after the record
+  uint32_t picture_scale = 0;   // a keyframe's or view update's picture was coded at 1/picture_scale
+                                // of the frame's size (1: full size); 0: the record has no picture
 };
 
 // The packet interval an encoder with this config uses: config.packet_interval,
