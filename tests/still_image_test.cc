@@ -240,6 +240,21 @@ TEST(StillImageTest, InterPictureCostsWhatTheReferenceGotWrong) {
   EXPECT_LT(from_near->frame.size(), from_far->frame.size());
   EXPECT_EQ(same->setup, from_far->setup) << "the set-up depends on the size alone";
   std::printf("set-up %zu bytes\n", same->setup.size());
+  {
+    // Whatever the quality: a receiver holding the set-up is not sent it
+    // again when the next update comes at another quality.
+    auto coarse = EncodeInter(far, target, 10), fine = EncodeInter(far, target, 90);
+    ASSERT_TRUE(coarse.ok() && fine.ok());
+    EXPECT_EQ(coarse->setup, fine->setup) << "the set-up does not follow the quality";
+    EXPECT_EQ(coarse->setup, same->setup);
+    EXPECT_LT(coarse->frame.size() * 2, fine->frame.size()) << "the frame does";
+    auto a = DecodeInter(coarse->setup, coarse->frame, far), b = DecodeInter(fine->setup, fine->frame, far);
+    ASSERT_TRUE(a.ok() && b.ok());
+    EXPECT_LT(MeanAbsDiff(b.value(), target), MeanAbsDiff(a.value(), target));
+    auto other_size = EncodeInter(Picture(120, 88, 22), Picture(120, 88, 21), 50);
+    ASSERT_TRUE(other_size.ok());
+    EXPECT_NE(other_size->setup, same->setup);
+  }
   for (const auto& [ref, coded] : {std::pair{&near, &from_near.value()}, std::pair{&far, &from_far.value()}}) {
     auto a = DecodeInter(coded->setup, coded->frame, *ref);
     ASSERT_TRUE(a.ok()) << a.status().message();

@@ -403,6 +403,9 @@ class EncoderImpl final : public Encoder {
   size_t last_update_bytes_ = 0;  // of the last view update; 0 before the first
   uint32_t updates_since_key_ = 0;
   int update_quality_ = 0;        // where the last update's quality search ended; 0: none yet
+  // Where the last search one scale finer than the keyframe ended, and at
+  // which scale; 0: none yet.
+  int finer_update_quality_ = 0, finer_update_scale_ = 0;
   double keyframe_error_ = 0;
   double last_error_ = 0;
   PictureHint picture_hint_;  // where the last keyframe's search ended: the next starts there
@@ -658,16 +661,17 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     int scale = 1;
     double error = 0;
   };
-  // One update at `scale`: the highest quality that fits the budget.
-  const auto code_at = [&](int scale, int start_quality) -> Result<Trial> {
+  // One update at `scale`: the highest quality that fits the budget, in at
+  // most `probes` encodes from `start_quality`.
+  const auto code_at = [&](int scale, int start_quality, int probes) -> Result<Trial> {
     const Image reference = Shrink(shown, scale), target = Shrink(target_full, scale);
     std::vector<Image> extra;
     if (extra_id >= 0) extra.push_back(Shrink(extra_full, scale));
     int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
-    int q = std::min(ceiling, start_quality > 0 ? std::max(start_quality, ceiling - 10) : ceiling);
+    int q = std::clamp(start_quality, 1, hi - 1);
     Trial out;
     out.scale = scale;
-    for (int probe = 0; probe < 4 && hi - lo > 1; ++probe) {
+    for (int probe = 0; probe < probes && hi - lo > 1; ++probe) {
       auto coded = EncodeInter(reference, target, q, extra);
       if (!coded.ok()) return coded.status();
       if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
@@ -695,11 +699,21 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // 8 kbit/s: SSIM 0.805 held at scale 2, x264 0.898 at the same rate): one
   // scale finer is tried too, and the update that shows the frame better wins.
   const int base_scale = std::max(1, picture_hint_.scale);
-  auto chosen = code_at(base_scale, update_quality_);
+  const int start = std::min(ceiling, update_quality_ > 0 ? std::max(update_quality_, ceiling - 10) : ceiling);
+  auto chosen = code_at(base_scale, start, 4);
   if (!chosen.ok()) return chosen.status();
   if (base_scale > 1) {
-    auto finer = code_at(base_scale - 1, 0);
+    // Three encodes from where the last finer search ended, or from 15 below
+    // the coarse quality (the finer picture has (s/(s-1))^2 the pixels; it
+    // ended 7 to 29 below on the dev clips): an encode is 20-35 ms at these
+    // sizes, and four from the ceiling took about 13 % of the frame rate at
+    // 720x528.
+    const int finer_start = finer_update_scale_ == base_scale - 1 && finer_update_quality_ > 0
+                                ? finer_update_quality_
+                                : std::max(1, chosen->quality - 15);
+    auto finer = code_at(base_scale - 1, finer_start, 3);
     if (!finer.ok()) return finer.status();
+    finer_update_quality_ = finer->quality, finer_update_scale_ = base_scale - 1;
     const auto error_of = [&](const Trial& t) -> Result<double> {
       std::vector<Image> extra;
       if (extra_id >= 0) extra.push_back(Shrink(extra_full, t.scale));

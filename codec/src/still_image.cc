@@ -104,10 +104,22 @@ void DropTemporalDelimiter(std::vector<uint8_t>* d) {
 
 int QuantiserOf(int quality) { return std::clamp(63 - (63 * (std::clamp(quality, 1, 100) - 1) + 49) / 99, 0, 63); }
 
+// Moves an encoder started by StartAv1Encoder with `cfg` to another fixed
+// quantiser, from its next frame on.
+Status SetAv1Quantiser(aom_codec_ctx_t* enc, aom_codec_enc_cfg_t* cfg, int quantiser) {
+  cfg->rc_min_quantizer = cfg->rc_max_quantizer = static_cast<unsigned>(quantiser);
+  if (aom_codec_enc_config_set(enc, cfg) != AOM_CODEC_OK ||
+      aom_codec_control(enc, AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
+    return Status(StatusCode::kInternal, "AV1 encoder refuses a new quantiser");
+  return Status::Ok();
+}
+
 // An AV1 encoder of one thread at a fixed quantiser; `adjust` sets what its
-// use needs beyond that.
+// use needs beyond that; `cfg_out`, if given, gets the configuration (for
+// SetAv1Quantiser).
 template <typename Adjust>
-Result<AomCodec> StartAv1Encoder(unsigned usage, int width, int height, int quantiser, int speed, Adjust adjust) {
+Result<AomCodec> StartAv1Encoder(unsigned usage, int width, int height, int quantiser, int speed, Adjust adjust,
+                                 aom_codec_enc_cfg_t* cfg_out = nullptr) {
   aom_codec_enc_cfg_t cfg;
   if (aom_codec_enc_config_default(aom_codec_av1_cx(), &cfg, usage) != AOM_CODEC_OK)
     return Status(StatusCode::kInternal, "AV1 encoder: no default configuration");
@@ -127,6 +139,7 @@ Result<AomCodec> StartAv1Encoder(unsigned usage, int width, int height, int quan
   if (aom_codec_control(enc.get(), AOME_SET_CPUUSED, speed) != AOM_CODEC_OK ||
       aom_codec_control(enc.get(), AOME_SET_CQ_LEVEL, quantiser) != AOM_CODEC_OK)
     return Status(StatusCode::kInternal, "AV1 encoder refuses its settings");
+  if (cfg_out) *cfg_out = cfg;
   return enc;
 }
 
@@ -326,12 +339,20 @@ Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& ta
   if (int64_t(target_picture.width) * target_picture.height > kMaxInterPixels)
     return InvalidArgument("update: picture too large");
   const Image reference = PadTo8(reference_picture), target = PadTo8(target_picture);
-  // Realtime, error resilient, no keyframes but the set-up.
-  auto enc = StartAv1Encoder(AOM_USAGE_REALTIME, target.width, target.height, QuantiserOf(quality), kAv1InterSpeed,
-                             [](aom_codec_enc_cfg_t* cfg) {
-                               cfg->g_error_resilient = 1;
-                               cfg->kf_mode = AOM_KF_DISABLED;
-                             });
+  // Realtime, error resilient, no keyframes but the set-up. The set-up is
+  // coded at the coarsest quantiser whatever the update's quality (its
+  // pictures are replaced by the references; only its headers count), so one
+  // picture size always has one set-up and a receiver that holds it is not
+  // sent it again (139 bytes at 240x176, resent with nearly every update
+  // while it followed the update's quality).
+  aom_codec_enc_cfg_t cfg;
+  auto enc = StartAv1Encoder(
+      AOM_USAGE_REALTIME, target.width, target.height, kSetupQuantiser, kAv1InterSpeed,
+      [](aom_codec_enc_cfg_t* c) {
+        c->g_error_resilient = 1;
+        c->kf_mode = AOM_KF_DISABLED;
+      },
+      &cfg);
   if (!enc.ok()) return enc.status();
   aom_codec_ctx_t* e = enc.value().get();
   std::unique_ptr<aom_image_t, AomImageDeleter> img(
@@ -351,6 +372,7 @@ Result<InterPicture> EncodeInter(const Image& reference_picture, const Image& ta
   KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 1, AOM_EFLAG_NO_UPD_LAST | AOM_EFLAG_NO_UPD_ARF, false, &out.setup));
   KNOTCAST_RETURN_IF_ERROR(EncodeFrame(e, img.get(), 2, AOM_EFLAG_NO_UPD_LAST | AOM_EFLAG_NO_UPD_GF, false, &out.setup));
   KNOTCAST_RETURN_IF_ERROR(SetReferences(e, reference, PadAllTo8(extra_references)));
+  KNOTCAST_RETURN_IF_ERROR(SetAv1Quantiser(e, &cfg, QuantiserOf(quality)));
   FillAomImage(target, img.get());
   // The main reference as the last frame, the extra one behind golden or altref.
   aom_enc_frame_flags_t flags = AOM_EFLAG_NO_REF_LAST2 | AOM_EFLAG_NO_REF_LAST3 | AOM_EFLAG_NO_REF_BWD | AOM_EFLAG_NO_REF_ARF2;

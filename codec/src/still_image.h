@@ -79,6 +79,9 @@ struct InterPicture {
 };
 // The realtime encoder at this speed: an update is coded while a call runs.
 constexpr int kAv1InterSpeed = 6;
+// The quantiser (0-63) of every update's set-up, whatever the update's
+// quality: the set-up depends on the picture size alone.
+constexpr int kSetupQuantiser = 63;
 // Pictures of at most this many pixels have an update mode (the reference
 // is copied into all eight AV1 reference slots per update).
 constexpr int64_t kMaxInterPixels = int64_t(4096) * 4096;
