@@ -663,6 +663,11 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   };
   // One update at `scale`: the highest quality that fits the budget, in at
   // most `probes` encodes from `start_quality`.
+  // What an update sends: the set-up goes out only where the receiver does
+  // not hold it (one per picture size: with the scale).
+  const auto bytes_sent = [&](const InterPicture& p) {
+    return p.frame.size() + (p.setup != receiver_.update_setup() ? p.setup.size() : 0);
+  };
   const auto code_at = [&](int scale, int start_quality, int probes) -> Result<Trial> {
     const Image reference = Shrink(shown, scale), target = Shrink(target_full, scale);
     std::vector<Image> extra;
@@ -674,7 +679,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     for (int probe = 0; probe < probes && hi - lo > 1; ++probe) {
       auto coded = EncodeInter(reference, target, q, extra);
       if (!coded.ok()) return coded.status();
-      if (coded->frame.size() + coded->setup.size() <= budget || q == 1) {
+      if (bytes_sent(coded.value()) <= budget || q == 1) {
         lo = q, out.picture = std::move(coded.value());
         q = std::min(hi - 1, q + std::max(2, (hi - q) / 2));
       } else {
@@ -729,13 +734,9 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     // square root of its bytes at these rates, so e * sqrt(bytes) ranks two
     // pictures of different sizes (the finer one often fits the budget
     // better; without the weight it won by spending more).
-    // (The set-up goes out only when it changes: with the scale.)
-    const auto bytes_of = [&](const Trial& t) {
-      return double(t.picture.frame.size() + (t.picture.setup != receiver_.update_setup() ? t.picture.setup.size() : 0));
-    };
-    const bool fits = bytes_of(finer.value()) <= double(budget);
-    if (fits && fine_error.value() * std::sqrt(bytes_of(finer.value())) <
-                    coarse_error.value() * std::sqrt(bytes_of(chosen.value())))
+    const size_t fine_bytes = bytes_sent(finer->picture), coarse_bytes = bytes_sent(chosen->picture);
+    if (fine_bytes <= budget &&
+        fine_error.value() * std::sqrt(double(fine_bytes)) < coarse_error.value() * std::sqrt(double(coarse_bytes)))
       chosen = std::move(finer);
   }
   const int scale = chosen->scale;
