@@ -661,13 +661,13 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     int scale = 1;
     double error = 0;
   };
-  // One update at `scale`: the highest quality that fits the budget, in at
-  // most `probes` encodes from `start_quality`.
   // What an update sends: the set-up goes out only where the receiver does
   // not hold it (one per picture size: with the scale).
   const auto bytes_sent = [&](const InterPicture& p) {
     return p.frame.size() + (p.setup != receiver_.update_setup() ? p.setup.size() : 0);
   };
+  // One update at `scale`: the highest quality that fits the budget, in at
+  // most `probes` encodes from `start_quality`.
   const auto code_at = [&](int scale, int start_quality, int probes) -> Result<Trial> {
     const Image reference = Shrink(shown, scale), target = Shrink(target_full, scale);
     std::vector<Image> extra;
@@ -711,8 +711,8 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     // Three encodes from where the last finer search ended, or from 15 below
     // the coarse quality (the finer picture has (s/(s-1))^2 the pixels; it
     // ended 7 to 29 below on the dev clips): an encode is 20-35 ms at these
-    // sizes, and four from the ceiling took about 13 % of the frame rate at
-    // 720x528.
+    // sizes, and four from the ceiling added 10 % to the instructions of
+    // encoding Megamind.avi at 8 kbit/s (8 % with three from here).
     const int finer_start = finer_update_scale_ == base_scale - 1 && finer_update_quality_ > 0
                                 ? finer_update_quality_
                                 : std::max(1, chosen->quality - 15);
