@@ -659,7 +659,8 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     InterPicture picture;
     int quality = 0;
     int scale = 1;
-    double error = 0;
+    Image reference;            // the picture shown, at `scale`
+    std::vector<Image> extra;   // the extra reference, at `scale`
   };
   // What an update sends: the set-up goes out only where the receiver does
   // not hold it (one per picture size: with the scale).
@@ -669,13 +670,15 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
   // One update at `scale`: the highest quality that fits the budget, in at
   // most `probes` encodes from `start_quality`.
   const auto code_at = [&](int scale, int start_quality, int probes) -> Result<Trial> {
-    const Image reference = Shrink(shown, scale), target = Shrink(target_full, scale);
-    std::vector<Image> extra;
-    if (extra_id >= 0) extra.push_back(Shrink(extra_full, scale));
-    int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
-    int q = std::clamp(start_quality, 1, hi - 1);
     Trial out;
     out.scale = scale;
+    out.reference = Shrink(shown, scale);
+    if (extra_id >= 0) out.extra.push_back(Shrink(extra_full, scale));
+    const Image& reference = out.reference;
+    const std::vector<Image>& extra = out.extra;
+    const Image target = Shrink(target_full, scale);
+    int lo = 0, hi = std::min(101, ceiling + 1 + above);  // fits at lo, does not at hi
+    int q = std::clamp(start_quality, 1, hi - 1);
     for (int probe = 0; probe < probes && hi - lo > 1; ++probe) {
       auto coded = EncodeInter(reference, target, q, extra);
       if (!coded.ok()) return coded.status();
@@ -720,9 +723,7 @@ Result<std::vector<uint8_t>> EncoderImpl::MakeViewUpdate(const FrameView& frame,
     if (!finer.ok()) return finer.status();
     finer_update_quality_ = finer->quality, finer_update_scale_ = base_scale - 1;
     const auto error_of = [&](const Trial& t) -> Result<double> {
-      std::vector<Image> extra;
-      if (extra_id >= 0) extra.push_back(Shrink(extra_full, t.scale));
-      auto decoded = DecodeInter(t.picture.setup, t.picture.frame, Shrink(shown, t.scale), extra);
+      auto decoded = DecodeInter(t.picture.setup, t.picture.frame, t.reference, t.extra);
       if (!decoded.ok()) return decoded.status();
       return Dissimilarity(EnlargePicture(decoded.value(), target_full.width, target_full.height), target_full);
     };
